@@ -30,6 +30,10 @@ retried the same way (COMMAND_LONG ``confirmation`` counts the attempts). A refu
 (COMMAND_ACK not ACCEPTED, a STATUSTEXT ``setpoint refused: ...``) raises at once. Retries
 exhausted raise :class:`LinkTimeout`.
 
+:meth:`Link.begin_step` and :meth:`Link.end_step` are the two halves of :meth:`Link.step`
+(send; wait, resending on loss), for a caller with work of its own to do while the vehicle
+steps; the resend timeout counts from each send, and one step is in flight at a time.
+
 Free-running use (a vehicle in ``--realtime`` mode): :meth:`Link.send_setpoint` streams
 setpoints and :meth:`Link.poll` processes what arrives, updating :attr:`Link.telemetry` and
 :attr:`Link.vehicle_status`, and sends the companion's 1 Hz HEARTBEAT.
@@ -173,6 +177,15 @@ class LinkStats:
         return asdict(self)
 
 
+@dataclass
+class _StepInFlight:
+    """A lockstep setpoint sent and not yet answered: its time, target and send time."""
+
+    t0: int
+    target: tuple[float, float, float, float | None]
+    sent_at: float
+
+
 # -- transports ------------------------------------------------------------------------------
 
 
@@ -310,6 +323,7 @@ class Link:
         self._partial: dict[int, dict[str, Any]] = {}
         self._refusal: str | None = None
         self._sequence_error: str | None = None
+        self._step_in_flight: _StepInFlight | None = None
         self._created = time.monotonic()
         self._last_heartbeat = -math.inf
 
@@ -565,12 +579,45 @@ class Link:
 
         ``yaw=None`` sends a position-only setpoint (type mask 3576; the vehicle keeps its
         yaw setpoint). Raises :class:`SetpointRefused`, :class:`LinkError` (out of sequence)
-        or :class:`LinkTimeout`.
+        or :class:`LinkTimeout`. Equivalent to :meth:`begin_step` then :meth:`end_step`.
         """
+        self.begin_step(x, y, z, yaw)
+        return self.end_step()
+
+    def begin_step(self, x: float, y: float, z: float, yaw: float | None = None) -> None:
+        """Lockstep, first half of :meth:`step`: send the setpoint, do not wait.
+
+        The caller may do work of its own that does not depend on this step's telemetry
+        (the master computes its next decision) while the vehicle steps, then collects the
+        telemetry with :meth:`end_step`. One step at a time: the next setpoint is stamped
+        with the simulated time this step's telemetry reports.
+        """
+        if self._step_in_flight is not None:
+            raise LinkError("a step is already in flight: call end_step() first")
         if self.telemetry is None:
             self.sync()
         assert self.telemetry is not None
-        t0 = self.telemetry.time_boot_ms
+        self._step_in_flight = _StepInFlight(
+            self.telemetry.time_boot_ms, (x, y, z, yaw), time.monotonic()
+        )
+        self._send_step_setpoint(self._step_in_flight)
+
+    def _send_step_setpoint(self, flight: _StepInFlight) -> None:
+        self._refusal = self._sequence_error = None
+        self._send(self._setpoint(flight.t0, *flight.target))
+        flight.sent_at = time.monotonic()
+
+    def end_step(self) -> Telemetry:
+        """Lockstep, second half of :meth:`step`: wait for the telemetry, resending on loss.
+
+        Each attempt waits until ``timeout_s`` after its setpoint was sent (time the caller
+        spent between :meth:`begin_step` and this call counts), then resends, up to
+        ``retries`` times.
+        """
+        flight = self._step_in_flight
+        if flight is None:
+            raise LinkError("no step in flight: call begin_step() first")
+        t0 = flight.t0
 
         def done() -> Telemetry | bool | None:
             if self._refusal is not None or self._sequence_error is not None:
@@ -578,23 +625,28 @@ class Link:
             tel = self.telemetry
             return tel if tel is not None and tel.time_boot_ms > t0 else None
 
-        for attempt in range(self.retries + 1):
-            if attempt:
-                self._stats.resent += 1
-            self._refusal = self._sequence_error = None
-            self._send(self._setpoint(t0, x, y, z, yaw))
-            result = self._pump(done, self.timeout_s)
-            if self._refusal is not None:
-                self._stats.refused += 1
-                raise SetpointRefused(self._refusal)
-            if self._sequence_error is not None:
-                self._stats.refused += 1
-                raise LinkError(f"the vehicle is not in step with the link: {self._sequence_error}")
-            if isinstance(result, Telemetry):
-                self._stats.acknowledged += 1
-                self._stats.steps += 1
-                return result
-            self._stats.lost += 1
+        try:
+            for attempt in range(self.retries + 1):
+                if attempt:
+                    self._stats.resent += 1
+                    self._send_step_setpoint(flight)
+                remaining = flight.sent_at + self.timeout_s - time.monotonic()
+                result = self._pump(done, max(0.0, remaining))
+                if self._refusal is not None:
+                    self._stats.refused += 1
+                    raise SetpointRefused(self._refusal)
+                if self._sequence_error is not None:
+                    self._stats.refused += 1
+                    raise LinkError(
+                        f"the vehicle is not in step with the link: {self._sequence_error}"
+                    )
+                if isinstance(result, Telemetry):
+                    self._stats.acknowledged += 1
+                    self._stats.steps += 1
+                    return result
+                self._stats.lost += 1
+        finally:
+            self._step_in_flight = None
         raise LinkTimeout(
             f"no telemetry for the step at time_boot_ms={t0} after {self.retries + 1} attempts"
         )

@@ -13,6 +13,14 @@ One control step k (simulated time t = k·T, T the control period), following DE
    cell on any axis is a *tracking violation*, a flown position inside a static obstacle a
    *flown collision* (both counted as constraint violations).
 
+The vehicle's step overlaps the master's next decision: after sending step k's setpoint
+(:meth:`cosim.link.Link.begin_step`) the master runs steps 1-2 of step k + 1, then waits for
+step k's telemetry (:meth:`cosim.link.Link.end_step`) and only then sends step k + 1's
+setpoint, stamped with the simulated time that telemetry reports. This is valid because the
+decision chain (observation → Q values → action → world) never reads the telemetry, which
+only feeds step 4 and the energy account; the vehicle still steps exactly once per setpoint,
+one step at a time, and the rows are those of a strictly alternating loop.
+
 Frames: the world is x east, y north, z up, voxel (i, j, l) spanning [i, i+1)·c × ... ; the
 vehicle is NED, so the setpoint of voxel (i, j, l) is (north, east, down) =
 ((j + ½)·c, (i + ½)·c, −(l + ½)·c).
@@ -39,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from cosim.inference import QEngine
+from cosim.inference import QEngine, StepInference
 from cosim.policy import load_policy, policy_name
 from cosim.scenario import Scenario
 from cosim.sensor_power import SensorPower
@@ -177,6 +185,20 @@ def open_link(
                 process.close()
 
 
+@dataclass(frozen=True)
+class _Decision:
+    """One step's decision and its outcome in the world, before the vehicle has flown it."""
+
+    step: int
+    action: int
+    cell: tuple[int, ...]
+    target: tuple[float, float, float]
+    """NED setpoint [m] of ``cell``."""
+    inference: StepInference
+    reward: float
+    info: dict[str, Any]
+
+
 @dataclass
 class RunResult:
     """What a run produced (the rows the writers turn into files)."""
@@ -264,7 +286,7 @@ class CoSimulation:
     def _episode(
         self, link: Any, episode: int, start: tuple[float, float, float]
     ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-        env, world = self.env, self.env.world
+        env = self.env
         seed = self.scenario.seed if episode == 0 else None
         obs, info = env.reset(seed=seed)
         stats_before = link.stats.as_dict()
@@ -274,7 +296,17 @@ class CoSimulation:
         rows: list[dict[str, Any]] = []
         energy_before = 0.0
         host_inference = 0.0
+
+        def collect(decision: _Decision) -> None:
+            """Wait for the telemetry of ``decision``'s setpoint and record the step."""
+            nonlocal energy_before
+            telemetry = link.end_step()
+            rows.append(self._row(episode, decision, telemetry, energy_before))
+            energy_before = telemetry.energy_j
+            self.on_step()
+
         step_began = time.perf_counter()
+        in_flight: _Decision | None = None
         for step in range(self.scenario.max_steps):
             t0 = time.perf_counter()
             inference = self.engine.infer(obs)
@@ -282,40 +314,54 @@ class CoSimulation:
             action = int(np.argmax(inference.q))
             obs, reward, terminated, truncated, info = env.step(action)
             cell = tuple(int(v) for v in info["pose"])
-            target = setpoint_ned(cell, self.cell_m)
-            telemetry = link.step(*target)
-            flown = np.array(telemetry.position)
-            error = np.abs(flown - np.array(target))
-            flown_cell = voxel_of(tuple(flown), self.cell_m)
-            inside = world.in_bounds(flown_cell)
-            events = info["events"]
-            rows.append({
-                "episode": episode, "step": step, "t_s": (step + 1) * self.period_s,
-                "action": action, "x": cell[0], "y": cell[1], "z": cell[2],
-                "setpoint_n_m": target[0], "setpoint_e_m": target[1], "setpoint_d_m": target[2],
-                "flown_n_m": flown[0], "flown_e_m": flown[1], "flown_d_m": flown[2],
-                "tracking_error_m": float(np.linalg.norm(flown - np.array(target))),
-                "tracking_violation": bool(np.any(error > 0.5 * self.cell_m)),
-                "flown_collision": bool(inside and world.occupancy[flown_cell]),
-                "reward": float(reward), "collision": bool(events["collision"]),
-                "boundary": bool(events["boundary"]), "goal": bool(events["goal"]),
-                "q_max": float(np.max(inference.q)),
-                "power_w": telemetry.power_w,
-                "motion_energy_j": telemetry.energy_j - energy_before,
-                "sensing_energy_j": self.sensing_w * self.period_s,
-                "inference_energy_j": inference.energy_j,
-                "inference_latency_s": inference.latency_s,
-                "digital_inference_energy_j": inference.digital_energy_j,
-            })  # fmt: skip
-            energy_before = telemetry.energy_j
-            self.on_step()
+            decision = _Decision(
+                step, action, cell, setpoint_ned(cell, self.cell_m), inference, reward, info
+            )
+            if in_flight is not None:
+                collect(in_flight)
+            link.begin_step(*decision.target)
+            in_flight = decision
             if terminated or truncated:
                 break
+        if in_flight is not None:
+            collect(in_flight)
         host_step = (time.perf_counter() - step_began) / max(len(rows), 1)
         link.disarm()
         return rows, self._summarise(
             episode, rows, link, stats_before, host_step, host_inference / max(len(rows), 1)
         )
+
+    def _row(
+        self, episode: int, decision: _Decision, telemetry: Any, energy_before_j: float
+    ) -> dict[str, Any]:
+        """The ``steps.csv`` row of a decision and the telemetry its setpoint produced."""
+        world = self.env.world
+        target = decision.target
+        flown = np.array(telemetry.position)
+        error = np.abs(flown - np.array(target))
+        flown_cell = voxel_of(tuple(flown), self.cell_m)
+        inside = world.in_bounds(flown_cell)
+        events = decision.info["events"]
+        inference = decision.inference
+        cell = decision.cell
+        return {
+            "episode": episode, "step": decision.step, "t_s": (decision.step + 1) * self.period_s,
+            "action": decision.action, "x": cell[0], "y": cell[1], "z": cell[2],
+            "setpoint_n_m": target[0], "setpoint_e_m": target[1], "setpoint_d_m": target[2],
+            "flown_n_m": flown[0], "flown_e_m": flown[1], "flown_d_m": flown[2],
+            "tracking_error_m": float(np.linalg.norm(flown - np.array(target))),
+            "tracking_violation": bool(np.any(error > 0.5 * self.cell_m)),
+            "flown_collision": bool(inside and world.occupancy[flown_cell]),
+            "reward": float(decision.reward), "collision": bool(events["collision"]),
+            "boundary": bool(events["boundary"]), "goal": bool(events["goal"]),
+            "q_max": float(np.max(inference.q)),
+            "power_w": telemetry.power_w,
+            "motion_energy_j": telemetry.energy_j - energy_before_j,
+            "sensing_energy_j": self.sensing_w * self.period_s,
+            "inference_energy_j": inference.energy_j,
+            "inference_latency_s": inference.latency_s,
+            "digital_inference_energy_j": inference.digital_energy_j,
+        }  # fmt: skip
 
     def _summarise(
         self,

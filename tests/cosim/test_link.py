@@ -75,6 +75,41 @@ def test_ten_percent_loss_every_step_completes(make_vehicle, key_file) -> None:
     assert stats.rejected == 0 and stats.malformed == 0
 
 
+def test_split_step_over_udp_with_loss_matches_step(make_vehicle, key_file) -> None:
+    """begin_step / work / end_step, as the master overlaps its next decision with the
+    vehicle's step: the same telemetry as step(), under loss, with work longer than the
+    retransmission timeout between the halves."""
+    path, key = key_file
+    with Link.in_process(make_vehicle(key), key) as link:
+        clean = fly(link, TARGETS)
+    with (
+        spawn_vehicle(VehicleConfig(), path, idle_exit_s=30.0) as proc,
+        Link.udp(proc.address, key, loss=0.2, seed=5, timeout_s=0.02, retries=30) as link,
+    ):
+        fly(link, [])
+        split = []
+        for k, target in enumerate(TARGETS):
+            link.begin_step(*target)
+            if k % 10 == 0:
+                time.sleep(0.03)  # the caller's own work outlasts the timeout
+            split.append(link.end_step())
+        stats = link.stats
+    assert split == clean
+    assert stats.steps == len(TARGETS) and stats.resent == stats.lost > 0
+
+
+def test_split_step_is_one_step_at_a_time(make_vehicle, key) -> None:
+    with Link.in_process(make_vehicle(key), key) as link:
+        fly(link, [])
+        with pytest.raises(LinkError, match="no step in flight"):
+            link.end_step()
+        link.begin_step(1.0, 0.0, -10.0)
+        with pytest.raises(LinkError, match="already in flight"):
+            link.begin_step(2.0, 0.0, -10.0)
+        assert link.end_step().time_boot_ms == 100
+        assert link.step(2.0, 0.0, -10.0).time_boot_ms == 200
+
+
 def test_in_process_loss_is_retried_too(make_vehicle, key) -> None:
     vehicle = make_vehicle(key)
     with Link.in_process(vehicle, key, loss=0.3, seed=3, retries=30) as link:
