@@ -757,6 +757,8 @@ class VehicleServer:
             self.sock.close()
             raise ValueError(f"--listen {listen!r}: cannot bind: {exc.strerror}") from None
         self.sock.setblocking(False)
+        self._selector = selectors.DefaultSelector()
+        self._selector.register(self.sock, selectors.EVENT_READ)
         self.host, self.port = self.sock.getsockname()[:2]
         self.loopback = _is_loopback(host)
         self._stop = threading.Event()
@@ -817,11 +819,10 @@ class VehicleServer:
                 self._send_outbox()
 
     def _wait_readable(self, timeout: float) -> bool:
-        with selectors.DefaultSelector() as selector:
-            selector.register(self.sock, selectors.EVENT_READ)
-            return bool(selector.select(timeout))
+        return bool(self._selector.select(timeout))
 
     def close(self) -> None:
+        self._selector.close()
         self.sock.close()
 
 
