@@ -337,9 +337,9 @@ class CoSimulation:
         """The ``steps.csv`` row of a decision and the telemetry its setpoint produced."""
         world = self.env.world
         target = decision.target
-        flown = np.array(telemetry.position)
-        error = np.abs(flown - np.array(target))
-        flown_cell = voxel_of(tuple(flown), self.cell_m)
+        flown = telemetry.position
+        error = [f - t for f, t in zip(flown, target, strict=True)]
+        flown_cell = voxel_of(flown, self.cell_m)
         inside = world.in_bounds(flown_cell)
         events = decision.info["events"]
         inference = decision.inference
@@ -349,8 +349,8 @@ class CoSimulation:
             "action": decision.action, "x": cell[0], "y": cell[1], "z": cell[2],
             "setpoint_n_m": target[0], "setpoint_e_m": target[1], "setpoint_d_m": target[2],
             "flown_n_m": flown[0], "flown_e_m": flown[1], "flown_d_m": flown[2],
-            "tracking_error_m": float(np.linalg.norm(flown - np.array(target))),
-            "tracking_violation": bool(np.any(error > 0.5 * self.cell_m)),
+            "tracking_error_m": float(np.linalg.norm(error)),
+            "tracking_violation": max(abs(e) for e in error) > 0.5 * self.cell_m,
             "flown_collision": bool(inside and world.occupancy[flown_cell]),
             "reward": float(decision.reward), "collision": bool(events["collision"]),
             "boundary": bool(events["boundary"]), "goal": bool(events["goal"]),

@@ -13,7 +13,9 @@ What it wraps:
   message to bytes; :meth:`Codec.parse` decodes one UDP datagram into messages, never
   raising: malformed bytes, unknown message ids, unsigned and wrongly signed messages are
   dropped and counted (:class:`CodecCounters`). Each datagram is parsed on its own, so a
-  truncated datagram cannot corrupt the next one.
+  truncated datagram cannot corrupt the next one: :func:`split_frames` cuts it into frames
+  by their length fields, as pymavlink's robust parser does but without its byte-at-a-time
+  buffer, and pymavlink decodes each (CRC, signature, payload).
 * :class:`TlogWriter` and :func:`read_tlog` — telemetry logs in the ``.tlog`` format of
   MAVProxy/QGroundControl: per message an 8-byte big-endian timestamp in microseconds since
   the Unix epoch, then the raw message bytes (signature included). pymavlink's own
@@ -70,6 +72,7 @@ __all__ = [
     "mavutil",
     "parse_address",
     "read_tlog",
+    "split_frames",
 ]
 
 #: Custom modes of the memcosim vehicle (HEARTBEAT.custom_mode, DO_SET_MODE param2).
@@ -216,13 +219,6 @@ class Codec:
 
     # -- decoding ---------------------------------------------------------------------------
 
-    def _reset_parser(self) -> None:
-        mav = self.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = dialect.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
-
     def parse(self, datagram: bytes) -> list[Any]:
         """The valid messages in one datagram (everything else is counted and dropped)."""
         counters = self.counters
@@ -233,26 +229,10 @@ class Codec:
             signing.reject_count,
             signing.unsigned_count,
         )
-        self._reset_parser()
-        try:
-            messages = self.mav.parse_buffer(bytes(datagram)) or []
-        except Exception:  # pymavlink raised despite robust parsing: drop the datagram
-            counters.malformed += 1
-            messages = []
-        finally:
-            leftover = self.mav.buf_len()
-            self._reset_parser()
-        if leftover:
-            counters.malformed += 1  # a truncated message at the end of the datagram
         accepted = []
-        for msg in messages:
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                if "signature" not in str(getattr(msg, "reason", "")).lower():
-                    counters.malformed += 1
-            elif kind.startswith("UNKNOWN_"):
-                counters.unknown += 1
-            else:
+        for frame in split_frames(datagram):
+            msg = self._decode(frame)
+            if msg is not None:
                 accepted.append(msg)
         d_bad = signing.badsig_count - bad0
         d_reject = signing.reject_count - reject0
@@ -261,6 +241,65 @@ class Codec:
         counters.accepted_unsigned += signing.unsigned_count - unsigned0
         counters.accepted += len(accepted)
         return accepted
+
+    def _decode(self, frame: bytes | None) -> Any:
+        """One frame decoded by pymavlink (CRC, signature, payload), or None, counted."""
+        counters = self.counters
+        if frame is None:
+            counters.malformed += 1
+            return None
+        try:
+            if frame[0] == dialect.PROTOCOL_MARKER_V2 and frame[2] & ~dialect.MAVLINK_IFLAG_SIGNED:
+                raise dialect.MAVError(f"invalid incompat_flags 0x{frame[2]:x}")
+            msg = self.mav.decode(bytearray(frame))
+        except dialect.MAVError as exc:
+            if "signature" not in str(exc.message).lower():  # signatures: counted by signing
+                counters.malformed += 1
+            return None
+        except Exception:  # pymavlink raised something else on hostile bytes: drop the frame
+            counters.malformed += 1
+            return None
+        if msg.get_type().startswith("UNKNOWN_"):
+            counters.unknown += 1
+            return None
+        return msg
+
+
+def split_frames(datagram: bytes) -> list[bytes | None]:
+    """The MAVLink 1/2 frames of a datagram, by their length fields, in order; ``None`` for each
+    run of bytes that cannot start a frame and for a truncated frame at the end.
+
+    The framing of pymavlink's robust parser (``parse_buffer``) without its byte-at-a-time
+    buffer: a frame starts at a protocol marker (0xFE v1, 0xFD v2) and is header + payload
+    length + 2 CRC bytes (+ 13 signature bytes when a v2 frame's incompat flags say signed).
+    Garbage runs to the next marker; a frame that fails to decode is skipped whole.
+    """
+    v1, v2 = dialect.PROTOCOL_MARKER_V1, dialect.PROTOCOL_MARKER_V2
+    frames: list[bytes | None] = []
+    i, n = 0, len(datagram)
+    while i < n:
+        magic = datagram[i]
+        if magic != v1 and magic != v2:
+            i += 1
+            while i < n and datagram[i] != v1 and datagram[i] != v2:
+                i += 1
+            frames.append(None)
+            continue
+        if n - i < 3:
+            frames.append(None)
+            break
+        if magic == v2:
+            size = dialect.HEADER_LEN_V2 + datagram[i + 1] + 2
+            if datagram[i + 2] & dialect.MAVLINK_IFLAG_SIGNED:
+                size += dialect.MAVLINK_SIGNATURE_BLOCK_LEN
+        else:
+            size = dialect.HEADER_LEN_V1 + datagram[i + 1] + 2
+        if i + size > n:
+            frames.append(None)
+            break
+        frames.append(datagram[i : i + size])
+        i += size
+    return frames
 
 
 # -- tlogs -----------------------------------------------------------------------------------
