@@ -75,7 +75,7 @@ def _ledger_frame(result: Any) -> pd.DataFrame:
     return pd.concat([memristive, pd.DataFrame(rows)], ignore_index=True)
 
 
-def _summary(scenario: Any, result: Any, argv: Sequence[str]) -> dict[str, Any]:
+def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
     from cosim.master import environment_versions
 
     episodes = pd.DataFrame(result.episodes)
@@ -127,12 +127,13 @@ def _summary(scenario: Any, result: Any, argv: Sequence[str]) -> dict[str, Any]:
         "host_time_s_measured": result.host_time_s,
         "scenario_config": dataclasses.asdict(scenario),
         "versions": environment_versions(),
-        "command": " ".join(["python -m cosim.run", *argv]),
+        "command": command,
     }
 
 
-def write_outputs(out: Path, scenario: Any, result: Any, env: Any, argv: Sequence[str]) -> None:
-    """Write (or rewrite) every output of the run so far, each atomically."""
+def write_outputs(out: Path, scenario: Any, result: Any, env: Any, command: str) -> None:
+    """Write (or rewrite) every output of the run so far, each atomically; ``command`` is the
+    command line recorded in summary.json."""
     from cosim.master import EPISODE_COLUMNS, STEP_COLUMNS
     from cosim.report import render_report
 
@@ -141,7 +142,7 @@ def write_outputs(out: Path, scenario: Any, result: Any, env: Any, argv: Sequenc
     write_csv(out / "steps.csv", steps)
     write_csv(out / "episodes.csv", episodes)
     write_csv(out / "ledger.csv", _ledger_frame(result))
-    write_json(out / "summary.json", _summary(scenario, result, argv))
+    write_json(out / "summary.json", _summary(scenario, result, command))
     world = env.world
     html = render_report(
         scenario=scenario,
@@ -173,7 +174,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     scenario = dataclasses.replace(scenario, **overrides)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = prepare_out_dir(args.out or Path("runs") / f"{scenario.name}-{stamp}")
+    command = " ".join(["python -m cosim.run", *argv])
+    return fly(scenario, out, command, in_process=args.in_process, quiet=args.quiet)
 
+
+def fly(
+    scenario: Any, out: Path, command: str, *, in_process: bool = False, quiet: bool = False
+) -> int:
+    """Fly ``scenario`` and write its outputs into the existing folder ``out``; the exit
+    status (0 done, 2 the scenario asks for something impossible, 1 runtime failure, 130
+    interrupted). ``command`` is recorded in summary.json."""
     from tqdm import tqdm
 
     from cosim.master import CoSimulation
@@ -181,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     tlog_part = out / ".flight.tlog.part"
     bar = tqdm(
         total=scenario.episodes * scenario.max_steps,
-        disable=args.quiet,
+        disable=quiet,
         unit="step",
         desc=scenario.name,
         leave=False,
@@ -190,9 +200,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sim = CoSimulation(
             scenario,
             tlog_part,
-            in_process=args.in_process,
+            in_process=in_process,
             on_step=bar.update,
-            on_episode=lambda result: write_outputs(out, scenario, result, sim.env, argv),
+            on_episode=lambda result: write_outputs(out, scenario, result, sim.env, command),
         )
         result = sim.run()
     except ValueError as exc:  # the scenario asks for something impossible (PolicyUnavailable)
@@ -207,8 +217,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if tlog_part.exists():
             os.replace(tlog_part, out / "flight.tlog")
     bar.close()
-    write_outputs(out, scenario, result, sim.env, argv)
-    if not args.quiet:
+    write_outputs(out, scenario, result, sim.env, command)
+    if not quiet:
         rate = pd.DataFrame(result.episodes)["success"].mean() if result.episodes else float("nan")
         print(
             f"{scenario.name}: {len(result.episodes)} episode(s), success {rate:.0%}; "
