@@ -63,20 +63,23 @@ from typing import Any, NamedTuple
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+import torch
 from numpy.typing import ArrayLike, NDArray
 
 from accel.device import DeviceArray, DeviceParams, Variation, state_rate
 from accel.digital import DigitalConfig
-from accel.ledger import Ledger
+from accel.ledger import COMPONENTS, Ledger
 from accel.mapping import MappingConfig, map_weights
-from accel.peripherals import (
-    ADCConfig,
-    DACConfig,
-    TIAConfig,
-    dac_convert,
-    readout,
-)
+from accel.peripherals import ADCConfig, DACConfig, TIAConfig
 from accel.programming import WriteVerifyConfig, write_verify
+from accel.readpath import (
+    Conversion,
+    RawRead,
+    ReadPath,
+    count_clipped,
+    dac_phases,
+    noise_generator,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -357,26 +360,6 @@ IR_DROP_SOLVERS = {"exact": solve_ir_drop, "approx": approx_ir_drop}
 # One tile
 
 
-def standard_normal(
-    rng: np.random.Generator, shape: tuple[int, ...], dtype: np.dtype | type = np.float64
-) -> FloatArray:
-    """N(0, 1) samples by the Box–Muller transform of ``rng``'s uniforms.
-
-    Exact in distribution, like ``rng.standard_normal``, and about 2.5× faster than it for
-    the (batch × columns) draws of every noisy read (numpy's ziggurat draws one value at a
-    time; this is four array operations).
-    """
-    n = math.prod(shape)
-    half = (n + 1) // 2
-    u = rng.random(2 * half, dtype=dtype)
-    radius = np.sqrt(-2.0 * np.log1p(-u[:half]))
-    angle = (2.0 * np.pi) * u[half:]
-    out = np.empty(2 * half, dtype=dtype)
-    np.multiply(radius, np.cos(angle), out=out[:half])
-    np.multiply(radius, np.sin(angle), out=out[half:])
-    return out[:n].reshape(shape)
-
-
 class TileRead(NamedTuple):
     """Result of :meth:`AnalogTile.read`."""
 
@@ -406,9 +389,11 @@ class AnalogTile:
         Conductance targets [S], r <= ``rows``, c <= ``cols`` of the crossbar config.
     config : TileConfig
     rng : numpy.random.Generator
-        Source of variation, faults and noise.
+        Source of variation and faults (and, through a spawned child, of read noise).
     ledger : Ledger, optional
         Charged with the programming energy and time.
+    generator : torch.Generator, optional
+        Source of read noise; default :func:`accel.readpath.noise_generator` of ``rng``.
 
     Attributes
     ----------
@@ -424,6 +409,11 @@ class AnalogTile:
         TIA feedback resistance [Ω].
     adc_v_fs : ndarray, shape (c,)
         ADC full scale per column [V].
+    unit_a : ndarray, shape (c,)
+        Current of one ADC code per column [A] (:class:`accel.readpath.ReadPath`).
+    read_energy_j, read_time_s : ndarray, shape (len(COMPONENTS),)
+        Energy [J] and critical-path time [s] of one read by ledger component, without the
+        array energy (which depends on the inputs).
     stuck : ndarray of bool, shape (r, 2c)
         Devices with a stuck-at fault.
     """
@@ -435,6 +425,8 @@ class AnalogTile:
         config: TileConfig,
         rng: np.random.Generator,
         ledger: Ledger | None = None,
+        *,
+        generator: torch.Generator | None = None,
     ) -> None:
         target_pos = np.asarray(g_pos_target, dtype=float)
         target_neg = np.asarray(g_neg_target, dtype=float)
@@ -449,6 +441,7 @@ class AnalogTile:
             )
         self.rows, self.cols = rows, cols
         self._dtype = np.dtype(config.dtype)
+        self._generator = generator if generator is not None else noise_generator(rng)
         self._disturbed = 0
         n = rows * 2 * cols
         self.devices = (
@@ -461,8 +454,12 @@ class AnalogTile:
         self.r_f_ohm = tia.tia_r_f_ohm or tia.tia_v_swing / (
             xbar.rows * dac.dac_v_max * (mapping.g_max_s - mapping.g_min_s)
         )
-        self._refresh()
+        self._dac_step_v = dac.dac_v_max / (dac.codes or 1)  # volts per DAC code
+        self._update_conductances()
         self._calibrate_adc()
+        self._read_path = self._build_read_path()
+        self.unit_a = self._read_path.unit_a
+        self.read_energy_j, self.read_time_s = self._read_costs()
 
     # -- programming ---------------------------------------------------------------------------
 
@@ -499,8 +496,8 @@ class AnalogTile:
         self.stuck = (stuck_on | stuck_off).reshape(self.rows, 2 * self.cols)
         self.x = x
 
-    def _refresh(self) -> None:
-        """Recompute conductances and the read path's precomputed matrices from the states."""
+    def _update_conductances(self) -> None:
+        """Conductances, and what a read needs of them, from the device states."""
         g = self.devices.conductance(self.x).reshape(self.rows, 2 * self.cols)
         self.g_pos, self.g_neg = g[:, 0::2], g[:, 1::2]
         xbar = self.config.crossbar
@@ -512,8 +509,11 @@ class AnalogTile:
             self._dg = self.g_pos - self.g_neg
             self._source = None
         self._g_row_sum = g.sum(axis=1)
-        self._g_sq = (self.g_pos**2 + self.g_neg**2).astype(self._dtype)
-        self._dg = self._dg.astype(self._dtype)
+
+    def _refresh(self) -> None:
+        """Recompute conductances and the read path from the states (the ADC range is kept)."""
+        self._update_conductances()
+        self._read_path = self._build_read_path()
 
     def _calibrate_adc(self) -> None:
         tia, adc = self.config.tia, self.config.adc
@@ -523,13 +523,53 @@ class AnalogTile:
         worst = self.r_f_ohm * self.config.dac.dac_v_max * np.abs(self._dg).sum(axis=0)
         self.adc_v_fs = np.minimum(worst * adc.adc_range_fraction, tia.tia_v_swing)
 
+    def _build_read_path(self) -> ReadPath:
+        cfg = self.config
+        conversion = Conversion(
+            dac_step_v=self._dac_step_v,
+            r_f_ohm=self.r_f_ohm,
+            tia_v_swing=cfg.tia.tia_v_swing,
+            adc_v_fs=self.adc_v_fs,
+            adc_codes=cfg.adc.codes,
+        )
+        return ReadPath(
+            self._dg,
+            self.g_pos**2 + self.g_neg**2,
+            self._g_row_sum,
+            self._source,
+            conversion,
+            cfg.crossbar.read_sigma_c2c,
+            cfg.crossbar.t_read_s,
+            self._dtype,
+        )
+
+    def _read_costs(self) -> tuple[FloatArray, FloatArray]:
+        """Energy [J] and time [s] of one read by component, the array energy left out.
+
+        DACs: one conversion per row; TIAs: static power over the read and settling, one per
+        column; ADCs: one conversion per column, ``serial_conversions`` of them one after
+        another on each shared converter.
+        """
+        cfg = self.config
+        dac, tia, adc = cfg.dac, cfg.tia, cfg.adc
+        t_read = cfg.crossbar.t_read_s
+        serial = adc.serial_conversions(cfg.crossbar.cols, self.cols)
+        energy = np.zeros(len(COMPONENTS))
+        time = np.zeros(len(COMPONENTS))
+        energy[_DAC] = self.rows * dac.energy_per_conversion_j
+        energy[_TIA] = self.cols * tia.tia_power_w * (t_read + tia.tia_time_s)
+        energy[_ADC] = self.cols * adc.energy_per_conversion_j
+        time[_DAC], time[_ARRAY], time[_TIA] = dac.dac_time_s, t_read, tia.tia_time_s
+        time[_ADC] = serial * adc.time_per_conversion_s
+        return energy, time
+
     def effective_dg(self) -> FloatArray:
         """The differential conductance the read really applies, I = v @ this [S], (r, c).
 
         G⁺ − G⁻ of the stored devices, or with line resistance the pair difference of the
         network's transfer matrix.
         """
-        return self._dg.astype(float)
+        return self._dg.copy()
 
     # -- reading -------------------------------------------------------------------------------
 
@@ -539,7 +579,8 @@ class AnalogTile:
         Parameters
         ----------
         x_norm : array_like, shape (B, r)
-            Inputs scaled into [−1, 1] (one row per sample, one column per word line).
+            Inputs scaled into [−1, 1] (one row per sample, one column per word line);
+            larger ones clip at the DAC and are counted as ``dac_clipped``.
         ledger : Ledger, optional
             Charged with the dac, array, tia and adc energy and the event counters.
 
@@ -549,58 +590,63 @@ class AnalogTile:
             Currents after the ADC [A], the number of array reads, and their critical-path
             time by component.
         """
-        x = np.asarray(x_norm, dtype=self._dtype)
+        x = np.array(x_norm, dtype=self._dtype)
         if x.ndim != 2 or x.shape[1] != self.rows:
             raise ValueError(f"x_norm must have shape (B, {self.rows}), got {x.shape}")
-        dac = self.config.dac
-        clipped = 0
-        if x.size and (x.max() > 1.0 or x.min() < -1.0):
-            clipped = int(np.count_nonzero(np.abs(x) > 1.0))
-        if dac.dac_signed == "bipolar":
-            phases = [x]
-        else:
-            phases = [np.maximum(x, 0.0)]
-            negative = np.maximum(-x, 0.0)
-            if np.any(negative > 0):
-                phases.append(negative)
-        second_phase = (
-            int(np.count_nonzero(np.any(phases[1] > 0, axis=1))) if len(phases) > 1 else 0
-        )
-        current = np.zeros((x.shape[0], self.cols), dtype=self._dtype)
-        array_energy = 0.0
-        tia_sat = adc_sat = 0
-        for k, phase in enumerate(phases):
-            v = dac_convert(phase, dac)
-            i_col, e_array = self._currents(v)
-            array_energy += e_array
-            out = self._convert(i_col)
-            tia_sat += out[1]
-            adc_sat += out[2]
-            if k == 0:
-                current += out[0]
-            else:
-                current -= out[0]
-        reads = x.shape[0] + second_phase
-        time_s = self._charge(ledger, reads, array_energy, clipped, tia_sat, adc_sat)
+        clipped = count_clipped(x)
+        if clipped:
+            np.clip(x, -1.0, 1.0, out=x)
+        phases = dac_phases(x, self.config.dac)
+        raw, reads = self.read_codes(phases.codes, phases.negative)
+        current = raw.codes * self.unit_a.astype(self._dtype)
+        if ledger is not None:
+            energy = reads * self.read_energy_j
+            energy[_ARRAY] += raw.energy_j
+            events = read_events(
+                reads,
+                reads * self.rows,
+                reads * self.cols,
+                clipped,
+                raw.tia_saturated,
+                raw.adc_saturated,
+                self.take_disturbed(),
+            )
+            ledger.add(energy, np.zeros(len(COMPONENTS)), events)
+        times = reads * self.read_time_s
+        time_s = {c: float(times[_INDEX[c]]) for c in ("dac", "array", "tia", "adc")}
         return TileRead(current, reads, time_s)
 
-    def _currents(self, v: FloatArray) -> tuple[FloatArray, float]:
-        """Column currents [A] (B, c) for word-line voltages v (B, r), and the array energy [J]."""
-        xbar = self.config.crossbar
-        v_sq = v * v
-        current = v @ self._dg
-        if xbar.read_sigma_c2c > 0:
-            noise = standard_normal(self.rng, current.shape, self._dtype)
-            noise *= np.sqrt(v_sq @ self._g_sq)
-            noise *= xbar.read_sigma_c2c
-            current += noise
-        if self._source is None:
-            energy = float(v_sq.sum(axis=0) @ self._g_row_sum) * xbar.t_read_s
-        else:
-            energy = float(np.einsum("bi,ik,bk->", v, self._source, v)) * xbar.t_read_s
-        if xbar.read_disturb:
-            self._disturb(v)
-        return current, energy
+    def read_codes(
+        self, codes: list[FloatArray], negative: NDArray[np.bool_] | None
+    ) -> tuple[RawRead, int]:
+        """Read DAC codes, one (B, r) tensor per phase (:func:`accel.readpath.dac_phases`).
+
+        The second phase of a two-phase DAC is read only if some sample has a negative input
+        (``negative``, (B, r) bool) on this tile's rows; the ADC outputs of the two phases are
+        subtracted. Returns the ADC output in codes (B, c) and the number of array reads.
+        """
+        batch = codes[0].shape[0]
+        first = self._read_phase(codes[0])
+        if len(codes) == 1:
+            return first, batch
+        second_reads = int(np.count_nonzero(negative.any(axis=1)))
+        if second_reads == 0:
+            return first, batch
+        second = self._read_phase(codes[1])
+        np.subtract(first.codes, second.codes, out=first.codes)
+        merged = RawRead(
+            first.codes,
+            first.energy_j + second.energy_j,
+            first.tia_saturated + second.tia_saturated,
+            first.adc_saturated + second.adc_saturated,
+        )
+        return merged, batch + second_reads
+
+    def _read_phase(self, codes: FloatArray) -> RawRead:
+        raw = self._read_path.read(codes, self._generator)
+        if self.config.crossbar.read_disturb:
+            self._disturb(codes * self._dac_step_v)
+        return raw
 
     def _disturb(self, v: FloatArray) -> None:
         """Move the states of devices read above threshold (first order over the batch)."""
@@ -617,48 +663,37 @@ class AnalogTile:
             self._refresh()
             self._disturbed += moved
 
-    def _convert(self, current: FloatArray) -> tuple[FloatArray, int, int]:
-        """TIA then ADC; returns the reconstructed current [A] and the saturation counts."""
-        out = readout(current, self.r_f_ohm, self.adc_v_fs, self.config.tia, self.config.adc)
-        return out.value, out.saturated[0], out.saturated[1]
+    def take_disturbed(self) -> int:
+        """Devices moved by read disturb since the last call (and reset the count)."""
+        moved, self._disturbed = self._disturbed, 0
+        return moved
 
-    def _charge(
-        self,
-        ledger: Ledger | None,
-        reads: int,
-        array_energy: float,
-        dac_clipped: int,
-        tia_sat: int,
-        adc_sat: int,
-    ) -> dict[str, float]:
-        """Charge one batch of reads' energy and counters; return their critical-path time."""
-        cfg = self.config
-        dac, tia, adc = cfg.dac, cfg.tia, cfg.adc
-        t_read = cfg.crossbar.t_read_s
-        dac_conv = reads * self.rows
-        adc_conv = reads * self.cols
-        serial = adc.serial_conversions(cfg.crossbar.cols, self.cols)
-        time_s = {
-            "dac": reads * dac.dac_time_s,
-            "array": reads * t_read,
-            "tia": reads * tia.tia_time_s,
-            "adc": reads * serial * adc.time_per_conversion_s,
-        }
-        if ledger is not None:
-            ledger.charge("dac", dac_conv * dac.energy_per_conversion_j)
-            ledger.charge("array", array_energy)
-            ledger.charge("tia", reads * self.cols * tia.tia_power_w * (t_read + tia.tia_time_s))
-            ledger.charge("adc", adc_conv * adc.energy_per_conversion_j)
-            ledger.count("array_reads", reads)
-            ledger.count("dac_conversions", dac_conv)
-            ledger.count("adc_conversions", adc_conv)
-            ledger.count("dac_clipped", dac_clipped)
-            ledger.count("tia_saturated", tia_sat)
-            ledger.count("adc_saturated", adc_sat)
-            if self._disturbed:
-                ledger.count("disturbed_devices", self._disturbed)
-                self._disturbed = 0
-        return time_s
+
+_INDEX = {c: k for k, c in enumerate(COMPONENTS)}
+_DAC, _ARRAY, _TIA, _ADC, _DIGITAL = (_INDEX[c] for c in ("dac", "array", "tia", "adc", "digital"))
+
+
+def read_events(
+    reads: int,
+    dac_conversions: int,
+    adc_conversions: int,
+    dac_clipped: int,
+    tia_saturated: int,
+    adc_saturated: int,
+    disturbed: int,
+) -> dict[str, int]:
+    """The ledger's event counters of reads (``disturbed_devices`` only when some moved)."""
+    events = {
+        "array_reads": reads,
+        "dac_conversions": dac_conversions,
+        "adc_conversions": adc_conversions,
+        "dac_clipped": dac_clipped,
+        "tia_saturated": tia_saturated,
+        "adc_saturated": adc_saturated,
+    }
+    if disturbed:
+        events["disturbed_devices"] = disturbed
+    return events
 
 
 # ----------------------------------------------------------------------------------------------
@@ -690,10 +725,15 @@ class TiledCrossbar:
     ledger : Ledger, optional
         Charged with the programming energy (and used by :meth:`matvec` when it is not given
         one).
+    generator : torch.Generator, optional
+        Source of read noise for all tiles; default :func:`accel.readpath.noise_generator`
+        of ``rng``.
 
     Attributes
     ----------
     n_in, n_out : int
+    n_rows : int
+        Rows of the augmented matrix: ``n_in``, plus one for the bias.
     k_s_inv : float
         The layer's conductance-to-weight coefficient k [S⁻¹].
     tiles : list of list of AnalogTile
@@ -709,6 +749,7 @@ class TiledCrossbar:
         *,
         rng: np.random.Generator | None = None,
         ledger: Ledger | None = None,
+        generator: torch.Generator | None = None,
     ) -> None:
         w = np.asarray(weight, dtype=float)
         if w.ndim != 2:
@@ -721,23 +762,67 @@ class TiledCrossbar:
             if b.shape != (self.n_out,):
                 raise ValueError(f"bias must have shape ({self.n_out},), got {b.shape}")
             augmented = np.vstack([augmented, b[None, :]])
+        self.n_rows = augmented.shape[0]
         self.config = config or TileConfig()
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.ledger = ledger if ledger is not None else Ledger()
+        generator = generator if generator is not None else noise_generator(self.rng)
         mapped = map_weights(augmented, self.config.mapping)
         self.k_s_inv = mapped.k_s_inv
         xbar = self.config.crossbar
-        self.row_slices = _splits(augmented.shape[0], xbar.rows)
+        self.row_slices = _splits(self.n_rows, xbar.rows)
         self.col_slices = _splits(self.n_out, xbar.cols)
         self.tiles = [
             [
                 AnalogTile(
-                    mapped.g_pos[rs, cs], mapped.g_neg[rs, cs], self.config, self.rng, self.ledger
+                    mapped.g_pos[rs, cs],
+                    mapped.g_neg[rs, cs],
+                    self.config,
+                    self.rng,
+                    self.ledger,
+                    generator=generator,
                 )
                 for cs in self.col_slices
             ]
             for rs in self.row_slices
         ]
+        self._dtype = np.dtype(self.config.dtype)
+        self._prepare_rescaling()
+        self._prepare_costs()
+
+    def _prepare_rescaling(self) -> None:
+        """Per tile, the factor from its ADC codes to the layer's output for a unit input
+        scale: u_j·k/v_max (the digital rescaling of the partial sums)."""
+        to_weight = self.k_s_inv / self.config.dac.dac_v_max
+        self._rescale = [
+            [(tile.unit_a * to_weight).astype(self._dtype) for tile in row] for row in self.tiles
+        ]
+
+    def _prepare_costs(self) -> None:
+        """Per-read costs of every tile, and the digital unit's per-sample energy and time.
+
+        Digital work per sample: the input scale (max |x|: a compare per input, and a
+        multiply per input), the partial-sum adds of the row blocks (32-bit integer adds), a
+        rescaling multiply per output; per two-phase second read, a subtraction per column.
+        Time: the slowest tile's reads (tiles run in parallel) plus the digital steps in
+        clock cycles (log₂ trees for the max and the partial sums, one cycle each for scaling
+        and rescaling).
+        """
+        flat = [tile for row in self.tiles for tile in row]
+        self._tile_energy = np.array([tile.read_energy_j for tile in flat])
+        self._tile_time = np.array([tile.read_time_s for tile in flat])
+        self._tile_rows = np.array([tile.rows for tile in flat])
+        self._tile_cols = np.array([tile.cols for tile in flat])
+        d = self.config.digital
+        n_row_blocks = len(self.row_slices)
+        adds = (n_row_blocks - 1) * self.n_out
+        energy = adds * d.add_int32_j + self.n_out * d.mult_fp32_j
+        cycles = 1 + math.ceil(math.log2(n_row_blocks)) if n_row_blocks > 1 else 1
+        if self.config.input_scaling == "abs_max":
+            energy += self.n_rows * (d.add_fp32_j + d.mult_fp32_j)
+            cycles += math.ceil(math.log2(max(self.n_rows, 2))) + 1
+        self._digital_energy_j = energy
+        self._digital_time_s = cycles * d.clock_s
 
     @property
     def n_tiles(self) -> int:
@@ -750,7 +835,7 @@ class TiledCrossbar:
         k·ΔG of every tile (with line resistance, of its transfer matrix), before DAC and ADC
         quantisation and read noise.
         """
-        aug = np.zeros((self.row_slices[-1].stop, self.n_out))
+        aug = np.zeros((self.n_rows, self.n_out))
         for rs, row in zip(self.row_slices, self.tiles, strict=True):
             for cs, tile in zip(self.col_slices, row, strict=True):
                 aug[rs, cs] = self.k_s_inv * tile.effective_dg()
@@ -761,12 +846,7 @@ class TiledCrossbar:
     def matvec(self, x: ArrayLike, ledger: Ledger | None = None) -> FloatArray:
         """y = W·x + b through the tiles for a batch x (B, n_in); charges the ledger.
 
-        Digital work charged per sample: the input scale (max |x|, a compare per input, and
-        a multiply per input), the partial-sum adds of the row blocks and the two-phase
-        subtractions (32-bit integer adds), and a rescaling multiply per output. Time: the
-        slowest tile's reads (tiles run in parallel) plus the digital steps in clock cycles
-        (log₂ trees for the max and the partial sums, one cycle each for scaling and
-        rescaling).
+        Returns y (B, n_out) in the read path's dtype; see :meth:`run` for what is charged.
         """
         ledger = ledger if ledger is not None else self.ledger
         x = np.asarray(x, dtype=float)
@@ -774,46 +854,94 @@ class TiledCrossbar:
             raise ValueError(f"x must have shape (B, {self.n_in}), got {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError("x must be finite (no NaN or inf)")
-        batch = x.shape[0]
-        cfg = self.config
-        if self.has_bias:
-            x = np.hstack([x, np.ones((batch, 1))])
-        if cfg.input_scaling == "abs_max":
-            scale = np.abs(x).max(axis=1, keepdims=True)
-            scale[scale == 0] = 1.0
-        else:
-            scale = np.ones((batch, 1))
-        x_norm = (x / scale).astype(cfg.dtype, copy=False)
-        y = np.zeros((batch, self.n_out), dtype=cfg.dtype)
-        slowest: dict[str, float] = {}
-        subtractions = 0
-        for rs, row in zip(self.row_slices, self.tiles, strict=True):
-            for cs, tile in zip(self.col_slices, row, strict=True):
-                result = tile.read(x_norm[:, rs], ledger)
-                y[:, cs] += result.current_a
-                subtractions += (result.reads - batch) * tile.cols
-                if sum(result.time_s.values()) > sum(slowest.values()):
-                    slowest = result.time_s
-        y *= scale * (self.k_s_inv / cfg.dac.dac_v_max)
-        self._charge_digital(ledger, batch, x.shape[1], subtractions, slowest)
-        return y
+        inputs = self.input_buffer(x.shape[0])
+        inputs[:, : self.n_in] = x
+        out = np.empty((x.shape[0], self.n_out), dtype=self._dtype)
+        self.run(inputs, ledger, out)
+        return out
 
-    def _charge_digital(
+    def input_buffer(self, batch: int) -> FloatArray:
+        """A (B, n_rows) input array for :meth:`run` whose bias column already holds 1."""
+        inputs = np.empty((batch, self.n_rows), dtype=self._dtype)
+        if self.has_bias:
+            inputs[:, -1] = 1.0
+        return inputs
+
+    def run(self, inputs: FloatArray, ledger: Ledger, out: FloatArray) -> None:
+        """The layer without input checks: y = W·x + b into ``out``; charges ``ledger``.
+
+        Parameters
+        ----------
+        inputs : ndarray, shape (B, n_rows)
+            Finite inputs x (from :meth:`input_buffer`: the bias column holds 1). Overwritten
+            (with the DAC codes).
+        ledger : Ledger
+            Charged with every tile's reads (dac, array, tia, adc energy, the slowest tile's
+            time, event counters) and the digital unit's work (see ``_prepare_costs``).
+        out : ndarray, shape (B, n_out)
+            Receives y (may be a view, such as the next layer's :meth:`input_buffer`).
+        """
+        batch = inputs.shape[0]
+        scale, clipped = self._normalise(inputs)
+        phases = dac_phases(inputs, self.config.dac)
+        reads: list[int] = []
+        energy_j = 0.0
+        tia_saturated = adc_saturated = 0
+        for r, (rs, row) in enumerate(zip(self.row_slices, self.tiles, strict=True)):
+            codes = [c[:, rs] for c in phases.codes]
+            negative = None if phases.negative is None else phases.negative[:, rs]
+            for cs, tile, rescale in zip(self.col_slices, row, self._rescale[r], strict=True):
+                raw, n_reads = tile.read_codes(codes, negative)
+                if r == 0:
+                    np.multiply(raw.codes, rescale, out=out[:, cs])
+                else:
+                    out[:, cs] += raw.codes * rescale
+                reads.append(n_reads)
+                energy_j += raw.energy_j
+                tia_saturated += raw.tia_saturated
+                adc_saturated += raw.adc_saturated
+        if scale is not None:
+            out *= scale
+        counts = (clipped, tia_saturated, adc_saturated)
+        self._charge(ledger, batch, np.array(reads), energy_j, counts)
+
+    def _normalise(self, inputs: FloatArray) -> tuple[FloatArray | None, int]:
+        """Scale inputs into [−1, 1] in place: the per-sample scale (B, 1) (``None`` without
+        input scaling) and the number of inputs the DACs clip."""
+        if self.config.input_scaling == "abs_max":
+            scale = np.abs(inputs).max(axis=1, keepdims=True)
+            if not self.has_bias:  # with a bias input of 1 the scale is >= 1
+                scale[scale == 0] = 1.0
+            inputs /= scale
+            return scale, 0
+        clipped = count_clipped(inputs)
+        if clipped:
+            np.clip(inputs, -1.0, 1.0, out=inputs)
+        return None, clipped * len(self.col_slices)
+
+    def _charge(
         self,
         ledger: Ledger,
         batch: int,
-        n_inputs: int,
-        subtractions: int,
-        tile_time: dict[str, float],
+        reads: NDArray[np.int64],
+        array_energy_j: float,
+        counts: tuple[int, int, int],
     ) -> None:
+        """Charge the layer's reads (``reads`` per tile, row-major) and digital work."""
+        energy = reads @ self._tile_energy
+        energy[_ARRAY] += array_energy_j
+        tile_times = reads[:, None] * self._tile_time
+        time = tile_times[np.argmax(tile_times.sum(axis=1))]
+        subtractions = int((reads - batch) @ self._tile_cols)
         d = self.config.digital
-        n_row_blocks = len(self.row_slices)
-        adds = batch * (n_row_blocks - 1) * self.n_out + subtractions
-        energy = adds * d.add_int32_j + batch * self.n_out * d.mult_fp32_j
-        cycles = 1 + math.ceil(math.log2(n_row_blocks)) if n_row_blocks > 1 else 1
-        if self.config.input_scaling == "abs_max":
-            energy += batch * n_inputs * (d.add_fp32_j + d.mult_fp32_j)
-            cycles += math.ceil(math.log2(max(n_inputs, 2))) + 1
-        for component, t in tile_time.items():
-            ledger.charge(component, 0.0, t)
-        ledger.charge("digital", energy, batch * cycles * d.clock_s)
+        energy[_DIGITAL] += batch * self._digital_energy_j + subtractions * d.add_int32_j
+        time[_DIGITAL] += batch * self._digital_time_s
+        disturbed = sum(tile.take_disturbed() for row in self.tiles for tile in row)
+        events = read_events(
+            int(reads.sum()),
+            int(reads @ self._tile_rows),
+            int(reads @ self._tile_cols),
+            *counts,
+            disturbed,
+        )
+        ledger.add(energy, time, events)

@@ -34,37 +34,67 @@ Examples
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 
 #: Ledger components in report order.
 COMPONENTS = ("dac", "array", "tia", "adc", "digital", "programming")
 #: Components that make up an inference (everything but ``programming``).
 INFERENCE_COMPONENTS = COMPONENTS[:-1]
+_INDEX = {c: k for k, c in enumerate(COMPONENTS)}
+_PROGRAMMING = _INDEX["programming"]
 
 
 class Ledger:
-    """Cumulative energy [J] and critical-path time [s] by component, plus event counters."""
+    """Cumulative energy [J] and critical-path time [s] by component, plus event counters.
+
+    Totals are held as float64 arrays in :data:`COMPONENTS` order, so that a whole layer's
+    read can be charged with one :meth:`add`.
+    """
 
     def __init__(self) -> None:
-        self._energy = dict.fromkeys(COMPONENTS, 0.0)
-        self._time = dict.fromkeys(COMPONENTS, 0.0)
+        self._energy = np.zeros(len(COMPONENTS))
+        self._time = np.zeros(len(COMPONENTS))
         self.events: Counter[str] = Counter()
         self.n_inferences = 0
 
     @staticmethod
-    def _check(component: str) -> None:
-        if component not in COMPONENTS:
-            raise ValueError(f"component must be one of {COMPONENTS}, got {component!r}")
+    def _index(component: str) -> int:
+        try:
+            return _INDEX[component]
+        except KeyError:
+            raise ValueError(f"component must be one of {COMPONENTS}, got {component!r}") from None
 
     def charge(self, component: str, energy_j: float = 0.0, time_s: float = 0.0) -> None:
         """Add ``energy_j`` [J] and critical-path ``time_s`` [s] to ``component``."""
-        self._check(component)
+        index = self._index(component)
         if not (energy_j >= 0 and time_s >= 0):
             raise ValueError(f"energy_j and time_s must be >= 0, got {energy_j}, {time_s}")
-        self._energy[component] += float(energy_j)
-        self._time[component] += float(time_s)
+        self._energy[index] += float(energy_j)
+        self._time[index] += float(time_s)
+
+    def add(
+        self,
+        energy_j: ArrayLike,
+        time_s: ArrayLike,
+        events: Mapping[str, int] | None = None,
+    ) -> None:
+        """Charge every component at once: ``energy_j`` [J] and ``time_s`` [s] are vectors in
+        :data:`COMPONENTS` order, ``events`` counters to add."""
+        energy = np.asarray(energy_j, dtype=float)
+        time = np.asarray(time_s, dtype=float)
+        if energy.shape != self._energy.shape or time.shape != self._time.shape:
+            raise ValueError(f"energy_j and time_s must have {len(COMPONENTS)} entries")
+        if not (energy.min() >= 0 and time.min() >= 0):
+            raise ValueError(f"energy_j and time_s must be >= 0, got {energy}, {time}")
+        self._energy += energy
+        self._time += time
+        if events:
+            self.events.update(events)
 
     def count(self, event: str, n: int = 1) -> None:
         """Add ``n`` to the counter ``event``."""
@@ -76,31 +106,30 @@ class Ledger:
 
     def merge(self, other: Ledger) -> None:
         """Add everything ``other`` recorded to this ledger."""
-        for c in COMPONENTS:
-            self._energy[c] += other._energy[c]
-            self._time[c] += other._time[c]
+        self._energy += other._energy
+        self._time += other._time
         self.events.update(other.events)
         self.n_inferences += other.n_inferences
 
     @property
     def energy_j(self) -> dict[str, float]:
         """Cumulative energy by component [J]."""
-        return dict(self._energy)
+        return dict(zip(COMPONENTS, self._energy.tolist(), strict=True))
 
     @property
     def time_s(self) -> dict[str, float]:
         """Cumulative critical-path time by component [s]."""
-        return dict(self._time)
+        return dict(zip(COMPONENTS, self._time.tolist(), strict=True))
 
     @property
     def inference_energy_j(self) -> float:
         """Total inference energy, all components but ``programming`` [J]."""
-        return sum(self._energy[c] for c in INFERENCE_COMPONENTS)
+        return float(self._energy[:_PROGRAMMING].sum())
 
     @property
     def inference_time_s(self) -> float:
         """Total inference critical-path time, all components but ``programming`` [s]."""
-        return sum(self._time[c] for c in INFERENCE_COMPONENTS)
+        return float(self._time[:_PROGRAMMING].sum())
 
     def per_inference(self) -> dict[str, dict[str, float]]:
         """``{component: {"energy_j", "latency_s"}}`` per inference, plus ``"total"``.
@@ -111,9 +140,9 @@ class Ledger:
         if self.n_inferences == 0:
             raise ValueError("no inference recorded: per-inference figures are undefined")
         n = self.n_inferences
+        energy, time = self.energy_j, self.time_s
         out = {
-            c: {"energy_j": self._energy[c] / n, "latency_s": self._time[c] / n}
-            for c in INFERENCE_COMPONENTS
+            c: {"energy_j": energy[c] / n, "latency_s": time[c] / n} for c in INFERENCE_COMPONENTS
         }
         out["total"] = {
             "energy_j": self.inference_energy_j / n,
@@ -142,20 +171,21 @@ class Ledger:
         ``latency_per_inference_s`` (NaN for ``programming`` or with no inference counted).
         """
         n = self.n_inferences
+        energy, time = self.energy_j, self.time_s
         rows = []
         for c in COMPONENTS:
             per = n and c != "programming"
             rows.append(
                 {
                     "component": c,
-                    "energy_j": self._energy[c],
-                    "time_s": self._time[c],
-                    "energy_per_inference_j": self._energy[c] / n if per else float("nan"),
-                    "latency_per_inference_s": self._time[c] / n if per else float("nan"),
+                    "energy_j": energy[c],
+                    "time_s": time[c],
+                    "energy_per_inference_j": energy[c] / n if per else float("nan"),
+                    "latency_per_inference_s": time[c] / n if per else float("nan"),
                 }
             )
         return pd.DataFrame(rows).set_index("component")
 
     def __repr__(self) -> str:
-        energy = ", ".join(f"{c}={self._energy[c]:.3g}" for c in COMPONENTS)
+        energy = ", ".join(f"{c}={e:.3g}" for c, e in self.energy_j.items())
         return f"Ledger(n_inferences={self.n_inferences}, energy_j: {energy})"

@@ -35,11 +35,13 @@ from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
+import torch
 from numpy.typing import ArrayLike, NDArray
 
 from accel.crossbar import TileConfig, TiledCrossbar
 from accel.digital import DigitalBaseline, digital_baseline, measure_wall_time
-from accel.ledger import Ledger
+from accel.ledger import COMPONENTS, Ledger
+from accel.readpath import noise_generator
 
 FloatArray = NDArray[np.float64]
 Layer = tuple[FloatArray, FloatArray | None]
@@ -176,10 +178,13 @@ class MemristiveMLP:
         self.ledger = Ledger()
         arrays = _to_layers(model)
         self.trained_weights = arrays
+        generator = noise_generator(self.rng)
         self.layers = [
-            TiledCrossbar(w, b, self.config, rng=self.rng, ledger=self.ledger) for w, b in arrays
+            TiledCrossbar(w, b, self.config, rng=self.rng, ledger=self.ledger, generator=generator)
+            for w, b in arrays
         ]
         self.layer_sizes = (arrays[0][0].shape[1], *(w.shape[0] for w, _ in arrays))
+        self._activation_energy_j, self._activation_time_s = self._activation_costs()
 
     @property
     def n_in(self) -> int:
@@ -218,30 +223,46 @@ class MemristiveMLP:
             raise ValueError(
                 f"x must have shape (B, {self.n_in}) or ({self.n_in},), got {np.shape(x)}"
             )
+        if not np.all(np.isfinite(array)):
+            raise ValueError("x must be finite (no NaN or inf)")
         bill = Ledger()
-        h = array
-        last = len(self.layers) - 1
+        batch = array.shape[0]
+        h = self.layers[0].input_buffer(batch)
+        h[:, : self.n_in] = array
         for k, layer in enumerate(self.layers):
-            h = layer.matvec(h, bill)
-            if k < last:
-                h = np.maximum(h, 0.0)
-                self._charge_activation(bill, h.shape[0], h.shape[1])
-        bill.count_inferences(array.shape[0])
+            if k + 1 < len(self.layers):
+                following = self.layers[k + 1].input_buffer(batch)
+                out = following[:, : layer.n_out]
+                layer.run(h, bill, out)
+                np.maximum(out, 0.0, out=out)  # the digital ReLU
+                h = following
+            else:
+                out = np.empty((batch, layer.n_out), dtype=h.dtype)
+                layer.run(h, bill, out)
+        bill.add(batch * self._activation_energy_j, batch * self._activation_time_s)
+        bill.count_inferences(batch)
         self.ledger.merge(bill)
-        q = h[0] if single else h
+        q = out[0] if single else out
         if as_torch:
-            import torch
-
             q = torch.as_tensor(q, dtype=x.dtype)
         return Inference(q, bill)
 
     __call__ = forward
 
-    def _charge_activation(self, ledger: Ledger, batch: int, width: int) -> None:
-        """ReLU (a compare per value) and the activation buffer (SRAM write + read per value)."""
+    def _activation_costs(self) -> tuple[FloatArray, FloatArray]:
+        """Per sample, the digital energy [J] and time [s] of the hidden activations.
+
+        Each hidden value: a ReLU (one compare) and the activation buffer (an SRAM write and
+        a read); one clock cycle per hidden layer.
+        """
         d = self.config.digital
-        energy = batch * width * (d.add_fp32_j + 2 * d.sram_word_j)
-        ledger.charge("digital", energy, batch * d.clock_s)
+        hidden = sum(self.layer_sizes[1:-1])
+        energy = np.zeros(len(COMPONENTS))
+        time = np.zeros(len(COMPONENTS))
+        digital = COMPONENTS.index("digital")
+        energy[digital] = hidden * (d.add_fp32_j + 2 * d.sram_word_j)
+        time[digital] = (len(self.layers) - 1) * d.clock_s
+        return energy, time
 
     def predict(self, x: ArrayLike) -> NDArray[np.int64]:
         """Greedy actions argmax_a Q(x, a), shape (B,) (charges the ledger like forward)."""

@@ -319,38 +319,3 @@ def adc_convert(v: FloatArray, v_fs: FloatArray, config: ADCConfig) -> Converted
         return Converted(clipped, saturated)
     safe_fs = np.where(v_fs > 0, v_fs, 1.0)
     return Converted(np.round(clipped / safe_fs * n) * (safe_fs / n), saturated)
-
-
-def readout(
-    current_a: FloatArray, r_f_ohm: float, v_fs: FloatArray, tia: TIAConfig, adc: ADCConfig
-) -> Converted:
-    """TIA then ADC in one pass, referred back to current: the tile's read-out path.
-
-    Equal to ``adc_convert(tia_convert(I, R_f).value, v_fs).value / R_f`` with the same two
-    saturation counts (the tests check this), but computed in current units with in-place
-    operations, since it runs on every read of every tile.
-
-    Returns
-    -------
-    Converted
-        ``value``: the reconstructed current [A], shape of ``current_a``; ``saturated``:
-        a pair (TIA clipped samples, ADC clipped samples).
-    """
-    i_swing = tia.tia_v_swing / r_f_ohm
-    v_fs = np.asarray(v_fs, dtype=float)
-    i_limit = np.minimum(v_fs, tia.tia_v_swing) / r_f_ohm  # what both let through
-    # The ADC clips only what the TIA let through: nothing where its full scale >= the swing.
-    adc_limit = np.where(v_fs < tia.tia_v_swing, v_fs / r_f_ohm, np.inf)
-    magnitude = np.abs(current_a)
-    saturated = (
-        int(np.count_nonzero(magnitude > i_swing)),
-        int(np.count_nonzero(magnitude > adc_limit)),
-    )
-    out = np.clip(current_a, -i_limit, i_limit).astype(current_a.dtype, copy=False)
-    n = adc.codes
-    if n is not None:
-        step = np.where(v_fs > 0, v_fs / r_f_ohm / n, 1.0).astype(current_a.dtype)
-        out /= step
-        np.round(out, out=out)
-        out *= step
-    return Converted(out, saturated)  # type: ignore[arg-type]

@@ -16,7 +16,7 @@ from accel.crossbar import (
 from accel.device import DeviceArray, DeviceParams, Variation, read
 from accel.ledger import Ledger
 from accel.mapping import MappingConfig
-from accel.peripherals import ADCConfig, DACConfig
+from accel.peripherals import ADCConfig, DACConfig, TIAConfig, adc_convert, dac_convert, tia_convert
 
 TABLE5 = DeviceParams()
 
@@ -105,6 +105,42 @@ def test_two_phase_equals_bipolar_for_ideal_converters():
     ledger = Ledger()
     TiledCrossbar(w, b, two_phase).matvec(relu_x, ledger)
     assert ledger.events["array_reads"] == len(x)  # non-negative inputs: one phase
+
+
+@pytest.mark.parametrize(
+    "tia, adc",
+    [
+        (TIAConfig(), ADCConfig(adc_bits=6, adc_range_fraction=0.3)),  # the ADC saturates
+        (TIAConfig(tia_r_f_ohm=4e4), ADCConfig(adc_bits=6, adc_range="fixed", adc_v_fs=2.0)),
+    ],
+)
+def test_tile_read_equals_the_converter_chain(tia, adc):
+    """DAC → I = v·ΔG → TIA → ADC with the reference converters, stage by stage."""
+    w, _, _ = problem(n_out=10, n_in=30)
+    config = TileConfig(dac=DACConfig(dac_bits=6), tia=tia, adc=adc)
+    tile = TiledCrossbar(w, None, config).tiles[0][0]
+    x = np.random.default_rng(5).uniform(-1, 1, (400, 30))
+    current = dac_convert(x.copy(), config.dac) @ tile.effective_dg()
+    after_tia = tia_convert(current, tile.r_f_ohm, tia)
+    after_adc = adc_convert(after_tia.value, tile.adc_v_fs, adc)
+    ledger = Ledger()
+    result = tile.read(x, ledger)
+    np.testing.assert_allclose(result.current_a, after_adc.value / tile.r_f_ohm, rtol=1e-9)
+    assert ledger.events["tia_saturated"] == after_tia.saturated
+    assert ledger.events["adc_saturated"] == after_adc.saturated
+    assert after_tia.saturated + after_adc.saturated > 0
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_worst_case_input_reaches_full_scale_without_saturating(dtype):
+    """Sample j, x_i = sign(w_ji), drives calibrated column j to exactly its full scale."""
+    w = np.random.default_rng(6).uniform(-1, 1, (64, 100))
+    layer = TiledCrossbar(w, None, TileConfig(input_scaling="none", dtype=dtype))
+    ledger = Ledger()
+    y = layer.matvec(np.sign(w), ledger)
+    full_scale = np.abs(layer.effective_weights()[0]).sum(axis=1)
+    np.testing.assert_allclose(np.diag(y), full_scale, rtol=1e-6)
+    assert ledger.events["adc_saturated"] == 0 and ledger.events["tia_saturated"] == 0
 
 
 # -- IR drop ------------------------------------------------------------------------------------
@@ -432,13 +468,15 @@ def test_float32_read_path_agrees_with_float64():
     )
 
 
-def test_box_muller_normals():
-    from accel.crossbar import standard_normal
+def test_noise_generator_is_seeded_and_leaves_the_stream_alone():
+    from accel.readpath import noise_generator, standard_normal
 
-    z = standard_normal(np.random.default_rng(0), (401, 250))
-    assert z.shape == (401, 250)
+    rng = np.random.default_rng(0)
+    z = standard_normal(noise_generator(rng), (401, 250))
+    assert z.shape == (401, 250) and z.dtype == np.float32
     assert abs(z.mean()) < 0.01 and z.std() == pytest.approx(1.0, abs=0.01)
     assert np.mean(np.abs(z) > 1.96) == pytest.approx(0.05, abs=0.003)
-    again = standard_normal(np.random.default_rng(0), (401, 250))
+    again = standard_normal(noise_generator(np.random.default_rng(0)), (401, 250))
     assert z.tobytes() == again.tobytes()
-    assert standard_normal(np.random.default_rng(0), (7,), np.float32).dtype == np.float32
+    # Spawning the read-noise generator draws nothing from rng itself.
+    assert rng.random() == np.random.default_rng(0).random()

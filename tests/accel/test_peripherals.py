@@ -96,20 +96,3 @@ def test_adc_sharing_serialises_conversions():
 def test_bad_config_names_the_field(cls, kwargs, field):
     with pytest.raises(ValueError, match=field):
         cls(**kwargs)
-
-
-@pytest.mark.parametrize("bits, fs", [(6, [0.3, 1.0, 2.0]), (None, [0.5, 0.5, 1.0])])
-def test_fused_readout_equals_tia_then_adc(bits, fs):
-    from accel.peripherals import readout
-
-    rng = np.random.default_rng(0)
-    r_f = 2e3
-    current = rng.normal(0, 4e-4, (500, 3))
-    tia, adc = TIAConfig(tia_v_swing=1.0), ADCConfig(adc_bits=bits)
-    v_fs = np.array(fs)
-    first = tia_convert(current, r_f, tia)
-    second = adc_convert(first.value, v_fs, adc)
-    fused = readout(current, r_f, v_fs, tia, adc)
-    np.testing.assert_allclose(fused.value, second.value / r_f, rtol=1e-12, atol=1e-18)
-    assert fused.saturated == (first.saturated, second.saturated)
-    assert first.saturated > 0 and second.saturated > 0
