@@ -74,6 +74,7 @@ from accel.peripherals import ADCConfig, DACConfig, TIAConfig
 from accel.programming import WriteVerifyConfig, write_verify
 from accel.readpath import (
     Conversion,
+    Phases,
     RawRead,
     ReadPath,
     count_clipped,
@@ -596,8 +597,7 @@ class AnalogTile:
         clipped = count_clipped(x)
         if clipped:
             np.clip(x, -1.0, 1.0, out=x)
-        phases = dac_phases(x, self.config.dac)
-        raw, reads = self.read_codes(phases.codes, phases.negative)
+        raw, reads = self.read_codes(dac_phases(x, self.config.dac))
         current = raw.codes * self.unit_a.astype(self._dtype)
         if ledger is not None:
             energy = reads * self.read_energy_j
@@ -616,34 +616,33 @@ class AnalogTile:
         time_s = {c: float(times[_INDEX[c]]) for c in ("dac", "array", "tia", "adc")}
         return TileRead(current, reads, time_s)
 
-    def read_codes(
-        self, codes: list[FloatArray], negative: NDArray[np.bool_] | None
-    ) -> tuple[RawRead, int]:
-        """Read DAC codes, one (B, r) tensor per phase (:func:`accel.readpath.dac_phases`).
+    def read_codes(self, phases: Phases) -> tuple[RawRead, int]:
+        """Read DAC codes, one (B, r) array per phase (:func:`accel.readpath.dac_phases`).
 
         The second phase of a two-phase DAC is read only if some sample has a negative input
-        (``negative``, (B, r) bool) on this tile's rows; the ADC outputs of the two phases are
-        subtracted. Returns the ADC output in codes (B, c) and the number of array reads.
+        on this tile's rows; the ADC outputs of the two phases are
+        subtracted. Returns the ADC output in codes (B, c), valid until the tile's next read,
+        and the number of array reads.
         """
-        batch = codes[0].shape[0]
-        first = self._read_phase(codes[0])
-        if len(codes) == 1:
+        batch = phases.codes[0].shape[0]
+        first = self._read_phase(phases.codes[0], phases.squares[0])
+        if phases.negative is None:
             return first, batch
-        second_reads = int(np.count_nonzero(negative.any(axis=1)))
+        second_reads = int(np.count_nonzero(phases.negative.any(axis=1)))
         if second_reads == 0:
             return first, batch
-        second = self._read_phase(codes[1])
-        np.subtract(first.codes, second.codes, out=first.codes)
+        first_codes = first.codes.copy()  # the read path reuses its output array
+        second = self._read_phase(phases.codes[1], phases.squares[1])
         merged = RawRead(
-            first.codes,
+            np.subtract(first_codes, second.codes, out=first_codes),
             first.energy_j + second.energy_j,
             first.tia_saturated + second.tia_saturated,
             first.adc_saturated + second.adc_saturated,
         )
         return merged, batch + second_reads
 
-    def _read_phase(self, codes: FloatArray) -> RawRead:
-        raw = self._read_path.read(codes, self._generator)
+    def _read_phase(self, codes: FloatArray, codes_sq: FloatArray) -> RawRead:
+        raw = self._read_path.read(codes, codes_sq, self._generator)
         if self.config.crossbar.read_disturb:
             self._disturb(codes * self._dac_step_v)
         return raw
@@ -787,6 +786,7 @@ class TiledCrossbar:
             for rs in self.row_slices
         ]
         self._dtype = np.dtype(self.config.dtype)
+        self._inputs = self._scratch = np.empty((0, self.n_rows), dtype=self._dtype)
         self._prepare_rescaling()
         self._prepare_costs()
 
@@ -823,6 +823,24 @@ class TiledCrossbar:
             cycles += math.ceil(math.log2(max(self.n_rows, 2))) + 1
         self._digital_energy_j = energy
         self._digital_time_s = cycles * d.clock_s
+        self._per_sample = self._read_bill(1, np.ones(len(flat), dtype=np.int64))
+
+    def _read_bill(
+        self, batch: int, reads: NDArray[np.int64]
+    ) -> tuple[FloatArray, FloatArray, tuple[int, int, int]]:
+        """Energy [J] and critical-path time [s] by component of ``reads`` per tile (row-major)
+        for ``batch`` samples, the array energy left out, and the array reads, DAC and ADC
+        conversions."""
+        energy = reads @ self._tile_energy
+        tile_times = reads[:, None] * self._tile_time
+        time = tile_times[np.argmax(tile_times.sum(axis=1))]
+        subtractions = int((reads - batch) @ self._tile_cols)
+        energy[_DIGITAL] += (
+            batch * self._digital_energy_j + subtractions * self.config.digital.add_int32_j
+        )
+        time[_DIGITAL] += batch * self._digital_time_s
+        conversions = (int(reads.sum()), int(reads @ self._tile_rows), int(reads @ self._tile_cols))
+        return energy, time, conversions
 
     @property
     def n_tiles(self) -> int:
@@ -861,11 +879,17 @@ class TiledCrossbar:
         return out
 
     def input_buffer(self, batch: int) -> FloatArray:
-        """A (B, n_rows) input array for :meth:`run` whose bias column already holds 1."""
-        inputs = np.empty((batch, self.n_rows), dtype=self._dtype)
+        """The layer's (B, n_rows) input array for :meth:`run`, bias column set to 1.
+
+        One array per layer, kept between calls of the same batch size (and overwritten by
+        each): large fresh arrays would cost page faults on every call.
+        """
+        if self._inputs.shape[0] != batch:
+            self._inputs = np.empty((batch, self.n_rows), dtype=self._dtype)
+            self._scratch = np.empty_like(self._inputs)
         if self.has_bias:
-            inputs[:, -1] = 1.0
-        return inputs
+            self._inputs[:, -1] = 1.0
+        return self._inputs
 
     def run(self, inputs: FloatArray, ledger: Ledger, out: FloatArray) -> None:
         """The layer without input checks: y = W·x + b into ``out``; charges ``ledger``.
@@ -888,14 +912,13 @@ class TiledCrossbar:
         energy_j = 0.0
         tia_saturated = adc_saturated = 0
         for r, (rs, row) in enumerate(zip(self.row_slices, self.tiles, strict=True)):
-            codes = [c[:, rs] for c in phases.codes]
-            negative = None if phases.negative is None else phases.negative[:, rs]
+            block = phases.rows(rs)
             for cs, tile, rescale in zip(self.col_slices, row, self._rescale[r], strict=True):
-                raw, n_reads = tile.read_codes(codes, negative)
+                raw, n_reads = tile.read_codes(block)
                 if r == 0:
                     np.multiply(raw.codes, rescale, out=out[:, cs])
                 else:
-                    out[:, cs] += raw.codes * rescale
+                    out[:, cs] += np.multiply(raw.codes, rescale, out=raw.codes)
                 reads.append(n_reads)
                 energy_j += raw.energy_j
                 tia_saturated += raw.tia_saturated
@@ -903,13 +926,14 @@ class TiledCrossbar:
         if scale is not None:
             out *= scale
         counts = (clipped, tia_saturated, adc_saturated)
-        self._charge(ledger, batch, np.array(reads), energy_j, counts)
+        self._charge(ledger, batch, reads, energy_j, counts)
 
     def _normalise(self, inputs: FloatArray) -> tuple[FloatArray | None, int]:
         """Scale inputs into [−1, 1] in place: the per-sample scale (B, 1) (``None`` without
         input scaling) and the number of inputs the DACs clip."""
         if self.config.input_scaling == "abs_max":
-            scale = np.abs(inputs).max(axis=1, keepdims=True)
+            scratch = self._scratch if self._scratch.shape == inputs.shape else None
+            scale = np.abs(inputs, out=scratch).max(axis=1, keepdims=True)
             if not self.has_bias:  # with a bias input of 1 the scale is >= 1
                 scale[scale == 0] = 1.0
             inputs /= scale
@@ -923,25 +947,19 @@ class TiledCrossbar:
         self,
         ledger: Ledger,
         batch: int,
-        reads: NDArray[np.int64],
+        reads: list[int],
         array_energy_j: float,
         counts: tuple[int, int, int],
     ) -> None:
         """Charge the layer's reads (``reads`` per tile, row-major) and digital work."""
-        energy = reads @ self._tile_energy
+        if all(n == batch for n in reads):  # one read per sample on every tile
+            energy, time, conversions = self._per_sample
+            energy, time = batch * energy, batch * time
+            conversions = tuple(batch * n for n in conversions)
+        else:
+            energy, time, conversions = self._read_bill(batch, np.array(reads))
         energy[_ARRAY] += array_energy_j
-        tile_times = reads[:, None] * self._tile_time
-        time = tile_times[np.argmax(tile_times.sum(axis=1))]
-        subtractions = int((reads - batch) @ self._tile_cols)
-        d = self.config.digital
-        energy[_DIGITAL] += batch * self._digital_energy_j + subtractions * d.add_int32_j
-        time[_DIGITAL] += batch * self._digital_time_s
-        disturbed = sum(tile.take_disturbed() for row in self.tiles for tile in row)
-        events = read_events(
-            int(reads.sum()),
-            int(reads @ self._tile_rows),
-            int(reads @ self._tile_cols),
-            *counts,
-            disturbed,
-        )
-        ledger.add(energy, time, events)
+        disturbed = 0
+        if self.config.crossbar.read_disturb:
+            disturbed = sum(tile.take_disturbed() for row in self.tiles for tile in row)
+        ledger.add(energy, time, read_events(*conversions, *counts, disturbed))

@@ -79,8 +79,17 @@ class Phases(NamedTuple):
 
     codes: list[FloatArray]
     """Codes (B, r) per phase: one for a bipolar DAC, two (x̂⁺, x̂⁻) for a two-phase one."""
+    squares: list[FloatArray]
+    """Their squares, c² (the read-noise variance and the array energy need them)."""
     negative: NDArray[np.bool_] | None
     """(B, r), inputs below zero (read in the second phase); ``None`` without one."""
+
+    def rows(self, rows: slice) -> Phases:
+        """The same phases for the word lines ``rows`` only (views)."""
+        negative = None if self.negative is None else self.negative[:, rows]
+        return Phases(
+            [c[:, rows] for c in self.codes], [q[:, rows] for q in self.squares], negative
+        )
 
 
 def dac_phases(x_norm: FloatArray, dac: DACConfig) -> Phases:
@@ -90,14 +99,16 @@ def dac_phases(x_norm: FloatArray, dac: DACConfig) -> Phases:
     and x̂⁻ = max(−x̂, 0); the second phase is dropped when no input is negative.
     (:func:`accel.peripherals.dac_convert` is the same conversion to volts, code·Δv.)
     """
+    negative = None
     if dac.dac_signed == "bipolar":
-        return Phases([_to_codes(x_norm, dac.codes)], None)
-    negative = x_norm < 0
-    if not negative.any():
-        return Phases([_to_codes(x_norm, dac.codes)], None)
-    negative_part = np.maximum(-x_norm, 0.0)
-    positive = _to_codes(np.maximum(x_norm, 0.0, out=x_norm), dac.codes)
-    return Phases([positive, _to_codes(negative_part, dac.codes)], negative)
+        codes = [_to_codes(x_norm, dac.codes)]
+    elif not (negative := x_norm < 0).any():
+        codes, negative = [_to_codes(x_norm, dac.codes)], None
+    else:
+        negative_part = np.maximum(-x_norm, 0.0)
+        positive = np.maximum(x_norm, 0.0, out=x_norm)
+        codes = [_to_codes(positive, dac.codes), _to_codes(negative_part, dac.codes)]
+    return Phases(codes, [c * c for c in codes], negative)
 
 
 def _to_codes(x_norm: FloatArray, codes: int | None) -> FloatArray:
@@ -135,8 +146,20 @@ class RawRead(NamedTuple):
     """Outputs beyond the ADC full scale (that the TIA let through)."""
 
 
+class _Workspace(NamedTuple):
+    """Arrays a read of B samples writes into, kept between reads of the same batch size."""
+
+    out: FloatArray
+    noise: FloatArray
+    normals: torch.Tensor
+    normals_view: FloatArray
+
+
 class ReadPath:
     """The precomputed read of one tile (see the module docstring for the equations).
+
+    A read writes into arrays kept for its batch size (freshly allocated large arrays cost
+    page faults every call); the ADC codes it returns are valid until the tile's next read.
 
     Parameters
     ----------
@@ -193,15 +216,32 @@ class ReadPath:
         self.tia_limit, self.adc_limit = tia_limit.astype(dtype), adc_limit.astype(dtype)
         self.safe_limit = float(min(tia_limit.min(), adc_limit.min(), self.clip.min()))
         """No output with |a| <= this saturates or clips [codes]."""
+        self._dtype = np.dtype(dtype)
+        self._workspace: _Workspace | None = None
 
-    def read(self, codes: FloatArray, generator: torch.Generator) -> RawRead:
-        """Read DAC codes (B, r) of one phase: ADC codes (B, c), energy and saturation counts."""
-        a = codes @ self.signal
-        codes_sq = codes * codes
+    def _buffers(self, batch: int) -> _Workspace:
+        ws = self._workspace
+        if ws is None or ws.out.shape[0] != batch:
+            cols = self.signal.shape[1]
+            normals = torch.empty((batch, cols), dtype=torch.float32)
+            ws = _Workspace(
+                np.empty((batch, cols), self._dtype),
+                np.empty((batch, cols), self._dtype),
+                normals,
+                normals.numpy(),
+            )
+            self._workspace = ws
+        return ws
+
+    def read(self, codes: FloatArray, codes_sq: FloatArray, generator: torch.Generator) -> RawRead:
+        """Read DAC codes c (B, r) of one phase, given c²: ADC codes (B, c), energy, counts."""
+        ws = self._buffers(codes.shape[0])
+        a = _product(codes, self.signal, ws.out)
         if self.variance is not None:
-            noise = codes_sq @ self.variance
+            noise = _product(codes_sq, self.variance, ws.noise)
             np.sqrt(noise, out=noise)
-            noise *= standard_normal(generator, a.shape)
+            ws.normals.normal_(generator=generator)
+            noise *= ws.normals_view
             a += noise
         tia_sat, adc_sat = self._saturate(a)
         if self.quantise:
@@ -224,3 +264,11 @@ class ReadPath:
             return float((codes_sq @ self.row_energy).sum(dtype=np.float64))
         c = codes.astype(float)
         return float(np.einsum("bi,ik,bk->", c, self.source, c))
+
+
+def _product(x: FloatArray, m: FloatArray, out: FloatArray) -> FloatArray:
+    """x @ m into ``out``; for a single row of m (a tile holding only a bias row) the
+    broadcast product, which BLAS computes several times slower."""
+    if m.shape[0] == 1:
+        return np.multiply(x, m, out=out)
+    return np.matmul(x, m, out=out)

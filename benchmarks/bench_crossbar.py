@@ -1,15 +1,18 @@
 """Benchmark: circuit-level batched inference of a 200→128→128→6 MLP on memristive tiles.
 
 Measures, in one run on this machine, with 8-bit DACs and ADCs, 64 programmable conductance
-levels and 2 % read noise on (128×128 tiles: the first layer needs two row blocks):
+levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, six tiles):
 
 * inferences per second of :class:`accel.network.MemristiveMLP` at batch 1 and batch 1024,
   with the read path in float32 and in float64 (``TileConfig.dtype``);
 * the ratio of its time to torch's float32 forward of the same weights at the same batch
   (goal, issue 3: at most 3× at batch 1024);
 * the ratio to IBM aihwkit's ``AnalogLinear`` layers with ``TorchInferenceRPUConfig`` (8-bit
-  input and output resolution, matching weight noise) when aihwkit is installed — an optional,
+  input and output resolution, 2 % output noise per read — its torch tile has no
+  conductance-proportional read noise) when aihwkit is installed — an optional,
   benchmark-only dependency; without it that row is skipped with a message;
+* microseconds per forward of the co-simulation's network shape, 331→64→64→6 on five tiles
+  with the dynamic scenario's accelerator (8-bit, 1 % read noise), at batch 1 and 3;
 * the ledger's energy and latency per inference beside the digital baseline's.
 
 Both numpy (OpenBLAS) and torch are held to one thread, so the ratios compare like with like
@@ -42,6 +45,8 @@ from accel.network import MemristiveMLP
 
 SIZES = (200, 128, 128, 6)
 READ_NOISE = 0.02
+COSIM_SIZES = (331, 64, 64, 6)
+COSIM_READ_NOISE = 0.01
 DTYPES = ("float32", "float64")
 
 
@@ -79,7 +84,9 @@ def aihwkit_model(model: nn.Sequential) -> tuple[Any, str]:
         rpu = TorchInferenceRPUConfig()
         rpu.forward.inp_res = 1 / (2**8 - 2)  # 8-bit DAC
         rpu.forward.out_res = 1 / (2**8 - 2)  # 8-bit ADC
-        rpu.forward.w_noise = READ_NOISE
+        # The torch tile has no conductance-proportional read noise (forward.w_noise): its
+        # per-read noise is Gaussian per output, relative to the output bound.
+        rpu.forward.out_noise = READ_NOISE
         rpu.mapping.max_input_size = 128
         rpu.mapping.max_output_size = 128
         analog = convert_to_analog(model, rpu)
@@ -87,6 +94,24 @@ def aihwkit_model(model: nn.Sequential) -> tuple[Any, str]:
         return analog, f"aihwkit {aihwkit.__version__}, TorchInferenceRPUConfig"
     except Exception as exc:  # an API difference in another aihwkit version
         return None, f"aihwkit present but not usable here ({type(exc).__name__}: {exc})"
+
+
+def cosim_step(figures: dict[str, Any], repeats: int) -> None:
+    """µs per forward of the co-simulation's network shape at batch 1 and 3."""
+    sizes = "→".join(map(str, COSIM_SIZES))
+    torch.manual_seed(0)
+    layers: list[nn.Module] = []
+    for k, (a, b) in enumerate(itertools.pairwise(COSIM_SIZES)):
+        layers += [nn.Linear(a, b)] + ([nn.ReLU()] if k < len(COSIM_SIZES) - 2 else [])
+    config = TileConfig().with_crossbar(read_sigma_c2c=COSIM_READ_NOISE)
+    net = MemristiveMLP(nn.Sequential(*layers), config, seed=0)
+    print(f"co-simulation network {sizes} on {net.n_tiles} tiles (8-bit, 1 % read noise):")
+    rng = np.random.default_rng(1)
+    for batch in (1, 3):
+        x = rng.uniform(-1, 1, (batch, COSIM_SIZES[0]))
+        t_mem = timed(lambda x=x: net.forward(x), 10 * repeats)
+        figures[f"cosim_b{batch}_us_per_forward"] = t_mem * 1e6
+        print(f"  batch {batch}: {t_mem * 1e6:8.1f} µs per forward")
 
 
 def main() -> None:
@@ -122,7 +147,13 @@ def main() -> None:
         figures[f"b{batch}_torch_inferences_per_s"] = batch / t_torch
         figures[f"b{batch}_aihwkit_inferences_per_s"] = batch / t_aihw if t_aihw else None
         print(f"batch {batch}:")
-        print(f"  torch float32      {batch / t_torch:12.4g} inferences/s")
+        print(f"  torch float32      {batch / t_torch:12.4g} inferences/s  "
+              f"({t_torch * 1e3:.3f} ms per call)")  # fmt: skip
+        if t_aihw:
+            print(f"  aihwkit            {batch / t_aihw:12.4g} inferences/s  "
+                  f"({t_aihw * 1e3:.3f} ms per call)")  # fmt: skip
+        else:
+            print(f"  aihwkit            skipped: {aihwkit_status}")
         for dtype, net in nets.items():
             t_mem = timed(lambda x=x, net=net: net.forward(x), repeats)
             key = f"b{batch}_{dtype}"
@@ -135,12 +166,9 @@ def main() -> None:
                   f"{t_mem / t_torch:.2f}×{goal}")  # fmt: skip
             if t_aihw:
                 print(f"  {'':19s}→ memcosim/aihwkit = {t_mem / t_aihw:.2f}×")
-        if t_aihw:
-            print(f"  aihwkit            {batch / t_aihw:12.4g} inferences/s")
-        else:
-            print(f"  aihwkit            skipped: {aihwkit_status}")
     figures["aihwkit"] = aihwkit_status
     figures["goal_ratio_vs_torch_b1024"] = 3.0
+    cosim_step(figures, repeats_small)
 
     net = nets["float64"]
     bill = net.forward(rng.uniform(-1, 1, (256, SIZES[0]))).ledger.per_inference()
