@@ -28,7 +28,9 @@ Non-idealities — each off by default, each switchable, all drawn from the gene
 * **Read noise**: every cell's conductance fluctuates per read by a relative
   σ = ``read_sigma_c2c``, independently. The column current's noise is then exactly Gaussian
   with variance σ²·Σ_i v_i²·(G⁺_ij² + G⁻_ij²), so it is drawn per output (one extra matrix
-  product) instead of per cell — the same distribution at a fraction of the cost.
+  product) instead of per cell — the same distribution at a fraction of the cost. The
+  normals come from a ``torch.Generator`` seeded from a child of the tile's ``rng``
+  (:func:`accel.readpath.noise_generator`), so programming draws do not depend on it.
 * **Line resistance / IR drop** (``r_line_ohm`` per wire segment): the tile's resistive network
   is solved with :mod:`scipy.sparse` (:func:`solve_ir_drop`) or by a first-order approximation
   (:func:`approx_ir_drop`). Both give a linear map from v to I, computed once per programming
@@ -41,7 +43,10 @@ Non-idealities — each off by default, each switchable, all drawn from the gene
 
 Every public read (:meth:`AnalogTile.read`, :meth:`TiledCrossbar.matvec`) charges the ledger
 itself — dac, array, tia, adc and digital energy, critical-path time, event counters — so no
-caller can forget to.
+caller can forget to. The read itself is :class:`accel.readpath.ReadPath`: one matrix product
+per tile and phase for the whole batch (plus one for the read-noise variance), in converter
+codes, in arrays reused between calls of the same batch size (a tile or layer is therefore not
+safe to call from several threads at once).
 
 Examples
 --------
@@ -197,9 +202,14 @@ class TileConfig:
         management aihwkit applies by default. ``"none"``: inputs must already lie in
         [−1, 1]; larger ones clip at the DAC (counted as ``dac_clipped``).
     dtype : str
-        Floating-point type of the read path, ``"float64"`` (default) or ``"float32"``
-        (about twice as fast; its rounding, ~1e-7 relative, is far below an 8-bit
-        converter's step). Programming, conductances and the ledger stay float64.
+        Floating-point type of the read path, ``"float64"`` (default: exact to rounding, as
+        the characterisation studies and ideal-converter references need) or ``"float32"``
+        (about 1.5× faster at batch 1024, 5 % at batch 1). float32 rounding (~1e-7
+        relative) moves an ADC output by one code where a value lies that close to a
+        decision threshold: 0.02 % of the first layer's outputs of a 200→128→128→6
+        network, 0.1 % of its Q values beyond 1e-5 relative (measured); the array energy
+        is then summed per sample in float32 (~1e-6 relative). Programming, conductances
+        and the rest of the ledger stay float64.
     """
 
     crossbar: CrossbarConfig = field(default_factory=CrossbarConfig)

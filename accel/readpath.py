@@ -214,6 +214,7 @@ class ReadPath:
         adc_limit = np.where(v_fs < swing, v_fs / r_f / unit, math.inf) * slack
         self.clip = (np.minimum(v_fs, swing) / r_f / unit).astype(dtype)
         self.tia_limit, self.adc_limit = tia_limit.astype(dtype), adc_limit.astype(dtype)
+        self._adc_clips = bool(np.isfinite(adc_limit).any())
         self.safe_limit = float(min(tia_limit.min(), adc_limit.min(), self.clip.min()))
         """No output with |a| <= this saturates or clips [codes]."""
         self._dtype = np.dtype(dtype)
@@ -243,19 +244,23 @@ class ReadPath:
             ws.normals.normal_(generator=generator)
             noise *= ws.normals_view
             a += noise
-        tia_sat, adc_sat = self._saturate(a)
+        tia_sat, adc_sat = self._saturate(a, ws.noise)
         if self.quantise:
             np.rint(a, out=a)
         return RawRead(a, self._energy(codes, codes_sq), tia_sat, adc_sat)
 
-    def _saturate(self, a: FloatArray) -> tuple[int, int]:
-        """Count TIA and ADC saturation and clip ``a`` in place; cheap when nothing clips."""
+    def _saturate(self, a: FloatArray, scratch: FloatArray) -> tuple[int, int]:
+        """Count TIA and ADC saturation and clip ``a`` in place; cheap when nothing clips.
+
+        ``scratch`` (the shape of ``a``) is overwritten.
+        """
         if a.size == 0 or max(-a.min(), a.max()) <= self.safe_limit:
             return 0, 0
-        magnitude = np.abs(a)
+        magnitude = np.abs(a, out=scratch)
         tia_sat = int(np.count_nonzero(magnitude > self.tia_limit))
-        adc_sat = int(np.count_nonzero(magnitude > self.adc_limit))
-        np.clip(a, -self.clip, self.clip, out=a)
+        adc_sat = int(np.count_nonzero(magnitude > self.adc_limit)) if self._adc_clips else 0
+        np.minimum(a, self.clip, out=a)
+        np.maximum(a, -self.clip, out=a)
         return tia_sat, adc_sat
 
     def _energy(self, codes: FloatArray, codes_sq: FloatArray) -> float:

@@ -143,6 +143,44 @@ def test_worst_case_input_reaches_full_scale_without_saturating(dtype):
     assert ledger.events["adc_saturated"] == 0 and ledger.events["tia_saturated"] == 0
 
 
+def test_reused_buffers_never_leak_into_results():
+    """Reads reuse arrays per batch size: results must stay as returned, whatever follows."""
+    w, b, x = problem(batch=6)
+    layer = TiledCrossbar(w, b, TileConfig().with_crossbar(rows=8, cols=5))
+    fresh = TiledCrossbar(w, b, TileConfig().with_crossbar(rows=8, cols=5))
+    first = layer.matvec(x)
+    kept = first.copy()
+    layer.matvec(-x)
+    layer.matvec(x[:2])
+    np.testing.assert_array_equal(first, kept)
+    np.testing.assert_array_equal(layer.matvec(x), fresh.matvec(x))  # noise-free: same again
+    tile = layer.tiles[0][0]
+    read = tile.read(x[:, :8] / 2)
+    kept = read.current_a.copy()
+    tile.read(x[:, :8])
+    np.testing.assert_array_equal(read.current_a, kept)
+
+
+def test_two_phase_books_the_second_reads():
+    """Second-phase reads cost their conversions, and the digital unit a subtraction per
+    column and second read."""
+    w, b, x = problem(batch=9)
+    two_phase = TileConfig(dac=DACConfig(dac_signed="two_phase"))
+    x[:4] = np.abs(x[:4])  # four samples without a negative input: one read each
+    ledgers = {}
+    for name, inputs in (("mixed", x), ("positive", np.abs(x))):
+        ledgers[name] = Ledger()
+        TiledCrossbar(w, b, two_phase).matvec(inputs, ledgers[name])
+    extra = ledgers["mixed"].events["array_reads"] - ledgers["positive"].events["array_reads"]
+    assert extra == 5
+    assert ledgers["mixed"].events["adc_conversions"] == (len(x) + 5) * w.shape[0]
+    digital = ledgers["mixed"].energy_j["digital"] - ledgers["positive"].energy_j["digital"]
+    assert digital == pytest.approx(5 * w.shape[0] * two_phase.digital.add_int32_j, rel=1e-9)
+    assert ledgers["mixed"].energy_j["adc"] == pytest.approx(
+        ledgers["mixed"].events["adc_conversions"] * two_phase.adc.energy_per_conversion_j
+    )
+
+
 # -- IR drop ------------------------------------------------------------------------------------
 
 

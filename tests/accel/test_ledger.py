@@ -54,3 +54,19 @@ def test_bad_use():
         ledger.charge("dac", -1.0)
     with pytest.raises(ValueError, match="no inference"):
         ledger.per_inference()
+
+
+def test_add_charges_every_component_at_once():
+    one, many = Ledger(), Ledger()
+    energy = [1e-12, 2e-12, 0.0, 3e-12, 4e-12, 0.0]
+    time = [1e-9, 0.0, 0.0, 2e-9, 0.0, 5e-9]
+    for component, e, t in zip(COMPONENTS, energy, time, strict=True):
+        one.charge(component, e, t)
+    one.count("adc_saturated", 2)
+    many.add(energy, time, {"adc_saturated": 2})
+    assert many.energy_j == one.energy_j and many.time_s == one.time_s
+    assert many.events == one.events
+    with pytest.raises(ValueError, match=">= 0"):
+        many.add([-1.0, 0, 0, 0, 0, 0], [0.0] * 6)
+    with pytest.raises(ValueError, match="6 entries"):
+        many.add([0.0] * 5, [0.0] * 6)

@@ -77,6 +77,15 @@ def test_forward_returns_q_and_this_calls_ledger(trained):
     )
 
 
+def test_q_values_are_not_overwritten_by_later_calls(trained):
+    net = MemristiveMLP(trained, TileConfig().with_crossbar(read_sigma_c2c=0.02))
+    q = net.forward(random_inputs(8)).q
+    kept = q.copy()
+    net.forward(random_inputs(8, seed=1))
+    net.forward(random_inputs(2, seed=2))
+    np.testing.assert_array_equal(q, kept)
+
+
 def test_layers_add_in_series(trained):
     net = MemristiveMLP(trained)
     bill = net.forward(random_inputs(1)).ledger
