@@ -10,7 +10,9 @@ levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, 
 * the ratio to IBM aihwkit's ``AnalogLinear`` layers with ``TorchInferenceRPUConfig`` (8-bit
   input and output resolution, 2 % output noise per read — its torch tile has no
   conductance-proportional read noise) when aihwkit is installed — an optional,
-  benchmark-only dependency; without it that row is skipped with a message;
+  benchmark-only dependency (``pip install scikit-learn protobuf requests && pip install
+  --no-deps aihwkit==1.1.0``: its 1.1.0 wheel works beside torch 2.13 with the torch tile
+  only); without it that row is skipped with a message;
 * microseconds per forward of the co-simulation's network shape, 331→64→64→6 on five tiles
   with the dynamic scenario's accelerator (8-bit, 1 % read noise), at batch 1 and 3;
 * the ledger's energy and latency per inference beside the digital baseline's.
