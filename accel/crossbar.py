@@ -962,10 +962,10 @@ class TiledCrossbar:
         counts: tuple[int, int, int],
     ) -> None:
         """Charge the layer's reads (``reads`` per tile, row-major) and digital work."""
-        if all(n == batch for n in reads):  # one read per sample on every tile
+        if reads.count(batch) == len(reads):  # one read per sample on every tile
             energy, time, conversions = self._per_sample
             energy, time = batch * energy, batch * time
-            conversions = tuple(batch * n for n in conversions)
+            conversions = [batch * n for n in conversions]
         else:
             energy, time, conversions = self._read_bill(batch, np.array(reads))
         energy[_ARRAY] += array_energy_j

@@ -89,7 +89,8 @@ class Ledger:
         time = np.asarray(time_s, dtype=float)
         if energy.shape != self._energy.shape or time.shape != self._time.shape:
             raise ValueError(f"energy_j and time_s must have {len(COMPONENTS)} entries")
-        if not (energy.min() >= 0 and time.min() >= 0):
+        # Python comparisons: cheaper than two numpy reductions for six values, and NaN fails.
+        if not all(v >= 0 for v in (*energy.tolist(), *time.tolist())):
             raise ValueError(f"energy_j and time_s must be >= 0, got {energy}, {time}")
         self._energy += energy
         self._time += time
