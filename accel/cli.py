@@ -74,6 +74,18 @@ def nonnegative_int(text: str) -> int:
 class OneLineParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are a single line and exit status 2."""
 
+    def parse_known_args(  # type: ignore[override]
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        # Python 3.11's argparse drops the value of "--name=--" and stores [] without calling
+        # the option's type; no option here takes "--" as a value.
+        tokens = sys.argv[1:] if args is None else list(args)
+        for token in tokens:
+            name, sep, value = token.partition("=")
+            if sep and name.startswith("-") and value == "--":
+                self.error(f"argument {name}: expected a value, got '--'")
+        return super().parse_known_args(tokens, namespace)
+
     def error(self, message: str) -> None:  # type: ignore[override]
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)

@@ -80,6 +80,7 @@ def test_program_study(tmp_path):
     ("args", "option"),
     [
         (["iv", "--frequency", "-6"], "--frequency"),
+        (["iv", "--frequency=--"], "--frequency"),  # argparse 3.11 would store []
         (["iv", "--x0", "1.2"], "--x0"),
         (["iv", "--r-on", "1e6", "--r-off", "1e4"], "--r-on"),
         (["iv", "--amplitude", "inf"], "--amplitude"),
