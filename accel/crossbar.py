@@ -630,9 +630,8 @@ class AnalogTile:
         """Read DAC codes, one (B, r) array per phase (:func:`accel.readpath.dac_phases`).
 
         The second phase of a two-phase DAC is read only if some sample has a negative input
-        on this tile's rows; the ADC outputs of the two phases are
-        subtracted. Returns the ADC output in codes (B, c), valid until the tile's next read,
-        and the number of array reads.
+        on this tile's rows; the ADC outputs of the two phases are subtracted. Returns the ADC
+        output in codes (B, c), valid until the tile's next read, and the number of reads.
         """
         batch = phases.codes[0].shape[0]
         first = self._read_phase(phases.codes[0], phases.squares[0])
