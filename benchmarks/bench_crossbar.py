@@ -18,7 +18,8 @@ levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, 
 * the ledger's energy and latency per inference beside the digital baseline's.
 
 Both numpy (OpenBLAS) and torch are held to one thread, so the ratios compare like with like
-on this 2-core machine.
+on this 2-core machine, and the contenders are timed in interleaved rounds, so a change of
+load during the run affects them alike.
 
     python benchmarks/bench_crossbar.py [--quick] [--json PATH]
 """
@@ -52,16 +53,19 @@ COSIM_READ_NOISE = 0.01
 DTYPES = ("float32", "float64")
 
 
-def timed(fn: Callable[[], Any], repeats: int) -> float:
-    """Median wall time of ``fn()`` [s] over ``repeats`` calls, after two warm-up calls."""
-    fn()
-    fn()
-    times = np.empty(repeats)
-    for k in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times[k] = time.perf_counter() - start
-    return float(np.median(times))
+def timed(fns: dict[str, Callable[[], Any]], rounds: int, calls: int) -> dict[str, float]:
+    """Wall time per call [s] of each ``fns[name]()``: the median over ``rounds`` rounds, in
+    each of which every function is warmed by one call and then timed over ``calls``
+    back-to-back calls — warm caches for each, and the same machine load for all."""
+    times = {name: np.empty(rounds) for name in fns}
+    for k in range(rounds):
+        for name, fn in fns.items():
+            fn()
+            start = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            times[name][k] = (time.perf_counter() - start) / calls
+    return {name: float(np.median(t)) for name, t in times.items()}
 
 
 def build_model(seed: int) -> nn.Sequential:
@@ -98,7 +102,7 @@ def aihwkit_model(model: nn.Sequential) -> tuple[Any, str]:
         return None, f"aihwkit present but not usable here ({type(exc).__name__}: {exc})"
 
 
-def cosim_step(figures: dict[str, Any], repeats: int) -> None:
+def cosim_step(figures: dict[str, Any], repeats: tuple[int, int]) -> None:
     """µs per forward of the co-simulation's network shape at batch 1 and 3."""
     sizes = "→".join(map(str, COSIM_SIZES))
     torch.manual_seed(0)
@@ -111,7 +115,7 @@ def cosim_step(figures: dict[str, Any], repeats: int) -> None:
     rng = np.random.default_rng(1)
     for batch in (1, 3):
         x = rng.uniform(-1, 1, (batch, COSIM_SIZES[0]))
-        t_mem = timed(lambda x=x: net.forward(x), 10 * repeats)
+        t_mem = timed({"memcosim": lambda x=x: net.forward(x)}, *repeats)["memcosim"]
         figures[f"cosim_b{batch}_us_per_forward"] = t_mem * 1e6
         print(f"  batch {batch}: {t_mem * 1e6:8.1f} µs per forward")
 
@@ -121,7 +125,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--json", help="write the figures as one flat JSON object")
     args = parser.parse_args()
-    repeats_small, repeats_large = (20, 3) if args.quick else (300, 30)
+    # (rounds, calls per round) at batch 1 and at batch 1024
+    repeats_small, repeats_large = ((5, 4), (3, 1)) if args.quick else ((30, 20), (10, 3))
     torch.set_num_threads(1)
 
     model = build_model(2026)
@@ -143,9 +148,14 @@ def main() -> None:
     for batch, repeats in ((1, repeats_small), (1024, repeats_large)):
         x = rng.uniform(-1, 1, (batch, SIZES[0]))
         x_torch = torch.as_tensor(x, dtype=torch.float32)
+        contenders = {"torch": lambda x=x_torch: model(x)}
+        if analog is not None:
+            contenders["aihwkit"] = lambda x=x_torch: analog(x)
+        for dtype, net in nets.items():
+            contenders[dtype] = lambda x=x, net=net: net.forward(x)
         with torch.no_grad():
-            t_torch = timed(lambda x=x_torch: model(x), repeats)
-            t_aihw = timed(lambda x=x_torch: analog(x), repeats) if analog is not None else None
+            t = timed(contenders, *repeats)
+        t_torch, t_aihw = t["torch"], t.get("aihwkit")
         figures[f"b{batch}_torch_inferences_per_s"] = batch / t_torch
         figures[f"b{batch}_aihwkit_inferences_per_s"] = batch / t_aihw if t_aihw else None
         print(f"batch {batch}:")
@@ -156,8 +166,8 @@ def main() -> None:
                   f"({t_aihw * 1e3:.3f} ms per call)")  # fmt: skip
         else:
             print(f"  aihwkit            skipped: {aihwkit_status}")
-        for dtype, net in nets.items():
-            t_mem = timed(lambda x=x, net=net: net.forward(x), repeats)
+        for dtype in nets:
+            t_mem = t[dtype]
             key = f"b{batch}_{dtype}"
             figures[f"{key}_memcosim_inferences_per_s"] = batch / t_mem
             figures[f"{key}_ratio_vs_torch"] = t_mem / t_torch
@@ -174,7 +184,7 @@ def main() -> None:
 
     net = nets["float64"]
     bill = net.forward(rng.uniform(-1, 1, (256, SIZES[0]))).ledger.per_inference()
-    baseline = net.digital_baseline(repeats=repeats_small)
+    baseline = net.digital_baseline(repeats=20 if args.quick else 300)
     figures["energy_per_inference_j"] = bill["total"]["energy_j"]
     figures["latency_per_inference_s"] = bill["total"]["latency_s"]
     figures["digital_energy_per_inference_j_modelled"] = baseline.energy_j["total"]
