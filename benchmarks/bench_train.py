@@ -4,10 +4,14 @@
 [--json PATH]``
 
 Both learn on the same env (``nav/UAVGrid-v0`` with multi-modal sensing and the ``geodesic``
-reward, 256-step training episodes) with the same hyperparameters (:class:`nav.train.TrainSpec`
-defaults: Adam lr 5e-4, replay 50,000, batch 64, learning from 1,000 transitions, one update
-per step, target copied every 400 steps, Huber loss, gradient-norm clip 10, 64-64 ReLU MLP, ε
-1 → 0.05) for ``N`` environment steps, one thread each. The best of ``R`` repeats is reported.
+reward, 256-step training episodes) with the same algorithm (plain DQN: SB3 has no Double DQN)
+and the same hyperparameters (:class:`nav.train.TrainSpec` defaults: Adam lr 5e-4, γ 0.99, replay 50,000, batch 64, learning from 1,000 transitions, one
+update per step, target copied every 400 env steps, Huber loss, gradient-norm clip 10, 64-64 ReLU
+MLP) for ``N`` environment steps, one torch thread each. ε must follow the same schedule too,
+since a greedy step costs a forward pass and a random one does not: both decay ε linearly from
+1 to 0.05 over the first ``EXPLORATION_FRACTION`` of the ``N`` steps (SB3's
+``exploration_fraction``; ours an env-step :class:`~nav.agents.EpsilonSchedule`) instead of the
+trainer's per-episode schedule. The best of ``R`` repeats is reported.
 Stable-Baselines3 is an optional, benchmark-only dependency: without it the comparison is
 skipped with a message (the target, >= 2x SB3's steps/s, is then not checked). The target is
 reported, not asserted.
@@ -25,16 +29,24 @@ from pathlib import Path
 
 import torch
 
-from nav.agents import DQNAgent
+from nav.agents import DQNAgent, DQNConfig, EpsilonSchedule
 from nav.train import TrainSpec
 
 TARGET_RATIO = 2.0
+#: Fraction of the run over which ε decays from 1 to 0.05, for both agents.
+EXPLORATION_FRACTION = 0.5
+
+
+def bench_config(spec: TrainSpec, steps: int) -> DQNConfig:
+    """The spec's DQN hyperparameters with ε decaying over env steps (module doc)."""
+    decay = max(1, int(EXPLORATION_FRACTION * steps))
+    return spec.dqn_config().replace(epsilon=EpsilonSchedule(decay=decay, unit="env_steps"))
 
 
 def ours(spec: TrainSpec, steps: int) -> float:
     """Env steps/s of :class:`DQNAgent` learning for ``steps`` steps (resets included)."""
     env = spec.make_env(training=True)
-    agent = DQNAgent.for_env(env, spec.dqn_config(), seed=spec.seed)
+    agent = DQNAgent.for_env(env, bench_config(spec, steps), seed=spec.seed)
     obs, _ = env.reset(seed=spec.seed)
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -49,7 +61,7 @@ def sb3(spec: TrainSpec, steps: int) -> float:
     """Env steps/s of Stable-Baselines3's DQN with the same hyperparameters."""
     from stable_baselines3 import DQN
 
-    cfg = spec.dqn_config()
+    cfg = bench_config(spec, steps)
     env = spec.make_env(training=True)
     model = DQN(
         "MlpPolicy",
@@ -64,7 +76,7 @@ def sb3(spec: TrainSpec, steps: int) -> float:
         target_update_interval=cfg.target_update_every,
         exploration_initial_eps=cfg.epsilon.start,
         exploration_final_eps=cfg.epsilon.end,
-        exploration_fraction=0.5,
+        exploration_fraction=EXPLORATION_FRACTION,
         max_grad_norm=cfg.max_grad_norm,
         policy_kwargs={"net_arch": list(cfg.hidden)},
         seed=spec.seed,
@@ -86,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 1 or args.repeats < 1:
         parser.error("--steps and --repeats must be >= 1")
     torch.set_num_threads(1)
-    spec = TrainSpec(scenario=args.env)
+    spec = TrainSpec(scenario=args.env, algo="dqn")
     runs = [ours(spec, args.steps) for _ in range(args.repeats)]
     out = {
         "benchmark": "bench_train",
