@@ -7,7 +7,9 @@ Each seed trains on the static map (multi-modal sensing) with :func:`nav.train.r
 and greedy evaluation every 25 episodes. A seed *meets the target* when some evaluation up to
 the last episode has every greedy episode reaching the goal with a mean path <= 1.1 × the A*
 optimum. The fraction of seeds meeting it is printed (issue 5 asks for "most of 5 seeds"),
-with each seed's first such episode, final success and path, and the training env steps/s.
+with each seed's first such episode, final success and path, how many training episodes
+reached the goal (zero means the goal's reward never entered the replay buffer) and the
+training env steps/s.
 The target is reported, not asserted.
 
 ``--in-situ-updates N`` (default 20; 0 skips) also times N in-situ updates of a 331→16→6
@@ -47,6 +49,7 @@ def seed_result(spec: TrainSpec) -> dict:
         "final_greedy_path_length": s["greedy_path_length"],
         "optimal_path_length": optimum,
         "env_steps_per_s": s["env_steps_per_s"],
+        "training_goal_episodes": int(frame["success"].sum()),
     }
 
 
@@ -108,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
             f"seed {seed}: target {'met' if row['target_met'] else 'missed'} "
             f"(first at episode {row['first_target_episode']}), final success "
             f"{row['final_greedy_success']:.2f}, path {row['final_greedy_path_length']} "
-            f"(A* {row['optimal_path_length']}), {row['env_steps_per_s']:.0f} env steps/s",
+            f"(A* {row['optimal_path_length']}), {row['training_goal_episodes']} training "
+            f"episodes reached the goal, {row['env_steps_per_s']:.0f} env steps/s",
             flush=True,
         )
     fraction = float(np.mean([r["target_met"] for r in rows]))

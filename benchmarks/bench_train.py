@@ -5,13 +5,14 @@
 
 Both learn on the same env (``nav/UAVGrid-v0`` with multi-modal sensing and the ``geodesic``
 reward, 256-step training episodes) with the same algorithm (plain DQN: SB3 has no Double DQN)
-and the same hyperparameters (:class:`nav.train.TrainSpec` defaults: Adam lr 5e-4, γ 0.99, replay 50,000, batch 64, learning from 1,000 transitions, one
-update per step, target copied every 400 env steps, Huber loss, gradient-norm clip 10, 64-64 ReLU
-MLP) for ``N`` environment steps, one torch thread each. ε must follow the same schedule too,
-since a greedy step costs a forward pass and a random one does not: both decay ε linearly from
-1 to 0.05 over the first ``EXPLORATION_FRACTION`` of the ``N`` steps (SB3's
-``exploration_fraction``; ours an env-step :class:`~nav.agents.EpsilonSchedule`) instead of the
-trainer's per-episode schedule. The best of ``R`` repeats is reported.
+and the same hyperparameters (:class:`nav.train.TrainSpec` defaults: Adam lr 5e-4, γ 0.99,
+replay 50,000, batch 64, learning from 1,000 transitions, one update per step, target copied
+every 400 env steps, Huber loss, gradient-norm clip 10, 64-64 ReLU MLP) for ``N`` environment
+steps, one torch thread each. ε follows the same schedule too, since a greedy step costs a
+forward pass and a random one does not: both decay ε linearly from 1 to 0.05 over the first
+``EXPLORATION_FRACTION`` of the ``N`` steps (SB3's ``exploration_fraction``; ours an env-step
+:class:`~nav.agents.EpsilonSchedule`) instead of the trainer's per-episode schedule. The best
+of ``R`` repeats is reported.
 Stable-Baselines3 is an optional, benchmark-only dependency: without it the comparison is
 skipped with a message (the target, >= 2x SB3's steps/s, is then not checked). The target is
 reported, not asserted.

@@ -275,7 +275,18 @@ def smoothed_repulsion(rho: float, rho0: float, rho_s: float, k: float, lam: flo
 
 @dataclass
 class ImprovedAPF(APF):
-    """(4) Smoothed repulsion, goal-direction scaling and virtual targets out of local minima."""
+    """(4) Smoothed repulsion, goal-direction scaling and virtual targets out of local minima.
+
+    The virtual target is the paper's formula as printed,
+    q_virtual = q_goal + λ·(q_goal − q)/‖q_goal − q‖ + Δ_perturb: a point λ cells *beyond* the
+    goal, seen from the drone, plus a perturbation. From a trap behind a wall that lies across
+    the goal direction (the default map's walls at y = 20 and y = 10) the virtual target is
+    in nearly the goal's direction (e.g. from (29, 11) the goal is at (31, 0) and the virtual
+    target within (31.7 ± 6, −3.9 ± 6)), so it does not reward the sideways detour to the gap:
+    it changes the attraction's scale, not the trap. The drone's observation does not contain
+    the virtual target or the monitor's history either, so to the agent this part of the
+    reward is noise. ``nav.train``'s module doc and the README give the measured consequence.
+    """
 
     lambda_rep: float = 2.0
     """λ_rep of the smoothed potential [cell²]; U at ρ = 1 is about 0.6 with the defaults."""
