@@ -12,7 +12,7 @@ steps, one torch thread each. ε follows the same schedule too, since a greedy s
 forward pass and a random one does not: both decay ε linearly from 1 to 0.05 over the first
 ``EXPLORATION_FRACTION`` of the ``N`` steps (SB3's ``exploration_fraction``; ours an env-step
 :class:`~nav.agents.EpsilonSchedule`) instead of the trainer's per-episode schedule. The best
-of ``R`` repeats is reported.
+of ``R`` repeats, run alternately, is reported.
 Stable-Baselines3 is an optional, benchmark-only dependency: without it the comparison is
 skipped with a message (the target, >= 2x SB3's steps/s, is then not checked). The target is
 reported, not asserted.
@@ -100,7 +100,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--steps and --repeats must be >= 1")
     torch.set_num_threads(1)
     spec = TrainSpec(scenario=args.env, algo="dqn")
-    runs = [ours(spec, args.steps) for _ in range(args.repeats)]
+    have_sb3 = importlib.util.find_spec("stable_baselines3") is not None
+    runs, theirs_runs = [], []
+    for _ in range(args.repeats):  # alternating, so that a change of machine load hits both
+        runs.append(ours(spec, args.steps))
+        if have_sb3:
+            theirs_runs.append(sb3(spec, args.steps))
     out = {
         "benchmark": "bench_train",
         "env": spec.env_id,
@@ -111,15 +116,20 @@ def main(argv: list[str] | None = None) -> int:
         "torch": torch.__version__,
     }
     print(f"ours: {max(runs):.0f} env steps/s (best of {args.repeats}, learning every step)")
-    if importlib.util.find_spec("stable_baselines3") is None:
+    if not have_sb3:
         print("stable-baselines3 is not installed: SB3 comparison skipped (pip install it to run)")
         out["sb3_steps_per_s"] = None
     else:
-        theirs = max(sb3(spec, args.steps) for _ in range(args.repeats))
+        theirs = max(theirs_runs)
         ratio = max(runs) / theirs
-        out.update(sb3_steps_per_s=theirs, ratio=ratio, target_met=bool(ratio >= TARGET_RATIO))
+        out.update(
+            sb3_steps_per_s=theirs,
+            sb3_runs=theirs_runs,
+            ratio=ratio,
+            target_met=bool(ratio >= TARGET_RATIO),
+        )
         print(
-            f"SB3 DQN: {theirs:.0f} env steps/s; ratio {ratio:.2f} "
+            f"SB3 DQN: {theirs:.0f} env steps/s (best of {args.repeats}); ratio {ratio:.2f} "
             f"(target >= {TARGET_RATIO:g}: {'met' if ratio >= TARGET_RATIO else 'missed'})"
         )
     if args.json:

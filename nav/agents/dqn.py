@@ -233,7 +233,8 @@ def mlp_td_gradients(
     ∂L/∂q_i = 2·δ_i/B (MSE) or clip(δ_i, −Δ, Δ)/B (Huber with Δ = ``huber_delta``); then, with
     g_L = ∂L/∂Q (zero except in column a_i), ∂L/∂W_l = g_lᵀ·h_{l−1}, ∂L/∂b_l = Σ_i g_l, and
     g_{l−1} = (g_l·W_l) ⊙ [h_{l−1} > 0]. The gradients are written to each layer's ``.grad``
-    (replacing what was there), as ``loss.backward()`` after ``zero_grad`` would. Returns
+    (overwriting existing ``.grad`` tensors in place), as ``loss.backward()`` after
+    ``zero_grad`` would. Returns
     (q, the loss value). Call under ``torch.no_grad()``.
     """
     activations, h = _mlp_activations(layers, obs)
@@ -250,8 +251,11 @@ def mlp_td_gradients(
     g = torch.zeros_like(h).scatter_(1, index, dq.unsqueeze(1))
     for k in range(len(layers) - 1, -1, -1):
         layer, h_in = layers[k], activations[k]
-        layer.weight.grad = g.t().mm(h_in)
-        layer.bias.grad = g.sum(0)
+        if layer.weight.grad is None or layer.bias.grad is None:
+            layer.weight.grad, layer.bias.grad = g.t().mm(h_in), g.sum(0)
+        else:  # overwrite in place: the grads may be views of one flat buffer
+            torch.mm(g.t(), h_in, out=layer.weight.grad)
+            torch.sum(g, 0, out=layer.bias.grad)
         if k > 0:
             g = g.mm(layer.weight) * (h_in > 0)
     return q, value
@@ -334,6 +338,7 @@ class DQNAgent:
         self.updates = 0
         self.episodes = 0
         self._q_function: QFunction | None = None
+        self._flat_grad: tuple[torch.Tensor, list[torch.Tensor]] | None = None
 
     # ------------------------------------------------------------------ construction helpers
 
@@ -518,6 +523,7 @@ class DQNAgent:
         obs, actions = torch.from_numpy(b.obs), torch.from_numpy(b.actions)
         layers = self._closed_form_layers()
         if layers is not None:
+            self._attach_flat_grad()
             with torch.no_grad():
                 q, loss = mlp_td_gradients(layers, obs, actions, y, cfg.loss, cfg.huber_delta)
         else:
@@ -549,6 +555,32 @@ class DQNAgent:
             return None
         return plain_mlp_layers(self.online)
 
+    def _attach_flat_grad(self) -> None:
+        """Make the online parameters' ``.grad`` views of one flat tensor (once), so that
+        :meth:`apply_gradients` clips with one norm and one scaling."""
+        if self._flat_grad_in_use() is not None:
+            return
+        params = list(self.online.parameters())
+        flat = torch.zeros(sum(p.numel() for p in params), dtype=params[0].dtype)
+        views, offset = [], 0
+        for p in params:
+            views.append(flat[offset : offset + p.numel()].view_as(p))
+            offset += p.numel()
+            p.grad = views[-1]
+        self._flat_grad = (flat, views)
+
+    def _flat_grad_in_use(self) -> torch.Tensor | None:
+        """The flat gradient buffer if every online parameter's ``.grad`` is still its view."""
+        if self._flat_grad is None:
+            return None
+        flat, views = self._flat_grad
+        params = list(self.online.parameters())
+        if len(params) != len(views):
+            return None
+        if any(p.grad is not v for p, v in zip(params, views, strict=True)):
+            return None
+        return flat
+
     def _forward(self, net: nn.Module, x: torch.Tensor) -> torch.Tensor:
         """``net(x)``, through :func:`mlp_forward` when ``net`` is a plain Linear/ReLU stack."""
         layers = plain_mlp_layers(net)
@@ -559,9 +591,15 @@ class DQNAgent:
         gradient norm before clipping. Override to apply updates differently (e.g. as
         programming pulses for in-situ training)."""
         max_norm = self.config.max_grad_norm
-        norm = nn.utils.clip_grad_norm_(
-            self.online.parameters(), max_norm if max_norm is not None else float("inf")
-        )
+        flat = self._flat_grad_in_use()
+        if flat is None:
+            norm = nn.utils.clip_grad_norm_(
+                self.online.parameters(), max_norm if max_norm is not None else float("inf")
+            )
+        else:  # clip_grad_norm_'s rule on the one buffer: g ← g·min(1, max / (‖g‖₂ + 1e-6))
+            norm = torch.linalg.vector_norm(flat)
+            if max_norm is not None:
+                flat.mul_((max_norm / (norm + 1e-6)).clamp(max=1.0))
         self.optimizer.step()
         return float(norm)
 

@@ -144,26 +144,33 @@ def test_closed_form_gradients_equal_autograd(loss, hidden):
         torch.testing.assert_close(p.grad, g, rtol=1e-12, atol=1e-12)
 
 
-def test_update_takes_the_same_step_with_closed_form_and_autograd():
-    """A subclass forcing autograd (overridden train_q) makes the same first update."""
+@pytest.mark.parametrize("max_grad_norm", [None, 10.0, 1e-3])
+def test_update_takes_the_same_steps_with_closed_form_and_autograd(max_grad_norm):
+    """A subclass forcing autograd (overridden train_q) makes the same updates, clipping
+    included (1e-3 clips every update)."""
 
     class AutogradAgent(DQNAgent):
         def train_q(self, obs: torch.Tensor) -> torch.Tensor:
             return self.online(obs)
 
-    config = DQNConfig(hidden=(16,), batch_size=8, learning_starts=8, lr=1e-2)
+    config = DQNConfig(
+        hidden=(16,), batch_size=8, learning_starts=8, lr=1e-2, max_grad_norm=max_grad_norm
+    )
     agents = [DQNAgent(3, 2, config, seed=5), AutogradAgent(3, 2, config, seed=5)]
     assert agents[0]._closed_form_layers() is not None
     assert agents[1]._closed_form_layers() is None
     rng = np.random.default_rng(0)
     transitions = [
-        (rng.normal(size=3), int(rng.integers(2)), float(rng.normal()), rng.normal(size=3))
-        for _ in range(8)
+        (rng.normal(size=3), int(rng.integers(2)), 10 * float(rng.normal()), rng.normal(size=3))
+        for _ in range(12)
     ]
+    stats = []
     for agent in agents:
-        for s, a, r, s2 in transitions:
-            agent.observe(s, a, r, s2, terminated=False)
-        assert agent.updates == 1
+        stats.append([agent.observe(s, a, r, s2, terminated=False) for s, a, r, s2 in transitions])
+        assert agent.updates == 5
+    for ours, reference in zip(stats[0][7:], stats[1][7:], strict=True):
+        assert ours["grad_norm"] == pytest.approx(reference["grad_norm"], rel=1e-5)
+        assert ours["loss"] == pytest.approx(reference["loss"], rel=1e-5)
     for p, q in zip(agents[0].online.parameters(), agents[1].online.parameters(), strict=True):
         torch.testing.assert_close(p, q, rtol=1e-6, atol=1e-7)
 
