@@ -1,7 +1,7 @@
 """Learning target: greedy path within 10 % of the A* optimum within 300 episodes, over seeds.
 
 ``python benchmarks/bench_learning.py [--reward improved_apf] [--algo dqn] [--seeds 0 1 2 3 4]
-[--episodes 300] [--in-situ-updates N] [--json PATH]``
+[--episodes 300] [--height-map MAP] [--in-situ-updates N] [--json PATH]``
 
 Each seed trains on the static map (multi-modal sensing) with :func:`nav.train.run_training`
 and greedy evaluation every 25 episodes. A seed *meets the target* when some evaluation up to
@@ -96,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--algo", choices=("dqn", "ddqn"), default="dqn")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--height-map", help="map name or file (default: the bundled map)")
     parser.add_argument("--in-situ-updates", type=int, default=20)
     parser.add_argument("--json", type=Path, help="write the results to this JSON file")
     args = parser.parse_args(argv)
@@ -104,7 +105,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     rows = []
     for seed in args.seeds:
-        spec = TrainSpec(reward=args.reward, algo=args.algo, seed=seed, episodes=args.episodes)
+        spec = TrainSpec(
+            reward=args.reward,
+            algo=args.algo,
+            seed=seed,
+            episodes=args.episodes,
+            height_map=args.height_map,
+        )
         row = seed_result(spec)
         rows.append(row)
         print(
@@ -125,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "reward": args.reward,
         "algo": args.algo,
         "episodes": args.episodes,
+        "height_map": args.height_map,
         "fraction_target_met": fraction,
         "seeds": rows,
         "platform": platform.platform(),

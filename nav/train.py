@@ -158,6 +158,9 @@ class TrainSpec:
         Window of the convergence definition [episodes].
     convergence_threshold : float
         Success rate the window must hold [-].
+    height_map : str or None
+        The env's height map: a bundled map name or a path to a map file (``None``: the
+        env's default map, ``nav/maps/default.txt``).
     mdqn : dict
         Keyword arguments of :class:`nav.mdqn.NoiseModel` for ``algo="mdqn"`` (default: none,
         σ measured from :class:`nav.mdqn.MDQNHardware`'s defaults).
@@ -180,6 +183,7 @@ class TrainSpec:
     eval_episodes: int = 3
     convergence_window: int = 20
     convergence_threshold: float = 0.9
+    height_map: str | None = None
     mdqn: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -247,6 +251,7 @@ class TrainSpec:
             reward=reward,
             max_episode_steps=cap,
             modality_states=self.fusion == "multi_level" and not training,
+            height_map=self.height_map,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -596,6 +601,7 @@ def build_parser() -> OneLineParser:
     p.add_argument("--train-max-steps", type=positive_int, default=d.train_max_steps)
     p.add_argument("--eval-every", type=positive_int, default=d.eval_every)
     p.add_argument("--eval-episodes", type=positive_int, default=d.eval_episodes)
+    p.add_argument("--height-map", metavar="MAP", default=None, help="map name or file")
     p.add_argument("--resume", metavar="CKPT", default=None)
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -636,6 +642,7 @@ def spec_from_args(args: argparse.Namespace) -> TrainSpec:
         train_max_steps=args.train_max_steps,
         eval_every=args.eval_every,
         eval_episodes=args.eval_episodes,
+        height_map=args.height_map,
     )
 
 

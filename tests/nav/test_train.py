@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from importlib import resources
 
 import numpy as np
 import pandas as pd
@@ -100,6 +101,22 @@ def test_optimal_path_length_static_is_astar():
     env = TrainSpec().make_env(training=False)
     world = env.unwrapped.world
     assert optimal_path_length(env) == path_length(astar(world.occupancy, world.start, world.goal))
+
+
+def test_height_map_reaches_the_env(tmp_path):
+    """The default map with its two full-height walls made free: the shortest path is then the
+    Manhattan distance from start to goal (nothing else blocks the flight level)."""
+    text = resources.files("nav.maps").joinpath("default.txt").read_text(encoding="utf-8")
+    open_text = "\n".join(
+        line.replace("X", ".") if line.startswith("X") else line for line in text.splitlines()
+    )
+    path = tmp_path / "open.txt"
+    path.write_text(open_text + "\n")
+    env = TrainSpec(height_map=str(path)).make_env(training=False)
+    world = env.unwrapped.world
+    manhattan = sum(abs(a - b) for a, b in zip(world.start, world.goal, strict=True))
+    assert optimal_path_length(env) == manhattan == 62
+    assert optimal_path_length(TrainSpec().make_env(training=False)) > manhattan
 
 
 def test_optimal_path_length_dynamic_is_at_least_static():
