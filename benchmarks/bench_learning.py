@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     fraction = float(np.mean([r["target_met"] for r in rows]))
     print(
-        f"{args.reward} / {args.algo}: greedy path within {TARGET_RATIO:.0%} of A* within "
+        f"{args.reward} / {args.algo}: greedy path within {TARGET_RATIO - 1:.0%} of A* within "
         f"{args.episodes} episodes for {fraction:.0%} of {len(rows)} seeds"
     )
     out = {

@@ -212,7 +212,8 @@ def mlp_forward(layers: Sequence[nn.Linear], x: torch.Tensor) -> torch.Tensor:
 
 
 def td_loss(q: torch.Tensor, y: torch.Tensor, loss: str, huber_delta: float) -> torch.Tensor:
-    """Mean TD loss over the batch: ½-free MSE mean((q − y)²) or Huber with ``huber_delta``."""
+    """Mean TD loss over the batch: MSE mean((q − y)²) or Huber (smooth L1) with
+    ``huber_delta``."""
     if loss == "huber":
         return F.huber_loss(q, y, delta=huber_delta)
     return F.mse_loss(q, y)
@@ -233,9 +234,8 @@ def mlp_td_gradients(
     ∂L/∂q_i = 2·δ_i/B (MSE) or clip(δ_i, −Δ, Δ)/B (Huber with Δ = ``huber_delta``); then, with
     g_L = ∂L/∂Q (zero except in column a_i), ∂L/∂W_l = g_lᵀ·h_{l−1}, ∂L/∂b_l = Σ_i g_l, and
     g_{l−1} = (g_l·W_l) ⊙ [h_{l−1} > 0]. The gradients are written to each layer's ``.grad``
-    (overwriting existing ``.grad`` tensors in place), as ``loss.backward()`` after
-    ``zero_grad`` would. Returns
-    (q, the loss value). Call under ``torch.no_grad()``.
+    (existing ``.grad`` tensors are overwritten in place), as ``loss.backward()`` after
+    ``zero_grad`` would. Returns (q, the loss value). Call under ``torch.no_grad()``.
     """
     activations, h = _mlp_activations(layers, obs)
     index = actions.unsqueeze(1)
