@@ -12,7 +12,8 @@ steps, one torch thread each. ε follows the same schedule too, since a greedy s
 forward pass and a random one does not: both decay ε linearly from 1 to 0.05 over the first
 ``EXPLORATION_FRACTION`` of the ``N`` steps (SB3's ``exploration_fraction``; ours an env-step
 :class:`~nav.agents.EpsilonSchedule`) instead of the trainer's per-episode schedule. The best
-of ``R`` repeats, run alternately, is reported.
+of ``R`` repeats, run alternately, is compared with the target (the least disturbed run of
+each on a shared machine); the ratio of each ours/SB3 pair is printed beside it.
 Stable-Baselines3 is an optional, benchmark-only dependency: without it the comparison is
 skipped with a message (the target, >= 2x SB3's steps/s, is then not checked). The target is
 reported, not asserted.
@@ -122,15 +123,18 @@ def main(argv: list[str] | None = None) -> int:
     else:
         theirs = max(theirs_runs)
         ratio = max(runs) / theirs
+        pair_ratios = [a / b for a, b in zip(runs, theirs_runs, strict=True)]
         out.update(
             sb3_steps_per_s=theirs,
             sb3_runs=theirs_runs,
             ratio=ratio,
+            pair_ratios=pair_ratios,
             target_met=bool(ratio >= TARGET_RATIO),
         )
         print(
             f"SB3 DQN: {theirs:.0f} env steps/s (best of {args.repeats}); ratio {ratio:.2f} "
-            f"(target >= {TARGET_RATIO:g}: {'met' if ratio >= TARGET_RATIO else 'missed'})"
+            f"(target >= {TARGET_RATIO:g}: {'met' if ratio >= TARGET_RATIO else 'missed'}); "
+            f"ratio of each ours/SB3 pair: {', '.join(f'{r:.2f}' for r in pair_ratios)}"
         )
     if args.json:
         args.json.write_text(json.dumps(out, indent=2, default=float))

@@ -198,10 +198,11 @@ def _mlp_activations(
     the ``nn.Sequential`` forward, without the per-module call overhead)."""
     activations = [x]
     h = x
+    last = len(layers) - 1
     for k, layer in enumerate(layers):
-        h = torch.addmm(layer.bias, h, layer.weight.t())
-        if k < len(layers) - 1:
-            h = torch.relu(h)
+        h = F.linear(h, layer.weight, layer.bias)
+        if k < last:
+            h = h.relu_()
             activations.append(h)
     return activations, h
 
@@ -338,7 +339,11 @@ class DQNAgent:
         self.updates = 0
         self.episodes = 0
         self._q_function: QFunction | None = None
-        self._flat_grad: tuple[torch.Tensor, list[torch.Tensor]] | None = None
+        self._layers_cache: dict[int, tuple[nn.Module, list[nn.Linear] | None]] = {}
+        # (network, its parameters, flat gradient buffer, the parameters' views of it)
+        self._flat_grad: (
+            tuple[nn.Module, list[nn.Parameter], torch.Tensor, list[torch.Tensor]] | None
+        ) = None
 
     # ------------------------------------------------------------------ construction helpers
 
@@ -519,7 +524,8 @@ class DQNAgent:
         if len(self.replay) == 0:
             raise ValueError("update: the replay buffer is empty")
         b = self.replay.sample(cfg.batch_size)
-        y = self.td_targets(b.rewards, b.next_obs, b.terminated, b.next_mask)
+        mask = None if b.next_mask.all() else b.next_mask  # all allowed: no masking needed
+        y = self.td_targets(b.rewards, b.next_obs, b.terminated, mask)
         obs, actions = torch.from_numpy(b.obs), torch.from_numpy(b.actions)
         layers = self._closed_form_layers()
         if layers is not None:
@@ -553,7 +559,15 @@ class DQNAgent:
         """
         if type(self).train_q is not DQNAgent.train_q:
             return None
-        return plain_mlp_layers(self.online)
+        return self._plain_layers(self.online)
+
+    def _plain_layers(self, net: nn.Module) -> list[nn.Linear] | None:
+        """:func:`plain_mlp_layers` of ``net``, remembered per network object."""
+        hit = self._layers_cache.get(id(net))
+        if hit is None or hit[0] is not net:
+            hit = (net, plain_mlp_layers(net))
+            self._layers_cache[id(net)] = hit
+        return hit[1]
 
     def _attach_flat_grad(self) -> None:
         """Make the online parameters' ``.grad`` views of one flat tensor (once), so that
@@ -567,23 +581,23 @@ class DQNAgent:
             views.append(flat[offset : offset + p.numel()].view_as(p))
             offset += p.numel()
             p.grad = views[-1]
-        self._flat_grad = (flat, views)
+        self._flat_grad = (self.online, params, flat, views)
 
     def _flat_grad_in_use(self) -> torch.Tensor | None:
-        """The flat gradient buffer if every online parameter's ``.grad`` is still its view."""
+        """The flat gradient buffer if the online network is the one it was made for and each
+        of its parameters' ``.grad`` is still its view, else None."""
         if self._flat_grad is None:
             return None
-        flat, views = self._flat_grad
-        params = list(self.online.parameters())
-        if len(params) != len(views):
-            return None
-        if any(p.grad is not v for p, v in zip(params, views, strict=True)):
+        net, params, flat, views = self._flat_grad
+        if net is not self.online or any(
+            p.grad is not v for p, v in zip(params, views, strict=True)
+        ):
             return None
         return flat
 
     def _forward(self, net: nn.Module, x: torch.Tensor) -> torch.Tensor:
         """``net(x)``, through :func:`mlp_forward` when ``net`` is a plain Linear/ReLU stack."""
-        layers = plain_mlp_layers(net)
+        layers = self._plain_layers(net)
         return net(x) if layers is None else mlp_forward(layers, x)
 
     def apply_gradients(self) -> float:
