@@ -17,7 +17,8 @@ goes through :attr:`DQNAgent.q_function`, a replaceable hook: by default the onl
 forward pass; set it to a memristive forward pass, or to a decision-level fusion of per-modality
 Q values, and :meth:`DQNAgent.act` uses that instead. Training always uses
 :meth:`DQNAgent.train_q` (the online network; subclasses may override it, e.g. to inject
-device noise).
+device noise); with the base class's, the update backpropagates the Linear/ReLU stack in
+closed form (:func:`mlp_td_gradients`: the same gradients as autograd, less overhead).
 
 Table 2 defaults (``DQNConfig()``): γ = 0.99, lr = 0.01, replay 50,000, target network copied
 every 400 **environment steps** (``target_update_unit="updates"`` counts gradient updates
