@@ -1,13 +1,15 @@
 """Learning target: greedy path within 10 % of the A* optimum within 300 episodes, over seeds.
 
 ``python benchmarks/bench_learning.py [--reward improved_apf] [--algo dqn] [--seeds 0 1 2 3 4]
-[--episodes 300] [--in-situ-updates N] [--json PATH]``
+[--episodes 300] [--height-map MAP] [--in-situ-updates N] [--json PATH]``
 
 Each seed trains on the static map (multi-modal sensing) with :func:`nav.train.run_training`
 and greedy evaluation every 25 episodes. A seed *meets the target* when some evaluation up to
 the last episode has every greedy episode reaching the goal with a mean path <= 1.1 × the A*
 optimum. The fraction of seeds meeting it is printed (issue 5 asks for "most of 5 seeds"),
-with each seed's first such episode, final success and path, and the training env steps/s.
+with each seed's first such episode, final success and path, how many training episodes
+reached the goal (zero means the goal's reward never entered the replay buffer) and the
+training env steps/s.
 The target is reported, not asserted.
 
 ``--in-situ-updates N`` (default 20; 0 skips) also times N in-situ updates of a 331→16→6
@@ -47,6 +49,7 @@ def seed_result(spec: TrainSpec) -> dict:
         "final_greedy_path_length": s["greedy_path_length"],
         "optimal_path_length": optimum,
         "env_steps_per_s": s["env_steps_per_s"],
+        "training_goal_episodes": int(frame["success"].sum()),
     }
 
 
@@ -93,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--algo", choices=("dqn", "ddqn"), default="dqn")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--height-map", help="map name or file (default: the bundled map)")
     parser.add_argument("--in-situ-updates", type=int, default=20)
     parser.add_argument("--json", type=Path, help="write the results to this JSON file")
     args = parser.parse_args(argv)
@@ -101,19 +105,26 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     rows = []
     for seed in args.seeds:
-        spec = TrainSpec(reward=args.reward, algo=args.algo, seed=seed, episodes=args.episodes)
+        spec = TrainSpec(
+            reward=args.reward,
+            algo=args.algo,
+            seed=seed,
+            episodes=args.episodes,
+            height_map=args.height_map,
+        )
         row = seed_result(spec)
         rows.append(row)
         print(
             f"seed {seed}: target {'met' if row['target_met'] else 'missed'} "
             f"(first at episode {row['first_target_episode']}), final success "
             f"{row['final_greedy_success']:.2f}, path {row['final_greedy_path_length']} "
-            f"(A* {row['optimal_path_length']}), {row['env_steps_per_s']:.0f} env steps/s",
+            f"(A* {row['optimal_path_length']}), {row['training_goal_episodes']} training "
+            f"episodes reached the goal, {row['env_steps_per_s']:.0f} env steps/s",
             flush=True,
         )
     fraction = float(np.mean([r["target_met"] for r in rows]))
     print(
-        f"{args.reward} / {args.algo}: greedy path within {TARGET_RATIO:.0%} of A* within "
+        f"{args.reward} / {args.algo}: greedy path within {TARGET_RATIO - 1:.0%} of A* within "
         f"{args.episodes} episodes for {fraction:.0%} of {len(rows)} seeds"
     )
     out = {
@@ -121,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "reward": args.reward,
         "algo": args.algo,
         "episodes": args.episodes,
+        "height_map": args.height_map,
         "fraction_target_met": fraction,
         "seeds": rows,
         "platform": platform.platform(),

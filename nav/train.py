@@ -38,12 +38,26 @@ Convergence episode (1-based): the first episode e such that the training succes
 every window of ``convergence_window`` consecutive episodes ending at e or later is at least
 ``convergence_threshold``; ``None`` if that never holds.
 
+Why the paper's designs do not learn the default map
+----------------------------------------------------
+The default map has two full-height walls across the goal direction (y = 20 with a gap at
+x = 14..17, y = 10 with a gap at x = 8..11). Every Euclidean-distance design (2–5) has a local
+minimum on the goal side of each wall's far end: greedy DQN with ``improved_apf`` learns to
+pass the first gap and then oscillates at (29, 11)–(29, 12) above the second wall, 20 cells
+east of its gap. The virtual target cannot lead out (:class:`nav.rewards.ImprovedAPF`: as
+printed it lies beyond the goal), and ε-greedy exploration with ε → 0.05 over 100 episodes
+does not make the detour: of the 300 training episodes of seed 0, 167 crossed the first wall,
+3 the second and none reached the goal, so the +R_success reward never entered the replay
+buffer. Longer exploration (ε over 250 episodes,
+512-step training episodes) did not change that. With the two walls made free (same map
+otherwise, ``benchmarks/bench_learning.py --height-map``) the same design, agent and
+hyperparameters do learn (README, "Benchmarks"): the reward and the learner work, the map's
+traps are what they cannot solve.
+
 Shaping by geodesic distance
 ----------------------------
-ε-greedy rarely reaches the goal of the default map with the paper's designs: every
-Euclidean-distance shaping (designs 2–5) leads the drone into a dead end under the wall at
-y = 10, and the gap needs a 14-cell detour away from the goal (the ablation of
-:mod:`nav.experiments` measures this). The extra design ``geodesic`` (:class:`GeodesicPotential`)
+ε-greedy rarely reaches the goal of the default map with the paper's designs (above). The
+extra design ``geodesic`` (:class:`GeodesicPotential`)
 is design (5) with Φ = −η·d_geo(q), d_geo the 6-connected shortest-path distance to the goal
 on the static map (breadth-first search, :func:`nav.planners.bfs_distances`): potential-based,
 so it leaves the optimal policy unchanged (Ng, Harada & Russell 1999), and it has no local
@@ -158,6 +172,9 @@ class TrainSpec:
         Window of the convergence definition [episodes].
     convergence_threshold : float
         Success rate the window must hold [-].
+    height_map : str or None
+        The env's height map: a bundled map name or a path to a map file (``None``: the
+        env's default map, ``nav/maps/default.txt``).
     mdqn : dict
         Keyword arguments of :class:`nav.mdqn.NoiseModel` for ``algo="mdqn"`` (default: none,
         σ measured from :class:`nav.mdqn.MDQNHardware`'s defaults).
@@ -180,6 +197,7 @@ class TrainSpec:
     eval_episodes: int = 3
     convergence_window: int = 20
     convergence_threshold: float = 0.9
+    height_map: str | None = None
     mdqn: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -247,6 +265,7 @@ class TrainSpec:
             reward=reward,
             max_episode_steps=cap,
             modality_states=self.fusion == "multi_level" and not training,
+            height_map=self.height_map,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -596,6 +615,7 @@ def build_parser() -> OneLineParser:
     p.add_argument("--train-max-steps", type=positive_int, default=d.train_max_steps)
     p.add_argument("--eval-every", type=positive_int, default=d.eval_every)
     p.add_argument("--eval-episodes", type=positive_int, default=d.eval_episodes)
+    p.add_argument("--height-map", metavar="MAP", default=None, help="map name or file")
     p.add_argument("--resume", metavar="CKPT", default=None)
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -636,6 +656,7 @@ def spec_from_args(args: argparse.Namespace) -> TrainSpec:
         train_max_steps=args.train_max_steps,
         eval_every=args.eval_every,
         eval_episodes=args.eval_episodes,
+        height_map=args.height_map,
     )
 
 
