@@ -17,8 +17,7 @@ goes through :attr:`DQNAgent.q_function`, a replaceable hook: by default the onl
 forward pass; set it to a memristive forward pass, or to a decision-level fusion of per-modality
 Q values, and :meth:`DQNAgent.act` uses that instead. Training always uses
 :meth:`DQNAgent.train_q` (the online network; subclasses may override it, e.g. to inject
-device noise); with the base class's, the update backpropagates the Linear/ReLU stack in
-closed form (:func:`mlp_td_gradients`: the same gradients as autograd, less overhead).
+device noise).
 
 Table 2 defaults (``DQNConfig()``): γ = 0.99, lr = 0.01, replay 50,000, target network copied
 every 400 **environment steps** (``target_update_unit="updates"`` counts gradient updates
@@ -182,87 +181,6 @@ def build_q_network(
     return nn.Sequential(*layers)
 
 
-def plain_mlp_layers(net: nn.Module) -> list[nn.Linear] | None:
-    """The Linear layers of a ``Linear (→ ReLU → Linear)*`` stack with biases, else None."""
-    modules = list(net) if isinstance(net, nn.Sequential) else []
-    kinds = [type(m) for m in modules]
-    if not modules or kinds != [nn.Linear, nn.ReLU] * (len(modules) // 2) + [nn.Linear]:
-        return None
-    layers = modules[::2]
-    return layers if all(m.bias is not None for m in layers) else None
-
-
-def _mlp_activations(
-    layers: Sequence[nn.Linear], x: torch.Tensor
-) -> tuple[list[torch.Tensor], torch.Tensor]:
-    """([x, h_1, …, h_{L−1}], Q) of the MLP of :func:`mlp_td_gradients` (same arithmetic as
-    the ``nn.Sequential`` forward, without the per-module call overhead)."""
-    activations = [x]
-    h = x
-    last = len(layers) - 1
-    for k, layer in enumerate(layers):
-        h = F.linear(h, layer.weight, layer.bias)
-        if k < last:
-            h = h.relu_()
-            activations.append(h)
-    return activations, h
-
-
-def mlp_forward(layers: Sequence[nn.Linear], x: torch.Tensor) -> torch.Tensor:
-    """Q values of the Linear/ReLU MLP made of ``layers`` for a (B, obs_dim) batch."""
-    return _mlp_activations(layers, x)[1]
-
-
-def td_loss(q: torch.Tensor, y: torch.Tensor, loss: str, huber_delta: float) -> torch.Tensor:
-    """Mean TD loss over the batch: MSE mean((q − y)²) or Huber (smooth L1) with
-    ``huber_delta``."""
-    if loss == "huber":
-        return F.huber_loss(q, y, delta=huber_delta)
-    return F.mse_loss(q, y)
-
-
-def mlp_td_gradients(
-    layers: Sequence[nn.Linear],
-    obs: torch.Tensor,
-    actions: torch.Tensor,
-    y: torch.Tensor,
-    loss: str,
-    huber_delta: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Forward pass and closed-form backpropagation of the TD loss of a Linear/ReLU MLP.
-
-    The network is h_0 = x, h_l = ReLU(h_{l−1}·W_lᵀ + b_l) for the hidden layers and
-    Q = h_{L−1}·W_Lᵀ + b_L. With q_i = Q_{i,a_i}, δ_i = q_i − y_i and batch size B:
-    ∂L/∂q_i = 2·δ_i/B (MSE) or clip(δ_i, −Δ, Δ)/B (Huber with Δ = ``huber_delta``); then, with
-    g_L = ∂L/∂Q (zero except in column a_i), ∂L/∂W_l = g_lᵀ·h_{l−1}, ∂L/∂b_l = Σ_i g_l, and
-    g_{l−1} = (g_l·W_l) ⊙ [h_{l−1} > 0]. The gradients are written to each layer's ``.grad``
-    (existing ``.grad`` tensors are overwritten in place), as ``loss.backward()`` after
-    ``zero_grad`` would. Returns (q, the loss value). Call under ``torch.no_grad()``.
-    """
-    activations, h = _mlp_activations(layers, obs)
-    index = actions.unsqueeze(1)
-    q = h.gather(1, index).squeeze(1)
-    delta = q - y
-    n = len(q)
-    if loss == "huber":
-        value = F.huber_loss(q, y, delta=huber_delta)
-        dq = delta.clamp(-huber_delta, huber_delta) / n
-    else:
-        value = delta.square().mean()
-        dq = delta * (2.0 / n)
-    g = torch.zeros_like(h).scatter_(1, index, dq.unsqueeze(1))
-    for k in range(len(layers) - 1, -1, -1):
-        layer, h_in = layers[k], activations[k]
-        if layer.weight.grad is None or layer.bias.grad is None:
-            layer.weight.grad, layer.bias.grad = g.t().mm(h_in), g.sum(0)
-        else:  # overwrite in place: the grads may be views of one flat buffer
-            torch.mm(g.t(), h_in, out=layer.weight.grad)
-            torch.sum(g, 0, out=layer.bias.grad)
-        if k > 0:
-            g = g.mm(layer.weight) * (h_in > 0)
-    return q, value
-
-
 def _make_optimizer(name: str, params: Any, lr: float) -> torch.optim.Optimizer:
     if name == "adam":
         params = list(params)
@@ -340,11 +258,6 @@ class DQNAgent:
         self.updates = 0
         self.episodes = 0
         self._q_function: QFunction | None = None
-        self._layers_cache: dict[int, tuple[nn.Module, list[nn.Linear] | None]] = {}
-        # (network, its parameters, flat gradient buffer, the parameters' views of it)
-        self._flat_grad: (
-            tuple[nn.Module, list[nn.Parameter], torch.Tensor, list[torch.Tensor]] | None
-        ) = None
 
     # ------------------------------------------------------------------ construction helpers
 
@@ -391,7 +304,7 @@ class DQNAgent:
                 f"observation of shape {x.shape} does not fit obs_dim = {self.obs_dim}"
             )
         with torch.inference_mode():
-            q = self._forward(self.online, torch.from_numpy(np.ascontiguousarray(x))).numpy()
+            q = self.online(torch.from_numpy(np.ascontiguousarray(x))).numpy()
         return q[0] if single else q
 
     def q_values(self, obs: Any) -> np.ndarray:
@@ -496,12 +409,12 @@ class DQNAgent:
         s2 = torch.as_tensor(np.asarray(next_obs, dtype=np.float32)).reshape(len(r), -1)
         done = torch.as_tensor(np.asarray(terminated, dtype=bool)).reshape(-1)
         with torch.no_grad():
-            q_target = self._forward(self.target, s2)
+            q_target = self.target(s2)
             mask = None
             if next_mask is not None:
                 mask = torch.as_tensor(np.asarray(next_mask, dtype=bool)).reshape(q_target.shape)
             if self.config.double:
-                q_online = self._forward(self.online, s2)
+                q_online = self.online(s2)
                 if mask is not None:
                     q_online = q_online.masked_fill(~mask, -torch.inf)
                 a_star = q_online.argmax(dim=1, keepdim=True)
@@ -514,107 +427,41 @@ class DQNAgent:
             return r + self.config.gamma * next_v
 
     def update(self) -> dict[str, float]:
-        """One gradient step on a replay minibatch; returns loss and diagnostics.
-
-        The gradients come from :func:`mlp_td_gradients` (closed form) when the online network
-        is a plain Linear/ReLU stack and :meth:`train_q` is not overridden, else from autograd;
-        both give the same gradients (tests compare them), the closed form with less overhead
-        per update.
-        """
+        """One gradient step on a replay minibatch; returns loss and diagnostics."""
         cfg = self.config
         if len(self.replay) == 0:
             raise ValueError("update: the replay buffer is empty")
         b = self.replay.sample(cfg.batch_size)
-        mask = None if b.next_mask.all() else b.next_mask  # all allowed: no masking needed
-        y = self.td_targets(b.rewards, b.next_obs, b.terminated, mask)
-        obs, actions = torch.from_numpy(b.obs), torch.from_numpy(b.actions)
-        layers = self._closed_form_layers()
-        if layers is not None:
-            self._attach_flat_grad()
-            with torch.no_grad():
-                q, loss = mlp_td_gradients(layers, obs, actions, y, cfg.loss, cfg.huber_delta)
+        y = self.td_targets(b.rewards, b.next_obs, b.terminated, b.next_mask)
+        q_all = self.train_q(torch.from_numpy(b.obs))
+        q = q_all.gather(1, torch.from_numpy(b.actions).unsqueeze(1)).squeeze(1)
+        if cfg.loss == "huber":
+            loss = F.huber_loss(q, y, delta=cfg.huber_delta)
         else:
-            q = self.train_q(obs).gather(1, actions.unsqueeze(1)).squeeze(1)
-            loss = td_loss(q, y, cfg.loss, cfg.huber_delta)
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            loss = F.mse_loss(q, y)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
         grad_norm = self.apply_gradients()
         self.updates += 1
         if cfg.target_update_unit == "updates" and self.updates % cfg.target_update_every == 0:
             self.sync_target()
         with torch.no_grad():
-            q = q.detach()
             td = (q - y).abs().mean()
-            return {
-                "loss": float(loss),
-                "q_mean": float(q.mean()),
-                "td_abs_mean": float(td),
-                "grad_norm": grad_norm,
-            }
-
-    def _closed_form_layers(self) -> list[nn.Linear] | None:
-        """The online network's Linear layers if :func:`mlp_td_gradients` applies, else None.
-
-        It applies to a ``Linear (→ ReLU → Linear)*`` stack trained through the base class's
-        :meth:`train_q` (subclasses that perturb the forward pass use autograd).
-        """
-        if type(self).train_q is not DQNAgent.train_q:
-            return None
-        return self._plain_layers(self.online)
-
-    def _plain_layers(self, net: nn.Module) -> list[nn.Linear] | None:
-        """:func:`plain_mlp_layers` of ``net``, remembered per network object."""
-        hit = self._layers_cache.get(id(net))
-        if hit is None or hit[0] is not net:
-            hit = (net, plain_mlp_layers(net))
-            self._layers_cache[id(net)] = hit
-        return hit[1]
-
-    def _attach_flat_grad(self) -> None:
-        """Make the online parameters' ``.grad`` views of one flat tensor (once), so that
-        :meth:`apply_gradients` clips with one norm and one scaling."""
-        if self._flat_grad_in_use() is not None:
-            return
-        params = list(self.online.parameters())
-        flat = torch.zeros(sum(p.numel() for p in params), dtype=params[0].dtype)
-        views, offset = [], 0
-        for p in params:
-            views.append(flat[offset : offset + p.numel()].view_as(p))
-            offset += p.numel()
-            p.grad = views[-1]
-        self._flat_grad = (self.online, params, flat, views)
-
-    def _flat_grad_in_use(self) -> torch.Tensor | None:
-        """The flat gradient buffer if the online network is the one it was made for and each
-        of its parameters' ``.grad`` is still its view, else None."""
-        if self._flat_grad is None:
-            return None
-        net, params, flat, views = self._flat_grad
-        if net is not self.online or any(
-            p.grad is not v for p, v in zip(params, views, strict=True)
-        ):
-            return None
-        return flat
-
-    def _forward(self, net: nn.Module, x: torch.Tensor) -> torch.Tensor:
-        """``net(x)``, through :func:`mlp_forward` when ``net`` is a plain Linear/ReLU stack."""
-        layers = self._plain_layers(net)
-        return net(x) if layers is None else mlp_forward(layers, x)
+        return {
+            "loss": float(loss.detach()),
+            "q_mean": float(q.detach().mean()),
+            "td_abs_mean": float(td),
+            "grad_norm": grad_norm,
+        }
 
     def apply_gradients(self) -> float:
         """Clip the online network's gradients and take the optimizer step; return the
         gradient norm before clipping. Override to apply updates differently (e.g. as
         programming pulses for in-situ training)."""
         max_norm = self.config.max_grad_norm
-        flat = self._flat_grad_in_use()
-        if flat is None:
-            norm = nn.utils.clip_grad_norm_(
-                self.online.parameters(), max_norm if max_norm is not None else float("inf")
-            )
-        else:  # clip_grad_norm_'s rule on the one buffer: g ← g·min(1, max / (‖g‖₂ + 1e-6))
-            norm = torch.linalg.vector_norm(flat)
-            if max_norm is not None:
-                flat.mul_((max_norm / (norm + 1e-6)).clamp(max=1.0))
+        norm = nn.utils.clip_grad_norm_(
+            self.online.parameters(), max_norm if max_norm is not None else float("inf")
+        )
         self.optimizer.step()
         return float(norm)
 

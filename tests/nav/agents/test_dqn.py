@@ -8,7 +8,6 @@ import torch
 from torch import nn
 
 from nav.agents import DQNAgent, DQNConfig, EpsilonSchedule, evaluate, train
-from nav.agents.dqn import build_q_network, mlp_td_gradients, plain_mlp_layers, td_loss
 from nav.agents.loop import run_episode
 
 
@@ -119,66 +118,6 @@ def test_huber_loss_caps_the_step_for_large_errors():
     agent.observe(x, 0, 100.0, x, terminated=True)  # y = 100, q = 0, |error| ≫ δ
     # gradient of Huber is −δ: q_new = lr·δ·(‖x‖² + 1)
     assert agent.network_q(x)[0] == pytest.approx(0.01 * 1.0 * 6.0, rel=1e-5)
-
-
-@pytest.mark.parametrize("loss", ["huber", "mse"])
-@pytest.mark.parametrize("hidden", [(32, 16), (8,), ()])
-def test_closed_form_gradients_equal_autograd(loss, hidden):
-    """mlp_td_gradients against autograd on the same network, batch and targets (float64)."""
-    net = build_q_network(7, 4, hidden).double()
-    gen = torch.Generator().manual_seed(3)
-    x = 3.0 * torch.randn(40, 7, generator=gen, dtype=torch.float64)
-    actions = torch.randint(0, 4, (40,), generator=gen)
-    y = 3.0 * torch.randn(40, generator=gen, dtype=torch.float64)  # many |δ| > Huber's Δ = 1
-    q_ref = net(x).gather(1, actions.unsqueeze(1)).squeeze(1)
-    loss_ref = td_loss(q_ref, y, loss, 1.0)
-    net.zero_grad()
-    loss_ref.backward()
-    reference = [p.grad.clone() for p in net.parameters()]
-    assert all(g.abs().sum() > 0 for g in reference)
-    with torch.no_grad():
-        q, value = mlp_td_gradients(plain_mlp_layers(net), x, actions, y, loss, 1.0)
-    torch.testing.assert_close(q, q_ref.detach())
-    torch.testing.assert_close(value, loss_ref.detach())
-    for p, g in zip(net.parameters(), reference, strict=True):
-        torch.testing.assert_close(p.grad, g, rtol=1e-12, atol=1e-12)
-
-
-@pytest.mark.parametrize("max_grad_norm", [None, 10.0, 1e-3])
-def test_update_takes_the_same_steps_with_closed_form_and_autograd(max_grad_norm):
-    """A subclass forcing autograd (overridden train_q) makes the same updates, clipping
-    included (1e-3 clips every update)."""
-
-    class AutogradAgent(DQNAgent):
-        def train_q(self, obs: torch.Tensor) -> torch.Tensor:
-            return self.online(obs)
-
-    config = DQNConfig(
-        hidden=(16,), batch_size=8, learning_starts=8, lr=1e-2, max_grad_norm=max_grad_norm
-    )
-    agents = [DQNAgent(3, 2, config, seed=5), AutogradAgent(3, 2, config, seed=5)]
-    assert agents[0]._closed_form_layers() is not None
-    assert agents[1]._closed_form_layers() is None
-    rng = np.random.default_rng(0)
-    transitions = [
-        (rng.normal(size=3), int(rng.integers(2)), 10 * float(rng.normal()), rng.normal(size=3))
-        for _ in range(12)
-    ]
-    stats = []
-    for agent in agents:
-        stats.append([agent.observe(s, a, r, s2, terminated=False) for s, a, r, s2 in transitions])
-        assert agent.updates == 5
-    for ours, reference in zip(stats[0][7:], stats[1][7:], strict=True):
-        assert ours["grad_norm"] == pytest.approx(reference["grad_norm"], rel=1e-5)
-        assert ours["loss"] == pytest.approx(reference["loss"], rel=1e-5)
-    for p, q in zip(agents[0].online.parameters(), agents[1].online.parameters(), strict=True):
-        torch.testing.assert_close(p, q, rtol=1e-6, atol=1e-7)
-
-
-def test_plain_mlp_layers_rejects_other_networks():
-    assert plain_mlp_layers(build_q_network(3, 2, (4,))) is not None
-    assert plain_mlp_layers(nn.Sequential(nn.Linear(3, 4), nn.Tanh(), nn.Linear(4, 2))) is None
-    assert plain_mlp_layers(nn.Sequential(nn.Linear(3, 2, bias=False))) is None
 
 
 def test_gradient_clipping_limits_the_update_norm():
