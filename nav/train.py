@@ -48,23 +48,21 @@ east of its gap. The virtual target cannot lead out (:class:`nav.rewards.Improve
 printed it lies beyond the goal), and ε-greedy exploration with ε → 0.05 over 100 episodes
 does not make the detour: of the 300 training episodes of seed 0, 167 crossed the first wall,
 3 the second and none reached the goal, so the +R_success reward never entered the replay
-buffer. Longer exploration (ε over 250 episodes,
-512-step training episodes) did not change that. With the two walls made free (same map
-otherwise, ``benchmarks/bench_learning.py --height-map``) the same design, agent and
-hyperparameters do learn (README, "Benchmarks"): the reward and the learner work, the map's
-traps are what they cannot solve.
+buffer. Longer exploration (ε over 250 episodes, 512-step training episodes) did not change
+that. With the two walls made free (same map otherwise, ``benchmarks/bench_learning.py
+--height-map``) the same design, agent and hyperparameters do learn (README, "Benchmarks"):
+the reward and the learner work, the map's traps are what they cannot solve.
 
 Shaping by geodesic distance
 ----------------------------
-ε-greedy rarely reaches the goal of the default map with the paper's designs (above). The
-extra design ``geodesic`` (:class:`GeodesicPotential`)
-is design (5) with Φ = −η·d_geo(q), d_geo the 6-connected shortest-path distance to the goal
-on the static map (breadth-first search, :func:`nav.planners.bfs_distances`): potential-based,
-so it leaves the optimal policy unchanged (Ng, Harada & Russell 1999), and it has no local
-minima on the static map. It uses the map only in the reward; the policy sees the sensors'
-observation as every other design. The bundled policies (:mod:`nav.policies`) are trained with
-it. Training episodes may be longer (``--train-max-steps``) than the evaluation cap (128, the
-env's default).
+ε-greedy rarely reaches the goal of the default map with the paper's designs (above). The extra
+design ``geodesic`` (:class:`GeodesicPotential`) is design (5) with Φ = −η·d_geo(q), d_geo the
+6-connected shortest-path distance to the goal on the static map (breadth-first search,
+:func:`nav.planners.bfs_distances`): potential-based, so it leaves the optimal policy unchanged
+(Ng, Harada & Russell 1999), and it has no local minima on the static map. It uses the map only
+in the reward; the policy sees the sensors' observation as every other design. The bundled
+policies (:mod:`nav.policies`) are trained with it. Training episodes may be longer
+(``--train-max-steps``) than the evaluation cap (128, the env's default).
 """
 
 from __future__ import annotations

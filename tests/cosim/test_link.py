@@ -138,6 +138,19 @@ def test_refusals_raise_at_once(make_vehicle, key) -> None:
         assert vehicle.n_steps == 0
 
 
+def test_hold_mode_stops_accepting_setpoints(make_vehicle, key) -> None:
+    vehicle = make_vehicle(key)
+    with Link.in_process(vehicle, key) as link:
+        assert link.sim_time_ms is None  # no telemetry yet
+        trace = fly(link, TARGETS[:3])
+        assert link.sim_time_ms == trace[-1].time_boot_ms == 300
+        link.set_hold()
+        assert vehicle.mode == ml.CUSTOM_MODE_HOLD
+        with pytest.raises(SetpointRefused, match="not in GUIDED mode"):
+            link.step(*TARGETS[3])
+        assert vehicle.n_steps == 3
+
+
 def test_out_of_sequence_is_an_error(make_vehicle, key) -> None:
     vehicle = make_vehicle(key)
     with Link.in_process(vehicle, key) as link:
