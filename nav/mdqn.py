@@ -50,6 +50,7 @@ from accel.mapping import MappingConfig, map_weights, weights_from_conductances
 from accel.network import MemristiveMLP
 from accel.programming import WriteVerifyConfig, write_verify
 from nav.agents import DQNAgent, DQNConfig, evaluate
+from nav.agents.dqn import clip_gradients
 
 
 @dataclass(frozen=True)
@@ -427,8 +428,7 @@ class InSituAgent(DQNAgent):
         """Adam step on the digital shadow weights, then program the devices toward them."""
         params = list(self.online.parameters())
         device_values = [p.detach().clone() for p in params]
-        max_norm = self.config.max_grad_norm
-        norm = nn.utils.clip_grad_norm_(params, max_norm if max_norm is not None else float("inf"))
+        norm = clip_gradients(params, self.config.max_grad_norm)
         with torch.no_grad():
             for p, s in zip(params, self._shadow, strict=True):
                 p.copy_(s)
@@ -439,7 +439,7 @@ class InSituAgent(DQNAgent):
                 p.copy_(d)
         self._program_all()
         self.programming.updates += 1
-        return float(norm)
+        return norm
 
     def device_weights(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """The (weight, bias) the devices hold, per layer (what the network computes with)."""

@@ -39,7 +39,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -427,7 +427,8 @@ class DQNAgent:
             return next_v.masked_fill_(done, 0.0).mul_(self.config.gamma).add_(r)
 
     def update(self) -> dict[str, float]:
-        """One gradient step on a replay minibatch; returns loss and diagnostics."""
+        """One gradient step on a replay minibatch; returns its loss and the gradient norm
+        before clipping."""
         cfg = self.config
         if len(self.replay) == 0:
             raise ValueError("update: the replay buffer is empty")
@@ -439,33 +440,27 @@ class DQNAgent:
             loss = F.huber_loss(q, y, delta=cfg.huber_delta)
         else:
             loss = F.mse_loss(q, y)
-        self.optimizer.zero_grad(set_to_none=True)
+        for p in self.trained_parameters():  # Optimizer.zero_grad(set_to_none=True), minus
+            p.grad = None  # its profiling hook (8 µs per call)
         loss.backward()
         grad_norm = self.apply_gradients()
         self.updates += 1
         if cfg.target_update_unit == "updates" and self.updates % cfg.target_update_every == 0:
             self.sync_target()
-        with torch.no_grad():
-            td = (q - y).abs().mean()
-        return {
-            "loss": float(loss.detach()),
-            "q_mean": float(q.detach().mean()),
-            "td_abs_mean": float(td),
-            "grad_norm": grad_norm,
-        }
+        return {"loss": float(loss.detach()), "grad_norm": grad_norm}
 
     def apply_gradients(self) -> float:
         """Clip the online network's gradients and take the optimizer step; return the
         gradient norm before clipping. Override to apply updates differently (e.g. as
         programming pulses for in-situ training)."""
-        max_norm = self.config.max_grad_norm
-        norm = nn.utils.clip_grad_norm_(
-            self.online.parameters(),
-            max_norm if max_norm is not None else float("inf"),
-            foreach=True,  # one fused norm and scaling over all tensors: ~25 % faster here
-        )
+        norm = clip_gradients(self.trained_parameters(), self.config.max_grad_norm)
         self.optimizer.step()
-        return float(norm)
+        return norm
+
+    def trained_parameters(self) -> list[nn.Parameter]:
+        """The parameters the optimizer updates (read from its parameter groups, which is
+        ~25× cheaper than ``online.parameters()``)."""
+        return [p for group in self.optimizer.param_groups for p in group["params"]]
 
     def sync_target(self) -> None:
         """Copy the online network's weights into the target network."""
@@ -511,6 +506,23 @@ class DQNAgent:
         return load_checkpoint(
             path, load_replay=load_replay, obs_dim=obs_dim, n_actions=n_actions, agent_cls=cls
         )
+
+
+def clip_gradients(params: Iterable[nn.Parameter], max_norm: float | None) -> float:
+    """Scale the gradients of ``params`` to a total 2-norm of at most ``max_norm`` (``None``:
+    no limit); return the norm before clipping.
+
+    The same result as :func:`torch.nn.utils.clip_grad_norm_` (scale max_norm/(‖g‖ + 1e-6)
+    when that is below 1), but the scaling is skipped when it would be 1: most updates are not
+    clipped, and skipping saves five tensor operations per update (~40 µs here, ~4 % of a
+    training step).
+    """
+    params = [p for p in params if p.grad is not None]
+    total = nn.utils.get_total_norm([p.grad for p in params], foreach=True)
+    norm = float(total)
+    if max_norm is not None and norm + 1e-6 > max_norm:
+        nn.utils.clip_grads_with_norm_(params, max_norm, total, foreach=True)
+    return norm
 
 
 def env_dims(env: Any) -> tuple[int, int]:

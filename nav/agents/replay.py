@@ -127,14 +127,15 @@ class ReplayBuffer:
         return self._batch(idx)
 
     def _batch(self, idx: np.ndarray) -> Batch:
+        # take() gathers rows like fancy indexing, with less overhead per call
         return Batch(
-            obs=self.obs[idx],
-            actions=self.actions[idx],
-            rewards=self.rewards[idx],
-            next_obs=self.next_obs[idx],
-            terminated=self.terminated[idx],
-            truncated=self.truncated[idx],
-            next_mask=self.next_mask[idx],
+            obs=self.obs.take(idx, axis=0),
+            actions=self.actions.take(idx),
+            rewards=self.rewards.take(idx),
+            next_obs=self.next_obs.take(idx, axis=0),
+            terminated=self.terminated.take(idx),
+            truncated=self.truncated.take(idx),
+            next_mask=self.next_mask.take(idx, axis=0),
             indices=idx,
         )
 

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import copy
+import math
+
 import numpy as np
 import pytest
 import torch
 from torch import nn
 
 from nav.agents import DQNAgent, DQNConfig, EpsilonSchedule, evaluate, train
+from nav.agents.dqn import clip_gradients
 from nav.agents.loop import run_episode
 
 
@@ -135,6 +139,24 @@ def test_gradient_clipping_limits_the_update_norm():
         ]
     )
     assert float(step.norm()) == pytest.approx(0.1 * 0.5, rel=1e-4)
+
+
+@pytest.mark.parametrize("max_norm", [0.05, 3.0, 1e3, None])
+def test_clip_gradients_matches_torch_clip_grad_norm(max_norm):
+    torch.manual_seed(1)
+    net = nn.Sequential(nn.Linear(5, 4), nn.ReLU(), nn.Linear(4, 3))
+    net(torch.randn(7, 5)).square().sum().backward()
+    reference = copy.deepcopy(net)
+    for p, q in zip(net.parameters(), reference.parameters(), strict=True):
+        q.grad = p.grad.clone()
+    norm = clip_gradients(net.parameters(), max_norm)
+    limit = math.inf if max_norm is None else max_norm
+    expected = nn.utils.clip_grad_norm_(reference.parameters(), limit)
+    assert norm == pytest.approx(float(expected), rel=1e-6)
+    for p, q in zip(net.parameters(), reference.parameters(), strict=True):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-6, atol=0.0)
+    clipped = torch.cat([p.grad.reshape(-1) for p in net.parameters()]).norm()
+    assert float(clipped) <= limit * (1 + 1e-6)
 
 
 def test_learning_starts_and_target_sync_in_env_steps():
