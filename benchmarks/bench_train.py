@@ -11,9 +11,13 @@ every 400 env steps, Huber loss, gradient-norm clip 10, 64-64 ReLU MLP) for ``N`
 steps, one torch thread each. ε follows the same schedule too, since a greedy step costs a
 forward pass and a random one does not: both decay ε linearly from 1 to 0.05 over the first
 ``EXPLORATION_FRACTION`` of the ``N`` steps (SB3's ``exploration_fraction``; ours an env-step
-:class:`~nav.agents.EpsilonSchedule`) instead of the trainer's per-episode schedule. The best
-of ``R`` repeats, run alternately, is compared with the target (the least disturbed run of
-each on a shared machine); the ratio of each ours/SB3 pair is printed beside it.
+:class:`~nav.agents.EpsilonSchedule`) instead of the trainer's per-episode schedule.
+
+The two run alternately, ``R`` times each. The target is judged on the median of the ``R``
+ours/SB3 pair ratios: the two runs of a pair are seconds apart, so a change of machine load
+hits both, and the median ignores a disturbed pair. The ratio of the best runs is printed
+beside it; on a shared machine whose speed drifts it can be far from the median (it was
+2.05 against 1.74 in one run), when one side's best run fell in a quiet minute.
 Stable-Baselines3 is an optional, benchmark-only dependency: without it the comparison is
 skipped with a message (the target, >= 2x SB3's steps/s, is then not checked). The target is
 reported, not asserted.
@@ -25,6 +29,7 @@ import argparse
 import importlib.util
 import json
 import platform
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -94,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--env", choices=("static", "dynamic"), default="static")
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", type=Path, help="write the results to this JSON file")
     args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1:
@@ -122,19 +127,22 @@ def main(argv: list[str] | None = None) -> int:
         out["sb3_steps_per_s"] = None
     else:
         theirs = max(theirs_runs)
-        ratio = max(runs) / theirs
         pair_ratios = [a / b for a, b in zip(runs, theirs_runs, strict=True)]
+        ratio = statistics.median(pair_ratios)
         out.update(
             sb3_steps_per_s=theirs,
             sb3_runs=theirs_runs,
             ratio=ratio,
+            best_ratio=max(runs) / theirs,
             pair_ratios=pair_ratios,
             target_met=bool(ratio >= TARGET_RATIO),
         )
+        print(f"SB3 DQN: {theirs:.0f} env steps/s (best of {args.repeats})")
         print(
-            f"SB3 DQN: {theirs:.0f} env steps/s (best of {args.repeats}); ratio {ratio:.2f} "
-            f"(target >= {TARGET_RATIO:g}: {'met' if ratio >= TARGET_RATIO else 'missed'}); "
-            f"ratio of each ours/SB3 pair: {', '.join(f'{r:.2f}' for r in pair_ratios)}"
+            f"ratio ours/SB3, median of the pairs: {ratio:.2f} (target >= {TARGET_RATIO:g}: "
+            f"{'met' if ratio >= TARGET_RATIO else 'missed'}); pairs: "
+            f"{', '.join(f'{r:.2f}' for r in pair_ratios)}; ratio of the best runs "
+            f"{out['best_ratio']:.2f}"
         )
     if args.json:
         args.json.write_text(json.dumps(out, indent=2, default=float))

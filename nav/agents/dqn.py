@@ -14,10 +14,10 @@ in the target, using the mask stored with s′ in the replay buffer.
 The Q-network is a plain ``torch.nn.Sequential`` of ``Linear`` and ``ReLU`` layers
 (:func:`build_q_network`) — exactly what the accelerator maps onto memristive tiles. Acting
 goes through :attr:`DQNAgent.q_function`, a replaceable hook: by default the online network's
-forward pass; set it to a memristive forward pass, or to a decision-level fusion of per-modality
-Q values, and :meth:`DQNAgent.act` uses that instead. Training always uses
-:meth:`DQNAgent.train_q` (the online network; subclasses may override it, e.g. to inject
-device noise).
+forward pass (in numpy, on views of its parameters: :meth:`DQNAgent.network_q`); set it to a
+memristive forward pass, or to a decision-level fusion of per-modality Q values, and
+:meth:`DQNAgent.act` uses that instead. Training always uses :meth:`DQNAgent.train_q` (the
+online network; subclasses may override it, e.g. to inject device noise).
 
 Table 2 defaults (``DQNConfig()``): γ = 0.99, lr = 0.01, replay 50,000, target network copied
 every 400 **environment steps** (``target_update_unit="updates"`` counts gradient updates
@@ -258,6 +258,7 @@ class DQNAgent:
         self.updates = 0
         self.episodes = 0
         self._q_function: QFunction | None = None
+        self._act_cache: tuple[nn.Module, list[Any], Any] | None = None
 
     # ------------------------------------------------------------------ construction helpers
 
@@ -303,9 +304,38 @@ class DQNAgent:
             raise ValueError(
                 f"observation of shape {x.shape} does not fit obs_dim = {self.obs_dim}"
             )
-        with torch.inference_mode():
-            q = self.online(torch.from_numpy(np.ascontiguousarray(x))).numpy()
+        layers = self._act_layers()
+        if layers is None:
+            with torch.inference_mode():
+                q = self.online(torch.from_numpy(np.ascontiguousarray(x))).numpy()
+        else:
+            q = _linear_relu_forward(layers, x)
         return q[0] if single else q
+
+    def _act_layers(self) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """numpy views ``(W (out, in), b (out,))`` of the online network's Linear layers, or
+        ``None`` unless it is a float32 ``Linear → ReLU → … → Linear`` stack.
+
+        Acting needs the Q values of one observation, where torch's cost per operation
+        (~10 µs per layer here) exceeds the arithmetic: numpy computes the same forward pass
+        in a quarter of the time. The views share the parameters' storage, so optimizer
+        steps and ``load_state_dict`` (both in place) are seen without copying; they are
+        rebuilt when the network or one of its parameters is replaced. Training stays on
+        torch (:meth:`train_q`).
+        """
+        cached = self._act_cache
+        if (
+            cached is not None
+            and cached[0] is self.online
+            and all(m.weight is w and m.bias is b for m, w, b in cached[1])
+        ):
+            return cached[2]
+        linears = _plain_linears(self.online)
+        layers = None
+        if linears is not None:
+            layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
+        self._act_cache = (self.online, [(m, m.weight, m.bias) for m in linears or ()], layers)
+        return layers
 
     def q_values(self, obs: Any) -> np.ndarray:
         """Q values used for acting: the :attr:`q_function` hook if set, else the network."""
@@ -506,6 +536,33 @@ class DQNAgent:
         return load_checkpoint(
             path, load_replay=load_replay, obs_dim=obs_dim, n_actions=n_actions, agent_cls=cls
         )
+
+
+def _plain_linears(net: nn.Module) -> list[nn.Linear] | None:
+    """The Linear layers of a float32 CPU ``Linear → ReLU → … → Linear`` Sequential (biases
+    on), else ``None``."""
+    if not isinstance(net, nn.Sequential) or len(net) % 2 == 0:
+        return None
+    linears = list(net[::2])
+    if not all(type(m) is nn.Linear and m.bias is not None for m in linears):
+        return None
+    if not all(type(m) is nn.ReLU for m in net[1::2]):
+        return None
+    params = [p for m in linears for p in (m.weight, m.bias)]
+    if any(p.dtype != torch.float32 or p.device.type != "cpu" for p in params):
+        return None
+    return linears
+
+
+def _linear_relu_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """h ← max(h·Wᵀ + b, 0) layer by layer, without the ReLU after the last: (B, in) → (B, out)."""
+    h = x
+    for k, (w, b) in enumerate(layers):
+        h = h @ w.T
+        h += b
+        if k < len(layers) - 1:
+            np.maximum(h, 0.0, out=h)
+    return h
 
 
 def clip_gradients(params: Iterable[nn.Parameter], max_norm: float | None) -> float:

@@ -233,6 +233,29 @@ def test_q_function_hook_replaces_act_time_q_values():
     np.testing.assert_allclose(agent.q_values(np.zeros(3)), agent.network_q(np.zeros(3)))
 
 
+def _torch_q(agent, x):
+    with torch.no_grad():
+        return agent.online(torch.as_tensor(np.atleast_2d(x), dtype=torch.float32)).numpy()
+
+
+def test_network_q_equals_the_torch_forward_and_follows_the_parameters():
+    cfg = DQNConfig(optimizer="sgd", lr=0.5, batch_size=4, learning_starts=4)
+    agent = DQNAgent(5, 3, cfg, seed=2)
+    x = np.random.default_rng(0).normal(size=(7, 5))
+    np.testing.assert_allclose(agent.network_q(x), _torch_q(agent, x), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(agent.network_q(x[0]), _torch_q(agent, x[0])[0], rtol=1e-5)
+    before = agent.network_q(x)
+    for k in range(6):  # gradient steps change the weights in place
+        agent.observe(x[k], k % 3, 10.0, x[k + 1], terminated=True)
+    assert not np.allclose(agent.network_q(x), before)
+    np.testing.assert_allclose(agent.network_q(x), _torch_q(agent, x), rtol=1e-5, atol=1e-6)
+    with torch.no_grad():  # a replaced parameter, and a replaced network
+        agent.online[0].weight = nn.Parameter(torch.zeros_like(agent.online[0].weight))
+    np.testing.assert_allclose(agent.network_q(x), _torch_q(agent, x), rtol=1e-5, atol=1e-6)
+    agent.online = nn.Sequential(nn.Linear(5, 4), nn.Tanh(), nn.Linear(4, 3))
+    np.testing.assert_allclose(agent.network_q(x), _torch_q(agent, x), rtol=1e-5, atol=1e-6)
+
+
 def test_loop_can_feed_act_something_else_than_the_observation(chain_env):
     env = chain_env(n=4, time_limit=6)
     agent = DQNAgent.for_env(env, DQNConfig(learning_starts=1000), seed=0)
