@@ -182,12 +182,8 @@ def build_q_network(
 
 
 def _make_optimizer(name: str, params: Any, lr: float) -> torch.optim.Optimizer:
-    if name == "adam":
-        params = list(params)
-        try:  # the fused CPU kernel is ~30% faster per update for these small networks
-            return torch.optim.Adam(params, lr=lr, fused=True)
-        except (RuntimeError, TypeError, ValueError):
-            return torch.optim.Adam(params, lr=lr)
+    if name == "adam":  # the fused CPU kernel is ~30% faster per update for these small networks
+        return torch.optim.Adam(params, lr=lr, fused=True)
     if name == "rmsprop":
         return torch.optim.RMSprop(params, lr=lr)
     return torch.optim.SGD(params, lr=lr)
