@@ -280,7 +280,7 @@ class ImprovedAPF(APF):
     The virtual target is the paper's formula as printed,
     q_virtual = q_goal + λ·(q_goal − q)/‖q_goal − q‖ + Δ_perturb: a point λ cells *beyond* the
     goal, seen from the drone, plus a perturbation. From a trap behind a wall that lies across
-    the goal direction (the default map's walls at y = 20 and y = 10) the virtual target is
+    the goal direction (the walls map's walls at y = 20 and y = 10) the virtual target is
     in nearly the goal's direction (e.g. from (29, 11) the goal is at (31, 0) and the virtual
     target within (31.7 ± 6, −3.9 ± 6)), so it does not reward the sideways detour to the gap:
     it changes the attraction's scale, not the trap. The drone's observation does not contain

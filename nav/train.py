@@ -38,24 +38,27 @@ Convergence episode (1-based): the first episode e such that the training succes
 every window of ``convergence_window`` consecutive episodes ending at e or later is at least
 ``convergence_threshold``; ``None`` if that never holds.
 
-Why the paper's designs do not learn the default map
-----------------------------------------------------
-The default map has two full-height walls across the goal direction (y = 20 with a gap at
-x = 14..17, y = 10 with a gap at x = 8..11). Every Euclidean-distance design (2–5) has a local
-minimum on the goal side of each wall's far end: greedy DQN with ``improved_apf`` learns to
-pass the first gap and then oscillates at (29, 11)–(29, 12) above the second wall, 20 cells
-east of its gap. The virtual target cannot lead out (:class:`nav.rewards.ImprovedAPF`: as
-printed it lies beyond the goal), and ε-greedy exploration with ε → 0.05 over 100 episodes
-does not make the detour: of the 300 training episodes of seed 0, 167 crossed the first wall,
-3 the second and none reached the goal, so the +R_success reward never entered the replay
-buffer. Longer exploration (ε over 250 episodes, 512-step training episodes) did not change
-that. With the two walls made free (same map otherwise, ``benchmarks/bench_learning.py
---height-map``) the same design, agent and hyperparameters do learn (README, "Benchmarks"):
-the reward and the learner work, the map's traps are what they cannot solve.
+Why the paper's designs do not learn the walls map
+--------------------------------------------------
+The default map has no walls: its optimal path is the 62-step Manhattan distance, as the paper
+reports for its static map (Table 6: 62.00 steps for DQN and ICVTLBO). The bundled map
+``walls`` (``--height-map walls``; the default map until that evidence was weighed) adds two
+full-height walls across the goal direction (y = 20 with a gap at x = 14..17, y = 10 with a
+gap at x = 8..11), and the paper's designs do not learn it. Every Euclidean-distance design
+(2–5) has a local minimum on the goal side of each wall's far end: greedy DQN with
+``improved_apf`` learns to pass the first gap and then oscillates at (29, 11)–(29, 12) above
+the second wall, 20 cells east of its gap. The virtual target cannot lead out
+(:class:`nav.rewards.ImprovedAPF`: as printed it lies beyond the goal), and ε-greedy
+exploration with ε → 0.05 over 100 episodes does not make the detour: of the 300 training
+episodes of seed 0, 167 crossed the first wall, 3 the second and none reached the goal, so
+the +R_success reward never entered the replay buffer. Longer exploration (ε over 250
+episodes, 512-step training episodes) did not change that. On the default map (the same map
+without the walls) the same design, agent and hyperparameters do learn (README,
+"Benchmarks"): the reward and the learner work, the walls' traps are what they cannot solve.
 
 Shaping by geodesic distance
 ----------------------------
-ε-greedy rarely reaches the goal of the default map with the paper's designs (above). The extra
+ε-greedy rarely reaches the goal of the walls map with the paper's designs (above). The extra
 design ``geodesic`` (:class:`GeodesicPotential`) is design (5) with Φ = −η·d_geo(q), d_geo the
 6-connected shortest-path distance to the goal on the static map (breadth-first search,
 :func:`nav.planners.bfs_distances`): potential-based, so it leaves the optimal policy unchanged

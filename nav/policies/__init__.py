@@ -6,7 +6,7 @@ name     env                       trained by (exact command also in the sidecar
 static   ``nav/UAVGrid-v0``        ``python -m nav.train --env static --algo mdqn
                                    --episodes 300 --seed 1`` (hardware-aware)
 dynamic  ``nav/UAVGridDynamic-v0`` ``python -m nav.train --env dynamic --episodes 300
-                                   --seed 0 --lr 0.0005 --hidden 64,64``
+                                   --seed 2 --lr 0.0005 --hidden 64,64``
 ======== ========================= =================================================
 
 The other settings are :class:`nav.train.TrainSpec`'s defaults (Double DQN, ``geodesic``

@@ -157,9 +157,9 @@ def test_flying_the_optimal_path_terminates_at_the_goal():
 
 
 def test_collision_terminates_and_time_limit_truncates():
-    env = UAVGridEnv(sensing="truth")
+    env = UAVGridEnv(sensing="truth", height_map="walls")
     env.reset(seed=0)
-    # fly south from (0, 31, 2) into the north wall at y = 20 (x = 0 is part of it)
+    # fly south from (0, 31, 2) into the walls map's north wall at y = 20 (x = 0 is part of it)
     for _ in range(11):
         _, reward, terminated, truncated, info = env.step(1)
         if terminated:

@@ -104,19 +104,17 @@ def test_optimal_path_length_static_is_astar():
 
 
 def test_height_map_reaches_the_env(tmp_path):
-    """The default map with its two full-height walls made free: the shortest path is then the
-    Manhattan distance from start to goal (nothing else blocks the flight level)."""
-    text = resources.files("nav.maps").joinpath("default.txt").read_text(encoding="utf-8")
-    open_text = "\n".join(
-        line.replace("X", ".") if line.startswith("X") else line for line in text.splitlines()
-    )
-    path = tmp_path / "open.txt"
-    path.write_text(open_text + "\n")
+    """The walls map, by name and as a file: its walls force a detour beyond the Manhattan
+    distance, which is the default map's optimum."""
+    text = resources.files("nav.maps").joinpath("walls.txt").read_text(encoding="utf-8")
+    path = tmp_path / "walls-copy.txt"
+    path.write_text(text)
     env = TrainSpec(height_map=str(path)).make_env(training=False)
     world = env.unwrapped.world
     manhattan = sum(abs(a - b) for a, b in zip(world.start, world.goal, strict=True))
-    assert optimal_path_length(env) == manhattan == 62
-    assert optimal_path_length(TrainSpec().make_env(training=False)) > manhattan
+    assert optimal_path_length(env) == 68 > manhattan == 62
+    assert optimal_path_length(TrainSpec(height_map="walls").make_env(training=False)) == 68
+    assert optimal_path_length(TrainSpec().make_env(training=False)) == manhattan
 
 
 def test_optimal_path_length_dynamic_is_at_least_static():
@@ -189,7 +187,7 @@ def test_run_writes_outputs_and_resume_continues(tmp_path):
         "seed",
     ):
         assert key in summary
-    assert summary["optimal_path_length"] == 68 and summary["command"] == "test"
+    assert summary["optimal_path_length"] == 62 and summary["command"] == "test"
 
     second = run_training(spec, tmp_path / "b", resume=tmp_path / "a" / "last.pt")
     assert second.episodes["episode"].tolist() == [4, 5, 6]

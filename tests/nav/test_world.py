@@ -113,8 +113,8 @@ def test_table7_obstacles_start_move_and_reverse_as_documented():
     assert traj[1].tolist() == [[3, 1], [30, 28], [15, 30], [30, 4]]  # Table 7 directions
     steps = np.abs(np.diff(traj, axis=0)).sum(axis=2)
     assert np.all(steps == 1)  # one cell per step, never parked on the default map
-    # m1 climbs x = 3 to the wall at y = 10 and reverses: y = 9 at t = 9, back to 8 at t = 10
-    assert traj[9, 0].tolist() == [3, 9] and traj[10, 0].tolist() == [3, 8]
+    # m1 climbs x = 3 to the block at y = 13 and reverses: y = 12 at t = 12, back to 11 at t = 13
+    assert traj[12, 0].tolist() == [3, 12] and traj[13, 0].tolist() == [3, 11]
     # m4 reaches the west edge (x = 0) at t = 31 and turns back
     assert traj[31, 3].tolist() == [0, 4] and traj[32, 3].tolist() == [1, 4]
     for k, ob in enumerate(TABLE7_OBSTACLES):
@@ -164,7 +164,7 @@ def test_swapping_cells_with_a_dynamic_obstacle_is_a_collision():
 
 
 def test_bad_start_goal_and_obstacles_raise_value_error_naming_them():
-    hm = load_map()
+    hm = load_map("walls")
     assert hm.heights[0, 10] == 6  # the south wall
     with pytest.raises(ValueError, match=r"start \(0, 10, 2\) is inside a static obstacle"):
         World(hm, start=(0, 10, 2))
@@ -228,7 +228,8 @@ def test_default_map_is_solvable_and_its_optimum_is_computed():
     w = World()
     length = bfs_path_length(w.occupancy, w.start, w.goal)
     manhattan = sum(abs(a - b) for a, b in zip(w.start, w.goal, strict=True))
-    assert length is not None and length > manhattan  # the walls force a detour
+    assert length == manhattan == 62  # as the paper's Table 6 reports for its static map
+    assert bfs_path_length(World("walls").occupancy, w.start, w.goal) == 68  # walls: a detour
     path = bfs_path(w.occupancy, w.start, w.goal)
     assert len(path) - 1 == length
     # flying the path in the world reaches the goal without an event on the way
