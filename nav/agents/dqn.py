@@ -16,8 +16,11 @@ The Q-network is a plain ``torch.nn.Sequential`` of ``Linear`` and ``ReLU`` laye
 goes through :attr:`DQNAgent.q_function`, a replaceable hook: by default the online network's
 forward pass (in numpy, on views of its parameters: :meth:`DQNAgent.network_q`); set it to a
 memristive forward pass, or to a decision-level fusion of per-modality Q values, and
-:meth:`DQNAgent.act` uses that instead. Training always uses :meth:`DQNAgent.train_q` (the
-online network; subclasses may override it, e.g. to inject device noise).
+:meth:`DQNAgent.act` uses that instead. Training goes through :meth:`DQNAgent.train_q` (the
+online network; subclasses may override it, e.g. to inject device noise) and
+:meth:`DQNAgent.apply_gradients`; when neither is overridden and the optimizer is plain Adam,
+the same update runs in numpy (:mod:`nav.agents.numpy_mlp`, checked against autograd and
+``torch.optim.Adam`` in the tests), less than half torch's time at these sizes.
 
 Table 2 defaults (``DQNConfig()``): γ = 0.99, lr = 0.01, replay 50,000, target network copied
 every 400 **environment steps** (``target_update_unit="updates"`` counts gradient updates
@@ -49,7 +52,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from nav.agents.replay import ReplayBuffer, _as_mask
+from nav.agents.numpy_mlp import FlatAdam, Layer, LayerViews, backward, forward
+from nav.agents.replay import Batch, ReplayBuffer, _as_mask
 from nav.agents.schedules import EpsilonSchedule
 
 LossName = Literal["mse", "huber"]
@@ -254,7 +258,9 @@ class DQNAgent:
         self.updates = 0
         self.episodes = 0
         self._q_function: QFunction | None = None
-        self._act_cache: tuple[nn.Module, list[Any], Any] | None = None
+        self._online_views = LayerViews()
+        self._target_views = LayerViews()
+        self._numpy_training: tuple[FlatAdam, list[Layer]] | None = None
 
     # ------------------------------------------------------------------ construction helpers
 
@@ -300,38 +306,22 @@ class DQNAgent:
             raise ValueError(
                 f"observation of shape {x.shape} does not fit obs_dim = {self.obs_dim}"
             )
-        layers = self._act_layers()
-        if layers is None:
-            with torch.inference_mode():
-                q = self.online(torch.from_numpy(np.ascontiguousarray(x))).numpy()
-        else:
-            q = _linear_relu_forward(layers, x)
+        q = self._forward_numpy(self.online, self._online_views, x)
         return q[0] if single else q
 
-    def _act_layers(self) -> list[tuple[np.ndarray, np.ndarray]] | None:
-        """numpy views ``(W (out, in), b (out,))`` of the online network's Linear layers, or
-        ``None`` unless it is a float32 ``Linear → ReLU → … → Linear`` stack.
+    @staticmethod
+    def _forward_numpy(net: nn.Module, views: LayerViews, x: np.ndarray) -> np.ndarray:
+        """``net(x)`` for a float32 (B, obs_dim) batch, without gradient, as numpy.
 
-        Acting needs the Q values of one observation, where torch's cost per operation
-        (~10 µs per layer here) exceeds the arithmetic: numpy computes the same forward pass
-        in a quarter of the time. The views share the parameters' storage, so optimizer
-        steps and ``load_state_dict`` (both in place) are seen without copying; they are
-        rebuilt when the network or one of its parameters is replaced. Training stays on
-        torch (:meth:`train_q`).
+        A plain Linear/ReLU network runs in numpy on views of its live parameters
+        (:mod:`nav.agents.numpy_mlp`: a quarter of torch's time for one observation); any
+        other network through torch.
         """
-        cached = self._act_cache
-        if (
-            cached is not None
-            and cached[0] is self.online
-            and all(m.weight is w and m.bias is b for m, w, b in cached[1])
-        ):
-            return cached[2]
-        linears = _plain_linears(self.online)
-        layers = None
-        if linears is not None:
-            layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
-        self._act_cache = (self.online, [(m, m.weight, m.bias) for m in linears or ()], layers)
-        return layers
+        layers = views.of(net)
+        if layers is None:
+            with torch.inference_mode():
+                return net(torch.from_numpy(np.ascontiguousarray(x))).numpy()
+        return forward(layers, x)[-1]
 
     def q_values(self, obs: Any) -> np.ndarray:
         """Q values used for acting: the :attr:`q_function` hook if set, else the network."""
@@ -425,41 +415,61 @@ class DQNAgent:
         terminated: Any,
         next_mask: Any = None,
     ) -> torch.Tensor:
-        """TD targets y for a batch (no gradient).
+        """TD targets y for a batch (no gradient), float32.
 
         DQN: y = r + γ·max_a′ Q(s′, a′; θ⁻); Double DQN: y = r + γ·Q(s′, argmax_a′ Q(s′, a′; θ);
         θ⁻). The bootstrap term is dropped where ``terminated``; the max/argmax range over the
         actions ``next_mask`` allows.
         """
-        r = torch.as_tensor(np.asarray(rewards, dtype=np.float32)).reshape(-1)
-        s2 = torch.as_tensor(np.asarray(next_obs, dtype=np.float32)).reshape(len(r), -1)
-        done = torch.as_tensor(np.asarray(terminated, dtype=bool)).reshape(-1)
-        with torch.no_grad():
-            q_target = self.target(s2)
-            mask = None
-            allowed = None if next_mask is None else np.asarray(next_mask, dtype=bool)
-            if allowed is not None and not allowed.all():  # all allowed: nothing to mask
-                mask = torch.from_numpy(allowed).reshape(q_target.shape)
-            if self.config.double:
-                q_online = self.online(s2)
-                if mask is not None:
-                    q_online = q_online.masked_fill(~mask, -torch.inf)
-                a_star = q_online.argmax(dim=1, keepdim=True)
-                next_v = q_target.gather(1, a_star).squeeze(1)
-            else:
-                if mask is not None:
-                    q_target = q_target.masked_fill(~mask, -torch.inf)
-                next_v = q_target.max(dim=1).values
-            return next_v.masked_fill_(done, 0.0).mul_(self.config.gamma).add_(r)
+        r = np.asarray(rewards, dtype=np.float32).reshape(-1)
+        s2 = np.asarray(next_obs, dtype=np.float32).reshape(len(r), -1)
+        done = np.asarray(terminated, dtype=bool).reshape(-1)
+        q_target = self._forward_numpy(self.target, self._target_views, s2)
+        allowed = None if next_mask is None else np.asarray(next_mask, dtype=bool)
+        if allowed is not None and allowed.all():  # all allowed: nothing to mask
+            allowed = None
+        if allowed is not None:
+            allowed = allowed.reshape(q_target.shape)
+        if self.config.double:
+            q_online = self._forward_numpy(self.online, self._online_views, s2)
+            if allowed is not None:
+                q_online = np.where(allowed, q_online, -np.inf)
+            a_star = q_online.argmax(axis=1)
+            next_v = np.take_along_axis(q_target, a_star[:, None], axis=1)[:, 0]
+        else:
+            if allowed is not None:
+                q_target = np.where(allowed, q_target, -np.inf)
+            next_v = q_target.max(axis=1)
+        next_v = np.where(done, np.float32(0.0), next_v)
+        return torch.from_numpy(next_v * np.float32(self.config.gamma) + r)
 
     def update(self) -> dict[str, float]:
         """One gradient step on a replay minibatch; returns its loss and the gradient norm
-        before clipping."""
+        before clipping.
+
+        A plain Linear/ReLU network trained by plain Adam (the default), with neither
+        :meth:`train_q` nor :meth:`apply_gradients` overridden, is updated in numpy
+        (:mod:`nav.agents.numpy_mlp`: the same arithmetic as autograd and
+        ``torch.optim.Adam``, in less than half the time); every other case through torch.
+        """
         cfg = self.config
         if len(self.replay) == 0:
             raise ValueError("update: the replay buffer is empty")
         b = self.replay.sample(cfg.batch_size)
         y = self.td_targets(b.rewards, b.next_obs, b.terminated, b.next_mask)
+        numpy_training = self._numpy_trainer()
+        if numpy_training is None:
+            loss, grad_norm = self._torch_step(b, y)
+        else:
+            loss, grad_norm = self._numpy_step(*numpy_training, b, y.numpy())
+        self.updates += 1
+        if cfg.target_update_unit == "updates" and self.updates % cfg.target_update_every == 0:
+            self.sync_target()
+        return {"loss": loss, "grad_norm": grad_norm}
+
+    def _torch_step(self, b: Batch, y: torch.Tensor) -> tuple[float, float]:
+        """Loss, autograd and :meth:`apply_gradients`: ``(loss, gradient norm)``."""
+        cfg = self.config
         q_all = self.train_q(torch.from_numpy(b.obs))
         q = q_all.gather(1, torch.from_numpy(b.actions).unsqueeze(1)).squeeze(1)
         if cfg.loss == "huber":
@@ -470,10 +480,61 @@ class DQNAgent:
             p.grad = None  # its profiling hook (8 µs per call)
         loss.backward()
         grad_norm = self.apply_gradients()
-        self.updates += 1
-        if cfg.target_update_unit == "updates" and self.updates % cfg.target_update_every == 0:
-            self.sync_target()
-        return {"loss": float(loss.detach()), "grad_norm": grad_norm}
+        return float(loss.detach()), grad_norm
+
+    def _numpy_trainer(self) -> tuple[list[Layer], FlatAdam, list[Layer]] | None:
+        """The online network's layer views, the flat Adam and its per-layer gradient views
+        for the numpy update, or ``None`` when it does not apply (:meth:`update`)."""
+        cls = type(self)
+        if (
+            cls.train_q is not DQNAgent.train_q
+            or cls.apply_gradients is not DQNAgent.apply_gradients
+        ):
+            return None
+        layers = self._online_views.of(self.online)
+        params = self._online_views.parameters
+        if layers is None or not FlatAdam.fits(self.optimizer, params):
+            return None
+        cached = self._numpy_training
+        if (
+            cached is None
+            or cached[0].optimizer is not self.optimizer
+            or any(p is not q for p, q in zip(cached[0].params, params, strict=True))
+        ):
+            adam = FlatAdam(self.optimizer, params)
+            views = adam.grad_views([tuple(p.shape) for p in params])
+            cached = self._numpy_training = (adam, list(zip(views[::2], views[1::2], strict=True)))
+        return layers, *cached
+
+    def _numpy_step(
+        self, layers: list[Layer], adam: FlatAdam, grads: list[Layer], b: Batch, y: np.ndarray
+    ) -> tuple[float, float]:
+        """The loss, its gradient (:func:`~nav.agents.numpy_mlp.backward`), the clip and an
+        Adam step, all in numpy: ``(loss, gradient norm before clipping)``.
+
+        Loss on the TD errors e = Q(s, a) − y over B rows: MSE mean(e²), gradient 2e/B; Huber
+        mean(½e² if |e| < δ else δ(|e| − ½δ)), gradient clip(e, −δ, δ)/B — as
+        ``F.mse_loss`` / ``F.huber_loss``. The clip is :func:`clip_gradients`'s.
+        """
+        cfg = self.config
+        acts = forward(layers, b.obs)
+        rows = np.arange(len(y))
+        err = acts[-1][rows, b.actions] - y
+        dq = np.zeros_like(acts[-1])
+        if cfg.loss == "huber":
+            delta = np.float32(cfg.huber_delta)
+            size = np.abs(err)
+            loss = np.where(size < delta, 0.5 * err * err, delta * (size - 0.5 * delta)).mean()
+            dq[rows, b.actions] = np.clip(err, -delta, delta) / len(y)
+        else:
+            loss = np.mean(err * err)
+            dq[rows, b.actions] = 2.0 * err / len(y)
+        backward(layers, acts, dq, grads)
+        norm = float(np.sqrt(np.dot(adam.grad, adam.grad)))
+        if cfg.max_grad_norm is not None and norm + 1e-6 > cfg.max_grad_norm:
+            adam.grad *= np.float32(cfg.max_grad_norm / (norm + 1e-6))
+        adam.step()
+        return float(loss), norm
 
     def apply_gradients(self) -> float:
         """Clip the online network's gradients and take the optimizer step; return the
@@ -532,33 +593,6 @@ class DQNAgent:
         return load_checkpoint(
             path, load_replay=load_replay, obs_dim=obs_dim, n_actions=n_actions, agent_cls=cls
         )
-
-
-def _plain_linears(net: nn.Module) -> list[nn.Linear] | None:
-    """The Linear layers of a float32 CPU ``Linear → ReLU → … → Linear`` Sequential (biases
-    on), else ``None``."""
-    if not isinstance(net, nn.Sequential) or len(net) % 2 == 0:
-        return None
-    linears = list(net[::2])
-    if not all(type(m) is nn.Linear and m.bias is not None for m in linears):
-        return None
-    if not all(type(m) is nn.ReLU for m in net[1::2]):
-        return None
-    params = [p for m in linears for p in (m.weight, m.bias)]
-    if any(p.dtype != torch.float32 or p.device.type != "cpu" for p in params):
-        return None
-    return linears
-
-
-def _linear_relu_forward(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
-    """h ← max(h·Wᵀ + b, 0) layer by layer, without the ReLU after the last: (B, in) → (B, out)."""
-    h = x
-    for k, (w, b) in enumerate(layers):
-        h = h @ w.T
-        h += b
-        if k < len(layers) - 1:
-            np.maximum(h, 0.0, out=h)
-    return h
 
 
 def clip_gradients(params: Iterable[nn.Parameter], max_norm: float | None) -> float:
