@@ -15,9 +15,11 @@ Typical use::
     agent.save("runs/x/last.pt", save_replay=True)
     agent = DQNAgent.load("runs/x/last.pt", obs_dim=agent.obs_dim, n_actions=agent.n_actions)
 
-Importing this package does not change torch's thread count; constructing an agent sets it to
+Importing this package does not change thread counts; constructing an agent holds torch's
+intra-op pool and numpy's BLAS (the numpy update's matrix products) to
 ``DQNConfig.torch_threads`` (1 by default: several times faster for these small networks on a
-2-core machine). That setting is process-wide.
+2-core machine, and two processes with two spin-waiting BLAS threads each ran 17× slower than
+with one; ``None`` leaves both alone). That setting is process-wide.
 """
 
 from nav.agents.checkpoint import (

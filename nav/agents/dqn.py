@@ -49,6 +49,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 from torch import nn
 from torch.nn import functional as F
 
@@ -193,6 +194,19 @@ def _make_optimizer(name: str, params: Any, lr: float) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=lr)
 
 
+def _limit_threads(threads: int) -> None:
+    """Hold torch's intra-op pool and numpy's BLAS (through threadpoolctl) to ``threads``.
+
+    The update runs its matrix products in numpy, so BLAS matters as much as torch: OpenBLAS
+    spin-waits its idle threads, and two training processes on this 2-core machine each
+    running two BLAS threads stepped at 68 env steps/s instead of 1,150 with one thread each.
+    Both settings are process-wide.
+    """
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
+    threadpool_limits(threads, user_api="blas")
+
+
 class DQNAgent:
     """A DQN / Double-DQN agent for a flat (Box) observation and ``n_actions`` discrete actions.
 
@@ -234,10 +248,8 @@ class DQNAgent:
         if config is not None and not isinstance(config, DQNConfig):
             raise ValueError(f"config must be a DQNConfig or None, got {type(config).__name__}")
         self.config = config if config is not None else DQNConfig()
-        if self.config.torch_threads is not None and (
-            torch.get_num_threads() != self.config.torch_threads
-        ):
-            torch.set_num_threads(self.config.torch_threads)
+        if self.config.torch_threads is not None:
+            _limit_threads(self.config.torch_threads)
         self.obs_dim = obs_dim
         self.n_actions = n_actions
         self.seed = seed

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from threadpoolctl import threadpool_info, threadpool_limits
 from torch import nn
 
 from nav.agents import DQNAgent, DQNConfig, EpsilonSchedule, evaluate, train
@@ -302,6 +303,20 @@ def test_table2_defaults_and_threads():
     assert DQNConfig(double=True).algo == "ddqn"
     DQNAgent(2, 2, seed=0)
     assert torch.get_num_threads() == 1
+
+
+def _blas_threads() -> set[int]:
+    return {pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"}
+
+
+def test_agent_holds_numpy_blas_to_its_thread_count():
+    """The numpy update's matrix products run on BLAS: construction limits it like torch."""
+    with threadpool_limits(2, user_api="blas"):
+        assert _blas_threads() == {2}
+        DQNAgent(2, 2, DQNConfig(torch_threads=None), seed=0)
+        assert _blas_threads() == {2}  # None leaves it alone
+        DQNAgent(2, 2, seed=0)
+        assert _blas_threads() == {1}
 
 
 @pytest.mark.parametrize(
