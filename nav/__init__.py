@@ -18,13 +18,20 @@ import gymnasium
 
 #: The registered environment ids.
 ENV_IDS = ("nav/UAVGrid-v0", "nav/UAVGridDynamic-v0")
+#: Default episode length cap [steps]: the paper's Table 4 reports 128.00 steps as the average
+#: path length of a configuration that never reached the goal, i.e. its episodes were cut at 128.
+DEFAULT_MAX_EPISODE_STEPS = 128
 
 
 def _register() -> None:
     for env_id, dynamic in zip(ENV_IDS, (False, True), strict=True):
         if env_id not in gymnasium.registry:
+            # The TimeLimit wrapper alone truncates a made env (nav.env.UAVGridEnv's doc).
             gymnasium.register(
-                id=env_id, entry_point="nav.env:UAVGridEnv", kwargs={"dynamic": dynamic}
+                id=env_id,
+                entry_point="nav.env:UAVGridEnv",
+                kwargs={"dynamic": dynamic, "max_episode_steps": None},
+                max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
             )
 
 

@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from nav import DEFAULT_MAX_EPISODE_STEPS
 from nav.fusion import (
     FUSION_METHODS,
     OccupancyFusion,
@@ -46,9 +47,6 @@ from nav.world import (
 SENSING_MODES = ("truth", "single", "dual", "multi")
 #: Modalities of the decision-level fusion, in the order of :meth:`UAVGridEnv.modality_states`.
 MODALITIES = ("lidar", "vision", "imu_gps")
-#: Default episode length cap [steps]: the paper's Table 4 reports 128.00 steps as the average
-#: path length of a configuration that never reached the goal, i.e. its episodes were cut at 128.
-DEFAULT_MAX_EPISODE_STEPS = 128
 
 
 # ============================================================================ rewards
@@ -301,7 +299,10 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
     - ``fusion``: ``"adaptive"`` (residual-based weights) or ``"fixed"`` (noise-model weights).
     - ``reward``: a :class:`RewardFunction` or a ``nav.rewards`` design name (default
       :class:`DefaultReward`).
-    - ``max_episode_steps``: truncation limit (default 128).
+    - ``max_episode_steps``: truncation limit (default 128, :data:`DEFAULT_MAX_EPISODE_STEPS`);
+      ``None``: the env never truncates, a wrapper does. The registered ids are made that way:
+      ``gym.make(id, max_episode_steps=N)`` takes ``N`` for its own ``TimeLimit`` and does not
+      pass it on, so an env cap beside it would silently win whenever it is shorter.
     - ``sensors``: a :class:`~nav.sensors.SensorConfig`; ``degradations``: a
       :class:`~nav.sensors.Degradations` (overrides the config's).
     - ``occupancy``: :class:`~nav.fusion.OccupancyParams`.
@@ -328,7 +329,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         sensing: str = "multi",
         fusion: str = "adaptive",
         reward: RewardFunction | str | None = None,
-        max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
+        max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
         sensors: SensorConfig | None = None,
         degradations: Degradations | None = None,
         occupancy: OccupancyParams | None = None,
@@ -350,8 +351,8 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             raise ValueError(
                 f"fusion: unknown method {fusion!r}; expected one of {', '.join(FUSION_METHODS)}"
             )
-        if int(max_episode_steps) < 1:
-            raise ValueError(f"max_episode_steps: must be >= 1, got {max_episode_steps}")
+        if max_episode_steps is not None and int(max_episode_steps) < 1:
+            raise ValueError(f"max_episode_steps: must be >= 1 or None, got {max_episode_steps}")
         half = tuple(int(h) for h in patch_half)
         if len(half) != 3 or min(half) < 0:
             raise ValueError(f"patch_half: expected three integers >= 0, got {patch_half!r}")
@@ -362,7 +363,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self.sensing = sensing
         self.fusion = fusion
         self.reward_fn: RewardFunction = _make_reward(reward)
-        self.max_episode_steps = int(max_episode_steps)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.terminate_on_boundary = bool(terminate_on_boundary)
         self.info_modality_states = bool(modality_states)
         self.world = World(height_map, obstacles, step_s=step_s)
@@ -458,7 +459,8 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         terminated = (
             events.goal or events.collision or (events.boundary and self.terminate_on_boundary)
         )
-        truncated = not terminated and state.t >= self.max_episode_steps
+        cap = self.max_episode_steps
+        truncated = not terminated and cap is not None and state.t >= cap
         return self._observation(), reward, bool(terminated), bool(truncated), self._info()
 
     # ------------------------------------------------------------------ sensing

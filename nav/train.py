@@ -52,8 +52,9 @@ the second wall, 20 cells east of its gap. The virtual target cannot lead out
 exploration with ε → 0.05 over 100 episodes does not make the detour: of the 300 training
 episodes of seed 0, 167 crossed the first wall, 3 the second and none reached the goal, so
 the +R_success reward never entered the replay buffer. Longer exploration (ε over 250
-episodes, 512-step training episodes) did not change that. On the default map (the same map
-without the walls) the same design, agent and hyperparameters do learn (README,
+episodes) did not change that (512-step training episodes were asked for in the same
+trial, but the env then cut every episode at 128 steps, a bug since fixed). On the default map
+(the same map without the walls) the same design, agent and hyperparameters do learn (README,
 "Benchmarks"): the reward and the learner work, the walls' traps are what they cannot solve.
 
 Shaping by geodesic distance
@@ -162,7 +163,9 @@ class TrainSpec:
     loss : str
         ``"huber"`` (ours: the ±100 terminal rewards make MSE gradients spiky) or ``"mse"``.
     train_max_steps : int
-        Episode cap during training [steps]. Ours: 256, twice the evaluation cap.
+        Episode cap during training [steps]. Ours: 128, the evaluation cap. (Runs before
+        2026-12-16 record 256 here, but the env then cut every made env at its own default of
+        128, so 128 is what they trained with; the bundled policies' sidecars say so.)
     eval_max_steps : int
         Episode cap of greedy evaluation [steps] (the env's default, 128).
     eval_every : int
@@ -192,7 +195,7 @@ class TrainSpec:
     epsilon_episodes: int = 100
     hidden: tuple[int, ...] = (64, 64)
     loss: str = "huber"
-    train_max_steps: int = 256
+    train_max_steps: int = 128
     eval_max_steps: int = 128
     eval_every: int = 25
     eval_episodes: int = 3

@@ -178,6 +178,39 @@ def test_collision_terminates_and_time_limit_truncates():
     assert env.step(0)[2]
 
 
+def _steps_until_truncated(env: gym.Env, limit: int) -> int | None:
+    """Bump into the north boundary (the drone stays put) until truncation; None if none."""
+    env.reset(seed=0)
+    for t in range(1, limit + 1):
+        _, _, terminated, truncated, _ = env.step(0)
+        assert not terminated
+        if truncated:
+            return t
+    return None
+
+
+@pytest.mark.parametrize("cap", [5, 128, 300])
+def test_made_env_truncates_at_the_cap_given_to_make(cap):
+    """gym.make keeps max_episode_steps for its TimeLimit: the env must not cut earlier."""
+    env = gym.make("nav/UAVGrid-v0", sensing="truth", max_episode_steps=cap)
+    assert _steps_until_truncated(env, 400) == cap
+
+
+def test_env_cap_defaults_and_none():
+    env = gym.make("nav/UAVGrid-v0", sensing="truth")
+    assert _steps_until_truncated(env, 400) == nav.DEFAULT_MAX_EPISODE_STEPS == 128
+    env = UAVGridEnv(sensing="truth", max_episode_steps=None)
+    assert _steps_until_truncated(env, 400) is None
+
+
+def test_training_env_truncates_at_the_training_cap():
+    from nav.train import TrainSpec
+
+    spec = TrainSpec(train_max_steps=200, eval_max_steps=40)
+    assert _steps_until_truncated(spec.make_env(training=True), 400) == 200
+    assert _steps_until_truncated(spec.make_env(training=False), 400) == 40
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
