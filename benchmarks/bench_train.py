@@ -4,7 +4,7 @@
 [--json PATH]``
 
 Both learn on the same env (``nav/UAVGrid-v0`` with multi-modal sensing and the ``geodesic``
-reward, 128-step training episodes) with the same algorithm (plain DQN: SB3 has no Double DQN)
+reward, 256-step training episodes) with the same algorithm (plain DQN: SB3 has no Double DQN)
 and the same hyperparameters (:class:`nav.train.TrainSpec` defaults: Adam lr 5e-4, γ 0.99,
 replay 50,000, batch 64, learning from 1,000 transitions, one update per step, target copied
 every 400 env steps, Huber loss, gradient-norm clip 10, 64-64 ReLU MLP) for ``N`` environment

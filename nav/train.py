@@ -163,9 +163,11 @@ class TrainSpec:
     loss : str
         ``"huber"`` (ours: the ±100 terminal rewards make MSE gradients spiky) or ``"mse"``.
     train_max_steps : int
-        Episode cap during training [steps]. Ours: 128, the evaluation cap. (Runs before
-        2026-12-16 record 256 here, but the env then cut every made env at its own default of
-        128, so 128 is what they trained with; the bundled policies' sidecars say so.)
+        Episode cap during training [steps]. Ours: 256, twice the evaluation cap: improved-APF
+        DQN met the learning target (``benchmarks/bench_learning.py``) for 14 of 15 seeds
+        (0–4, 10–19) with it against 5 of 15 with 128. (Runs before 2026-12-16 record 256 but
+        trained with 128: the env then cut every made env at its own default; the bundled
+        policies' sidecars say so.)
     eval_max_steps : int
         Episode cap of greedy evaluation [steps] (the env's default, 128).
     eval_every : int
@@ -195,7 +197,7 @@ class TrainSpec:
     epsilon_episodes: int = 100
     hidden: tuple[int, ...] = (64, 64)
     loss: str = "huber"
-    train_max_steps: int = 128
+    train_max_steps: int = 256
     eval_max_steps: int = 128
     eval_every: int = 25
     eval_episodes: int = 3

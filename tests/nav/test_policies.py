@@ -51,6 +51,8 @@ def test_bundled_policy_records_the_command_that_made_it(name):
     assert argv[:3] == ["python", "-m", "nav.train"]
     args = build_parser().parse_args(argv[3:])
     assert args.scenario == name and args.seed == meta["seed"]
+    # the command, run today, trains with exactly the recorded spec
+    assert spec_from_args(args).to_dict() == meta["extra"]["source"]["train_spec"]
     assert meta["extra"]["source"]["train_spec"]["sensing"] == "multi"
 
 
