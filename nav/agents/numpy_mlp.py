@@ -17,13 +17,25 @@ Q = h_{L−1}·W_Lᵀ + b_L; δ_L = ∂loss/∂Q):
 - ∂loss/∂W_k = δ_kᵀ·h_{k−1},  ∂loss/∂b_k = Σ_rows δ_k,
   δ_{k−1} = (δ_k·W_k) ⊙ [h_{k−1} > 0]   (the ReLU's derivative, as torch takes it: 0 at 0)
 - Adam (Kingma & Ba 2015, as ``torch.optim.Adam`` with ``weight_decay=0``, no AMSGrad):
-  t ← t + 1, m ← m + (1 − β₁)(g − m), v ← β₂·v + (1 − β₂)·g²,
+  t ← t + 1, m ← β₁·m + (1 − β₁)·g, v ← β₂·v + (1 − β₂)·g²,
   θ ← θ − (lr/(1 − β₁ᵗ))·m / (√v/√(1 − β₂ᵗ) + ε)
+
+Adam's step runs with subnormal floats flushed to zero (:func:`subnormals_flushed`): the first
+moment of a parameter whose gradient has stopped (the weights of a dead ReLU unit) decays by
+β₁ per step through the subnormal range (1.2e-38 down to 1.4e-45, about 150 steps), and on
+this CPU a multiply or divide that reads and writes subnormals costs ~40× a normal one (130 µs
+against 3.5 µs per pass over 26k floats). That made a step ~320 µs instead of ~100 µs in the
+stretches of a run where many moments were subnormal. A moment that small moves its weight by
+lr·m/ε < 1e-30 (ε = 1e-8), far below float32 resolution, so flushing changes no update.
+torch computes m as a lerp, m + (1 − β₁)(g − m), the same but for rounding (~1e-6 relative
+here); we use the product form because under flushing the lerp's last increments round to
+zero and m stalls near 1e-37 instead of decaying to 0 as torch's does.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -31,6 +43,29 @@ from torch import nn
 
 #: ``(W (out, in), b (out,))`` numpy views of one Linear layer's parameters.
 Layer = tuple[np.ndarray, np.ndarray]
+
+_SUBNORMAL = np.float32(1e-39)
+
+
+def flushing_subnormals() -> bool:
+    """Whether this thread flushes subnormal floats to zero (FTZ/DAZ): torch can set the mode
+    but not report it, so test it — a subnormal operand then reads, or its product rounds, to 0."""
+    return bool(_SUBNORMAL * np.float32(1.0) == 0.0)
+
+
+@contextlib.contextmanager
+def subnormals_flushed() -> Iterator[None]:
+    """Flush subnormal floats to zero on this thread inside the block (through
+    ``torch.set_flush_denormal``; numpy runs on the same thread's FPU mode), then restore the
+    mode found. Without CPU support (``set_flush_denormal`` returns False) nothing changes."""
+    if flushing_subnormals():
+        yield
+        return
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def plain_linears(net: nn.Module) -> list[nn.Linear] | None:
@@ -179,17 +214,21 @@ class FlatAdam:
 
     def step(self) -> None:
         """One Adam step (module doc) with :attr:`grad` as the gradient and the group's
-        current lr, betas and eps."""
+        current lr, betas and eps, subnormals flushed."""
         if not self._state_is_flat():
             self._flatten_state()
+        with subnormals_flushed():
+            self._step()
+
+    def _step(self) -> None:
         group = self.optimizer.param_groups[0]
         beta1, beta2 = group["betas"]
         for _, step in self._views:  # torch keeps one step count per parameter
             step += 1.0
         t = float(self._views[0][1])
         g, m, v, tmp = self.grad, self._m_np, self._v_np, self._tmp
-        np.subtract(g, m, out=tmp)
-        tmp *= 1.0 - beta1
+        m *= beta1  # not torch's lerp (module doc)
+        np.multiply(g, 1.0 - beta1, out=tmp)
         m += tmp
         v *= beta2
         np.multiply(g, g, out=tmp)

@@ -12,7 +12,14 @@ from torch import nn
 
 from nav.agents import DQNAgent, DQNConfig
 from nav.agents.dqn import build_q_network
-from nav.agents.numpy_mlp import FlatAdam, LayerViews, backward, forward
+from nav.agents.numpy_mlp import (
+    FlatAdam,
+    LayerViews,
+    backward,
+    flushing_subnormals,
+    forward,
+    subnormals_flushed,
+)
 
 
 class TorchPathAgent(DQNAgent):
@@ -69,6 +76,60 @@ def test_flat_adam_equals_torch_adam_and_keeps_its_state_dict(fused):
         assert float(ours_state[i]["step"]) == float(ref_state[i]["step"]) == 30
         for key in ("exp_avg", "exp_avg_sq"):
             torch.testing.assert_close(ours_state[i][key], ref_state[i][key])
+
+
+needs_ftz = pytest.mark.skipif(
+    not torch.set_flush_denormal(False), reason="this CPU cannot flush subnormals"
+)
+
+
+@needs_ftz
+@pytest.mark.parametrize("found", [False, True])
+def test_subnormals_flushed_restores_the_mode_it_found(found):
+    torch.set_flush_denormal(found)
+    try:
+        assert flushing_subnormals() is found
+        with subnormals_flushed():
+            assert flushing_subnormals()
+            assert np.float32(1e-39) * np.float32(1.0) == 0.0
+        assert flushing_subnormals() is found
+    finally:
+        torch.set_flush_denormal(False)
+    assert np.float32(1e-39) * np.float32(1.0) > 0.0
+
+
+@needs_ftz
+def test_flat_adam_flushes_decaying_moments_without_changing_the_update():
+    """Gradients that stop (a dead unit) leave m decaying by β₁ through the subnormal range:
+    ours holds exact zeros there, torch's subnormals, and the weights agree."""
+    torch.manual_seed(3)
+    ours_net, ref_net = build_q_network(5, 2, (4,)), build_q_network(5, 2, (4,))
+    ref_net.load_state_dict(ours_net.state_dict())
+    ours_opt = torch.optim.Adam(ours_net.parameters(), lr=0.01, fused=True)
+    ref_opt = torch.optim.Adam(ref_net.parameters(), lr=0.01, fused=True)
+    params = list(ours_net.parameters())
+    adam = FlatAdam(ours_opt, params)
+    views = adam.grad_views([tuple(p.shape) for p in params])
+    rng = np.random.default_rng(4)
+    tiny = np.finfo(np.float32).tiny
+    for k in range(1200):  # 0.9**k·|m| passes 1.2e-38 near k = 830
+        for v, p in zip(views, ref_net.parameters(), strict=True):
+            v[...] = rng.normal(size=v.shape)
+            v[..., :1] = 0.0 if k >= 10 else v[..., :1]  # the first column stops after 10 steps
+            p.grad = torch.from_numpy(v.copy())
+        adam.step()
+        ref_opt.step()
+        ref_m = np.concatenate(
+            [ref_opt.state[p]["exp_avg"].numpy().ravel() for p in ref_net.parameters()]
+        )
+        if np.any((ref_m != 0) & (np.abs(ref_m) < tiny)):
+            break
+    else:
+        pytest.fail("torch's moments never became subnormal")
+    ours_m = adam._m_np
+    assert not np.any((ours_m != 0) & (np.abs(ours_m) < tiny))
+    np.testing.assert_allclose(ours_m, ref_m, rtol=1e-5, atol=tiny)
+    _params_close(ours_net, ref_net, atol=1e-5)
 
 
 def test_flat_adam_reflattens_a_state_loaded_from_outside():
