@@ -472,6 +472,11 @@ class AnalogTile:
         self.unit_a = self._read_path.unit_a
         self.read_energy_j, self.read_time_s = self._read_costs()
 
+    @property
+    def read_path(self) -> ReadPath:
+        """The precomputed read of the current programming state (:class:`ReadPath`)."""
+        return self._read_path
+
     # -- programming ---------------------------------------------------------------------------
 
     def _program(self, target: FloatArray) -> None:

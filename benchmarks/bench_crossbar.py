@@ -7,6 +7,9 @@ levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, 
   with the read path in float32 and in float64 (``TileConfig.dtype``);
 * the ratio of its time to torch's float32 forward of the same weights at the same batch
   (goal, issue 3: at most 3× at batch 1024);
+* the floor of the exact read-noise model in float32: only the arithmetic a read with
+  per-cell noise cannot skip — per tile, the signal and variance products and one Gaussian
+  draw per output (:mod:`accel.readpath`) — timed alone, as a ratio to torch as well;
 * the ratio to IBM aihwkit's ``AnalogLinear`` layers with ``TorchInferenceRPUConfig`` (8-bit
   input and output resolution, 2 % output noise per read — its torch tile has no
   conductance-proportional read noise) when aihwkit is installed — an optional,
@@ -76,6 +79,30 @@ def build_model(seed: int) -> nn.Sequential:
         if k < len(SIZES) - 2:
             layers.append(nn.ReLU())
     return nn.Sequential(*layers).eval()
+
+
+def exact_noise_floor(net: MemristiveMLP, batch: int) -> Callable[[], None]:
+    """One call of the arithmetic no exact per-cell read-noise model can skip, for every tile
+    of ``net`` at ``batch``: a = c·M and Σ c²·Q into kept buffers, and one N(0, 1) per output
+    (:mod:`accel.readpath`'s equations) — no converters, clipping, ledger or ReLU."""
+    rng = np.random.default_rng(0)
+    work = []
+    for layer in net.layers:
+        for tile in itertools.chain.from_iterable(layer.tiles):
+            path = tile.read_path
+            dtype = path.signal.dtype
+            codes = rng.integers(-127, 128, (batch, tile.rows)).astype(dtype)
+            out = np.empty((batch, tile.cols), dtype)
+            work.append((codes, codes * codes, path.signal, path.variance, out, out.copy(),
+                         torch.empty((batch, tile.cols))))  # fmt: skip
+
+    def run() -> None:
+        for codes, squares, signal, variance, a, var, normals in work:
+            np.matmul(codes, signal, out=a)
+            np.matmul(squares, variance, out=var)
+            normals.normal_()
+
+    return run
 
 
 def aihwkit_model(model: nn.Sequential) -> tuple[Any, str]:
@@ -153,6 +180,7 @@ def main() -> None:
             contenders["aihwkit"] = lambda x=x_torch: analog(x)
         for dtype, net in nets.items():
             contenders[dtype] = lambda x=x, net=net: net.forward(x)
+        contenders["floor"] = exact_noise_floor(nets["float32"], batch)
         with torch.no_grad():
             t = timed(contenders, *repeats)
         t_torch, t_aihw = t["torch"], t.get("aihwkit")
@@ -178,6 +206,12 @@ def main() -> None:
                   f"{t_mem / t_torch:.2f}×{goal}")  # fmt: skip
             if t_aihw:
                 print(f"  {'':19s}→ memcosim/aihwkit = {t_mem / t_aihw:.2f}×")
+        t_floor = t["floor"]
+        figures[f"b{batch}_exact_noise_floor_s"] = t_floor
+        figures[f"b{batch}_exact_noise_floor_ratio_vs_torch"] = t_floor / t_torch
+        print(f"  exact-noise floor  {batch / t_floor:12.4g} inferences/s  "
+              f"({t_floor * 1e3:.3f} ms per call)  → floor/torch = {t_floor / t_torch:.2f}×"
+              "  (float32: two products per tile, one normal per output)")  # fmt: skip
     figures["aihwkit"] = aihwkit_status
     figures["goal_ratio_vs_torch_b1024"] = 3.0
     cosim_step(figures, repeats_small)

@@ -8,8 +8,9 @@ reward, 256-step training episodes) with the same algorithm (plain DQN: SB3 has 
 and the same hyperparameters (:class:`nav.train.TrainSpec` defaults: Adam lr 5e-4, γ 0.99,
 replay 50,000, batch 64, learning from 1,000 transitions, one update per step, target copied
 every 400 env steps, Huber loss, gradient-norm clip 10, 64-64 ReLU MLP) for ``N`` environment
-steps, one torch thread each. ε follows the same schedule too, since a greedy step costs a
-forward pass and a random one does not: both decay ε linearly from 1 to 0.05 over the first
+steps, one thread each (torch's, and numpy's BLAS for ours: the agent holds both). ε follows
+the same schedule too, since a greedy step costs a forward pass and a random one does not:
+both decay ε linearly from 1 to 0.05 over the first
 ``EXPLORATION_FRACTION`` of the ``N`` steps (SB3's ``exploration_fraction``; ours an env-step
 :class:`~nav.agents.EpsilonSchedule`) instead of the trainer's per-episode schedule.
 

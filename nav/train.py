@@ -49,13 +49,14 @@ gap at x = 8..11), and the paper's designs do not learn it. Every Euclidean-dist
 ``improved_apf`` learns to pass the first gap and then oscillates at (29, 11)–(29, 12) above
 the second wall, 20 cells east of its gap. The virtual target cannot lead out
 (:class:`nav.rewards.ImprovedAPF`: as printed it lies beyond the goal), and ε-greedy
-exploration with ε → 0.05 over 100 episodes does not make the detour: of the 300 training
-episodes of seed 0, 167 crossed the first wall, 3 the second and none reached the goal, so
-the +R_success reward never entered the replay buffer. Longer exploration (ε over 250
-episodes) did not change that (512-step training episodes were asked for in the same
-trial, but the env then cut every episode at 128 steps, a bug since fixed). On the default map
-(the same map without the walls) the same design, agent and hyperparameters do learn (README,
-"Benchmarks"): the reward and the learner work, the walls' traps are what they cannot solve.
+exploration with ε → 0.05 over 100 episodes does not make the detour: with 128-step
+training episodes, of the 300 of seed 0 167 crossed the first wall, 3 the second and none
+reached the goal, so the +R_success reward never entered the replay buffer; with 256-step
+episodes none of seeds 0–4's reached it either. Longer exploration did
+not help either: ε over 250 episodes with 512-step training episodes, seed 0, no episode
+reached the goal. On the default map (the same map without the walls) the same design, agent
+and hyperparameters do learn (README, "Benchmarks"): the reward and the learner work, the
+walls' traps are what they cannot solve.
 
 Shaping by geodesic distance
 ----------------------------
