@@ -52,11 +52,11 @@ the second wall, 20 cells east of its gap. The virtual target cannot lead out
 exploration with ε → 0.05 over 100 episodes does not make the detour: with 128-step
 training episodes, of the 300 of seed 0 167 crossed the first wall, 3 the second and none
 reached the goal, so the +R_success reward never entered the replay buffer; with 256-step
-episodes none of seeds 0–4's reached it either. Longer exploration did
-not help either: ε over 250 episodes with 512-step training episodes, seed 0, no episode
-reached the goal. On the default map (the same map without the walls) the same design, agent
-and hyperparameters do learn (README, "Benchmarks"): the reward and the learner work, the
-walls' traps are what they cannot solve.
+episodes none of seeds 0–4's reached it. Longer exploration did not help: with ε over 250
+episodes and 512-step training episodes no episode of seed 0 reached the goal. On the
+default map (the same map without the walls) the same design, agent and hyperparameters do
+learn (README, "Benchmarks"): the reward and the learner work, the walls' traps are what they
+cannot solve.
 
 Shaping by geodesic distance
 ----------------------------
@@ -166,7 +166,8 @@ class TrainSpec:
     train_max_steps : int
         Episode cap during training [steps]. Ours: 256, twice the evaluation cap: improved-APF
         DQN met the learning target (``benchmarks/bench_learning.py``) for 14 of 15 seeds
-        (0–4, 10–19) with it against 5 of 15 with 128. (Runs before 2026-12-16 record 256 but
+        (0–4, 10–19) with it against 5 of 15 with 128, and for 10 of 10 held-out seeds
+        (20–29). (Runs before 2026-12-16 record 256 but
         trained with 128: the env then cut every made env at its own default; the bundled
         policies' sidecars say so.)
     eval_max_steps : int
