@@ -50,9 +50,10 @@ def test_backward_equals_autograd(hidden):
         np.testing.assert_allclose(g, e, rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("fused", [True, False])
-def test_flat_adam_equals_torch_adam_and_keeps_its_state_dict(fused):
-    torch.manual_seed(1)
+def _twin_adams(seed: int, fused: bool) -> tuple:
+    """Two equal 5-4-2 networks, each with torch's Adam (lr 0.01); the first stepped by a
+    FlatAdam: (ours_net, ref_net, ours_opt, ref_opt, flat_adam, flat_adam's grad views)."""
+    torch.manual_seed(seed)
     ours_net, ref_net = build_q_network(5, 2, (4,)), build_q_network(5, 2, (4,))
     ref_net.load_state_dict(ours_net.state_dict())
     ours_opt = torch.optim.Adam(ours_net.parameters(), lr=0.01, fused=fused)
@@ -60,6 +61,12 @@ def test_flat_adam_equals_torch_adam_and_keeps_its_state_dict(fused):
     params = list(ours_net.parameters())
     adam = FlatAdam(ours_opt, params)
     views = adam.grad_views([tuple(p.shape) for p in params])
+    return ours_net, ref_net, ours_opt, ref_opt, adam, views
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_flat_adam_equals_torch_adam_and_keeps_its_state_dict(fused):
+    ours_net, ref_net, ours_opt, ref_opt, adam, views = _twin_adams(1, fused)
     rng = np.random.default_rng(0)
     for k in range(30):
         if k == 15:  # hyperparameters are read from the group at each step
@@ -102,14 +109,7 @@ def test_subnormals_flushed_restores_the_mode_it_found(found):
 def test_flat_adam_flushes_decaying_moments_without_changing_the_update():
     """Gradients that stop (a dead unit) leave m decaying by β₁ through the subnormal range:
     ours holds exact zeros there, torch's subnormals, and the weights agree."""
-    torch.manual_seed(3)
-    ours_net, ref_net = build_q_network(5, 2, (4,)), build_q_network(5, 2, (4,))
-    ref_net.load_state_dict(ours_net.state_dict())
-    ours_opt = torch.optim.Adam(ours_net.parameters(), lr=0.01, fused=True)
-    ref_opt = torch.optim.Adam(ref_net.parameters(), lr=0.01, fused=True)
-    params = list(ours_net.parameters())
-    adam = FlatAdam(ours_opt, params)
-    views = adam.grad_views([tuple(p.shape) for p in params])
+    ours_net, ref_net, _, ref_opt, adam, views = _twin_adams(3, fused=True)
     rng = np.random.default_rng(4)
     tiny = np.finfo(np.float32).tiny
     for k in range(1200):  # 0.9**k·|m| passes 1.2e-38 near k = 830
