@@ -115,7 +115,8 @@ def test_flat_adam_flushes_decaying_moments_without_changing_the_update():
     for k in range(1200):  # 0.9**k·|m| passes 1.2e-38 near k = 830
         for v, p in zip(views, ref_net.parameters(), strict=True):
             v[...] = rng.normal(size=v.shape)
-            v[..., :1] = 0.0 if k >= 10 else v[..., :1]  # the first column stops after 10 steps
+            if k >= 10:  # the first column's gradient stops after 10 steps
+                v[..., :1] = 0.0
             p.grad = torch.from_numpy(v.copy())
         adam.step()
         ref_opt.step()
