@@ -7,9 +7,11 @@ levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, 
   with the read path in float32 and in float64 (``TileConfig.dtype``);
 * the ratio of its time to torch's float32 forward of the same weights at the same batch
   (goal, issue 3: at most 3× at batch 1024);
-* the floor of the exact read-noise model in float32: only the arithmetic a read with
-  per-cell noise cannot skip — per tile, the signal and variance products and one Gaussian
-  draw per output (:mod:`accel.readpath`) — timed alone, as a ratio to torch as well;
+* the floor of the exact read-noise model in float32, in its three parts, each timed alone
+  as a ratio to torch: per tile, the signal product, the variance product (per-cell noise)
+  and one Gaussian draw per output (:mod:`accel.readpath`). Signal and draws alone are the
+  least that a read with one independent Gaussian per output costs done this way (numpy's
+  float32 product, torch's generator), whatever variance its noise model gives each output;
 * the ratio to IBM aihwkit's ``AnalogLinear`` layers with ``TorchInferenceRPUConfig`` (8-bit
   input and output resolution, 2 % output noise per read — its torch tile has no
   conductance-proportional read noise) when aihwkit is installed — an optional,
@@ -81,28 +83,42 @@ def build_model(seed: int) -> nn.Sequential:
     return nn.Sequential(*layers).eval()
 
 
-def exact_noise_floor(net: MemristiveMLP, batch: int) -> Callable[[], None]:
-    """One call of the arithmetic no exact per-cell read-noise model can skip, for every tile
-    of ``net`` at ``batch``: a = c·M and Σ c²·Q into kept buffers, and one N(0, 1) per output
-    (:mod:`accel.readpath`'s equations) — no converters, clipping, ledger or ReLU."""
+FLOOR_PARTS = {
+    "signal": "Σ c·M, one product per tile",
+    "variance": "Σ c²·Q, one product per tile",
+    "normals": "one N(0, 1) per output",
+}
+
+
+def exact_noise_floor(net: MemristiveMLP, batch: int) -> dict[str, Callable[[], None]]:
+    """The arithmetic no exact per-cell read-noise model can skip, for every tile of ``net``
+    at ``batch``, as three calls timed apart (:mod:`accel.readpath`'s equations): ``signal``
+    a = c·M and ``variance`` Σ c²·Q into kept buffers, and ``normals``, one N(0, 1) per
+    output — no converters, clipping, ledger or ReLU."""
     rng = np.random.default_rng(0)
-    work = []
+    signal, variance, normals = [], [], []
     for layer in net.layers:
         for tile in itertools.chain.from_iterable(layer.tiles):
             path = tile.read_path
             dtype = path.signal.dtype
             codes = rng.integers(-127, 128, (batch, tile.rows)).astype(dtype)
             out = np.empty((batch, tile.cols), dtype)
-            work.append((codes, codes * codes, path.signal, path.variance, out, out.copy(),
-                         torch.empty((batch, tile.cols))))  # fmt: skip
+            signal.append((codes, path.signal, out))
+            variance.append((codes * codes, path.variance, out.copy()))
+            normals.append(torch.empty((batch, tile.cols)))
 
-    def run() -> None:
-        for codes, squares, signal, variance, a, var, normals in work:
-            np.matmul(codes, signal, out=a)
-            np.matmul(squares, variance, out=var)
-            normals.normal_()
+    def products(work: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Callable[[], None]:
+        def run() -> None:
+            for x, m, out in work:
+                np.matmul(x, m, out=out)
 
-    return run
+        return run
+
+    def draws() -> None:
+        for z in normals:
+            z.normal_()
+
+    return {"signal": products(signal), "variance": products(variance), "normals": draws}
 
 
 def aihwkit_model(model: nn.Sequential) -> tuple[Any, str]:
@@ -180,7 +196,7 @@ def main() -> None:
             contenders["aihwkit"] = lambda x=x_torch: analog(x)
         for dtype, net in nets.items():
             contenders[dtype] = lambda x=x, net=net: net.forward(x)
-        contenders["floor"] = exact_noise_floor(nets["float32"], batch)
+        contenders |= exact_noise_floor(nets["float32"], batch)
         with torch.no_grad():
             t = timed(contenders, *repeats)
         t_torch, t_aihw = t["torch"], t.get("aihwkit")
@@ -206,12 +222,19 @@ def main() -> None:
                   f"{t_mem / t_torch:.2f}×{goal}")  # fmt: skip
             if t_aihw:
                 print(f"  {'':19s}→ memcosim/aihwkit = {t_mem / t_aihw:.2f}×")
-        t_floor = t["floor"]
+        t_floor = sum(t[part] for part in FLOOR_PARTS)
+        per_output_floor = t["signal"] + t["normals"]
         figures[f"b{batch}_exact_noise_floor_s"] = t_floor
         figures[f"b{batch}_exact_noise_floor_ratio_vs_torch"] = t_floor / t_torch
-        print(f"  exact-noise floor  {batch / t_floor:12.4g} inferences/s  "
-              f"({t_floor * 1e3:.3f} ms per call)  → floor/torch = {t_floor / t_torch:.2f}×"
-              "  (float32: two products per tile, one normal per output)")  # fmt: skip
+        figures[f"b{batch}_per_output_noise_floor_ratio_vs_torch"] = per_output_floor / t_torch
+        print("  floor of the exact read (float32, each part timed alone):")
+        for part, what in FLOOR_PARTS.items():
+            figures[f"b{batch}_floor_{part}_s"] = t[part]
+            ratio = t[part] / t_torch
+            print(f"    {part:9s} {t[part] * 1e3:7.3f} ms  → {ratio:.2f}× torch  ({what})")
+        print(f"    sum       {t_floor * 1e3:7.3f} ms  → {t_floor / t_torch:.2f}× torch")
+        print(f"    signal + normals, the least a read with independent noise per output "
+              f"costs: {per_output_floor / t_torch:.2f}× torch")  # fmt: skip
     figures["aihwkit"] = aihwkit_status
     figures["goal_ratio_vs_torch_b1024"] = 3.0
     cosim_step(figures, repeats_small)
