@@ -6,11 +6,12 @@ never leaves a half-written file behind: what it finished stays readable, the re
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,23 @@ def prepare_out_dir(path: str | os.PathLike[str]) -> Path:
     if not os.access(out, os.W_OK | os.X_OK):
         raise ValueError(f"--out: folder {str(out)!r} is not writable")
     return out
+
+
+@contextlib.contextmanager
+def output_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """:func:`prepare_out_dir` for the span of a run: the folders it creates (``path`` and any
+    missing parents) are removed again if the run leaves them empty, so that a run that fails
+    before writing anything leaves no trace; a folder that existed is never removed."""
+    out = Path(path)
+    created = [folder for folder in (out, *out.parents) if not folder.exists()]
+    prepare_out_dir(out)
+    try:
+        yield out
+    finally:
+        for folder in created:  # the deepest first
+            if any(folder.iterdir()):
+                break
+            folder.rmdir()
 
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], object]) -> Path:

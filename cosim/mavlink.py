@@ -193,6 +193,7 @@ class Codec:
         self.mav.robust_parsing = True
         self.signed = key is not None
         self.accept_unsigned = accept_unsigned
+        self._frame_signed = False  # whether the frame being decoded carries a signature
         if key is not None:
             signing = self.mav.signing
             signing.secret_key = bytes(key)
@@ -203,7 +204,9 @@ class Codec:
         self.counters = CodecCounters()
 
     def _allow_unsigned(self, _mav: Any, _msg_id: int) -> bool:
-        return self.accept_unsigned
+        # pymavlink asks this both for an unsigned frame and for a signed one whose signature
+        # failed: only the first may pass.
+        return self.accept_unsigned and not self._frame_signed
 
     # -- encoding ---------------------------------------------------------------------------
 
@@ -249,8 +252,10 @@ class Codec:
             counters.malformed += 1
             return None
         try:
-            if frame[0] == dialect.PROTOCOL_MARKER_V2 and frame[2] & ~dialect.MAVLINK_IFLAG_SIGNED:
+            v2 = frame[0] == dialect.PROTOCOL_MARKER_V2
+            if v2 and frame[2] & ~dialect.MAVLINK_IFLAG_SIGNED:
                 raise dialect.MAVError(f"invalid incompat_flags 0x{frame[2]:x}")
+            self._frame_signed = v2 and bool(frame[2] & dialect.MAVLINK_IFLAG_SIGNED)
             msg = self.mav.decode(bytearray(frame))
         except dialect.MAVError as exc:
             if "signature" not in str(exc.message).lower():  # signatures: counted by signing

@@ -36,8 +36,8 @@ from typing import Any
 
 import pandas as pd
 
-from accel.cli import OneLineParser, nonnegative_int, positive_int
-from accel.outputs import atomic_write, prepare_out_dir, write_csv, write_json
+from accel.cli import OneLineParser, nonnegative_int, positive_int, run_cli
+from accel.outputs import atomic_write, output_folder, write_csv, write_json
 from cosim.scenario import ScenarioError, load_scenario
 
 
@@ -57,9 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _ledger_frame(result: Any) -> pd.DataFrame:
+    """The memristive ledger's rows, then the digital baseline's for the inferences run (one
+    per step, on either engine)."""
     memristive = result.ledger.to_frame().reset_index()
     memristive.insert(0, "hardware", "memristive")
-    digital = result.digital
+    n = len(result.steps)
     rows = [
         {
             "hardware": "digital_baseline",
@@ -69,8 +71,7 @@ def _ledger_frame(result: Any) -> pd.DataFrame:
             "energy_per_inference_j": energy,
             "latency_per_inference_s": float("nan"),
         }
-        for part, energy in digital.energy_j.items()
-        for n in [result.ledger.n_inferences]
+        for part, energy in result.digital.energy_j.items()
     ]
     return pd.concat([memristive, pd.DataFrame(rows)], ignore_index=True)
 
@@ -173,9 +174,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     scenario = dataclasses.replace(scenario, **overrides)
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    out = prepare_out_dir(args.out or Path("runs") / f"{scenario.name}-{stamp}")
     command = " ".join(["python -m cosim.run", *argv])
-    return fly(scenario, out, command, in_process=args.in_process, quiet=args.quiet)
+    with output_folder(args.out or Path("runs") / f"{scenario.name}-{stamp}") as out:
+        return fly(scenario, out, command, in_process=args.in_process, quiet=args.quiet)
 
 
 def fly(
@@ -228,4 +229,4 @@ def fly(
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_cli(main))

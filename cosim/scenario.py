@@ -29,6 +29,7 @@ world.sensing: must be one of 'dual', 'multi', 'single'; got 'tri'
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import sys
 import types
@@ -37,6 +38,8 @@ from dataclasses import MISSING, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+from fmu.multirotor.reference import G0
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -156,7 +159,9 @@ class VehicleSection:
     a_max_xy_mps2: float = spec(
         3.0, "horizontal acceleration limit [m/s²]", lo=0, lo_open=True, hi=50
     )
-    a_max_z_mps2: float = spec(2.0, "vertical acceleration limit [m/s²]", lo=0, lo_open=True, hi=50)
+    a_max_z_mps2: float = spec(
+        2.0, "vertical acceleration limit [m/s²]", lo=0, lo_open=True, hi=G0, hi_open=True
+    )
     yaw_rate_max_rps: float = spec(
         1.5707963267948966, "yaw-rate limit [rad/s]", lo=0, lo_open=True, hi=20
     )
@@ -287,6 +292,21 @@ def _cross_checks(scenario: Scenario) -> list[str]:
     acc = scenario.accelerator
     if acc.stuck_on_rate + acc.stuck_off_rate > 1:
         problems.append("accelerator.stuck_on_rate: stuck_on_rate + stuck_off_rate must be <= 1")
+    period_ms = scenario.vehicle.control_period_s * 1000
+    if abs(period_ms - round(period_ms)) > 1e-9:
+        problems.append(
+            f"vehicle.control_period_s: must be a whole number of ms (time_boot_ms identifies "
+            f"steps); got {scenario.vehicle.control_period_s}"
+        )
+    elif scenario.max_steps * round(period_ms) >= 2**32:
+        problems.append(
+            "max_steps: max_steps × vehicle.control_period_s must stay below 2³² ms (MAVLink's "
+            f"32-bit time_boot_ms); got {scenario.max_steps} × {period_ms:g} ms"
+        )
+    try:
+        ipaddress.IPv4Address(scenario.link.address)
+    except ValueError:
+        problems.append(f"link.address: must be an IPv4 address; got {scenario.link.address!r}")
     return problems
 
 

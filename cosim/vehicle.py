@@ -98,6 +98,7 @@ from typing import Any
 
 from cosim import mavlink as ml
 from cosim.signing import key_from_passphrase, load_key_file, write_new_key
+from fmu.multirotor.reference import G0
 
 d = ml.dialect
 
@@ -183,6 +184,8 @@ class VehicleConfig:
         _positive(self.failsafe_timeout_s, "failsafe_timeout_s")
         for name in ("v_max_xy", "v_max_z", "a_max_xy", "a_max_z", "yaw_rate_max"):
             _positive(getattr(self, name), name)
+        if not self.a_max_z < G0:  # the thrust must be able to decelerate a descent
+            raise ValueError(f"a_max_z must be below standard gravity ({G0} m/s²)")
         object.__setattr__(self, "home", tuple(float(v) for v in self.home))
         object.__setattr__(self, "start", tuple(float(v) for v in self.start))
         object.__setattr__(self, "fmu_params", dict(self.fmu_params))

@@ -309,6 +309,10 @@ class HardwareAwareAgent(DQNAgent):
         obs_dim, n_actions = env_dims(env)
         return cls(obs_dim, n_actions, config, seed, noise)
 
+    def torch_generators(self) -> dict[str, torch.Generator]:
+        """The weight-noise generator (checkpoints save and restore it)."""
+        return {"weight_noise": self.noise_gen}
+
     def train_q(self, obs: torch.Tensor) -> torch.Tensor:
         """Q values with the perturbed weights W̃ and biases b̃ in every Linear layer."""
         h = obs

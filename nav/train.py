@@ -7,9 +7,12 @@ It writes to ``--out DIR``:
 - ``episodes.csv`` — one row per training episode (columns :data:`EPISODE_COLUMNS`), with the
   greedy evaluation's success rate and mean path length on the evaluation episodes;
 - ``learning_curve.png`` — episode return and moving-window success;
-- ``best.pt`` / ``last.pt`` (+ ``.json`` sidecars; ``last`` with its replay buffer so that
-  ``--resume DIR/last.pt`` continues exactly) — ``best`` is the policy of the greedy evaluation
-  with the highest success, then the shortest path, then the latest;
+- ``best.pt`` / ``last.pt`` (+ ``.json`` sidecars; ``last`` with its replay buffer and the
+  training env's generator state, so that ``--resume DIR/last.pt`` continues as the
+  uninterrupted run would: same episodes, same weights) — ``best`` is the policy of the greedy
+  evaluation with the highest success, then the shortest path, then the latest. A resumed run
+  must be given the checkpoint's options; only ``--episodes`` (how many more),
+  ``--eval-every`` and ``--eval-episodes`` may differ;
 - ``summary.json`` — ``greedy_success``, ``greedy_path_length`` (final evaluation),
   ``best_greedy_success``, ``best_greedy_path_length``, ``optimal_path_length``,
   ``convergence_episode``, ``first_greedy_success_episode``, ``episodes``, ``seed``,
@@ -74,11 +77,12 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import math
 import shlex
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -413,19 +417,26 @@ def greedy_stats(
     )
 
 
-def make_agent(spec: TrainSpec, env: gym.Env) -> DQNAgent:
-    """A fresh agent for ``spec`` (M-DQN: :class:`nav.mdqn.HardwareAwareAgent`; multi-level
-    fusion: :class:`nav.multimodal.MultiModalAgent`)."""
+def agent_factory(spec: TrainSpec) -> Callable[..., DQNAgent]:
+    """The agent class of ``spec``, called as ``(obs_dim, n_actions, config, seed=...)``:
+    :class:`nav.mdqn.HardwareAwareAgent` (with ``spec.mdqn``'s noise model) for M-DQN,
+    :class:`nav.multimodal.MultiModalAgent` for multi-level fusion, else :class:`DQNAgent`."""
     if spec.algo == "mdqn":
         from nav.mdqn import HardwareAwareAgent, NoiseModel
 
-        noise = NoiseModel(**spec.mdqn) if spec.mdqn else NoiseModel()
-        return HardwareAwareAgent.for_env(env, spec.dqn_config(), seed=spec.seed, noise=noise)
+        return functools.partial(HardwareAwareAgent, noise=NoiseModel(**spec.mdqn))
     if spec.fusion == "multi_level":
         from nav.multimodal import MultiModalAgent
 
-        return MultiModalAgent.for_env(env, spec.dqn_config(), seed=spec.seed)
-    return DQNAgent.for_env(env, spec.dqn_config(), seed=spec.seed)
+        return MultiModalAgent
+    return DQNAgent
+
+
+def make_agent(spec: TrainSpec, env: gym.Env) -> DQNAgent:
+    """A fresh agent for ``spec`` and ``env`` (:func:`agent_factory`)."""
+    from nav.agents import env_dims
+
+    return agent_factory(spec)(*env_dims(env), spec.dqn_config(), seed=spec.seed)
 
 
 def run_training(
@@ -438,14 +449,16 @@ def run_training(
 ) -> TrainResult:
     """Train as ``spec`` says; with ``out`` write the files of the module doc.
 
-    ``resume``: a checkpoint of an earlier run of the same spec to continue from (counters, ε,
-    optimizer and — if saved — replay restored); ``spec.episodes`` more episodes are run.
+    ``resume``: a checkpoint of an earlier run of the same spec (but for
+    :data:`RESUMABLE_FIELDS`) to continue from (counters, ε, generators, optimizer and — if
+    saved — replay restored); ``spec.episodes`` more episodes are run. Inputs are checked
+    before ``out`` is created.
     """
-    out_dir = prepare_out_dir(out) if out is not None else None
     command = command if command is not None else shlex.join([sys.executable, *sys.argv])
     env = spec.make_env(training=True)
     eval_env = spec.make_env(training=False)
     agent = make_agent(spec, env) if resume is None else _load_for_resume(spec, resume, env)
+    out_dir = prepare_out_dir(out) if out is not None else None  # once the inputs are valid
     rows: list[dict[str, Any]] = []
     best_key: tuple[float, float, int] | None = None
     best_eval = (0.0, math.nan)
@@ -493,7 +506,8 @@ def run_training(
                 best_key, best_eval = key, (rate, length)
                 best_state = copy.deepcopy(agent.online.state_dict())
                 if out_dir is not None:
-                    agent.save(out_dir / "best.pt", command=command, extra=_extra(spec, rate))
+                    extra = _extra(spec, rate, env)
+                    agent.save(out_dir / "best.pt", command=command, extra=extra)
         rows.append(row)
         if bar is not None:
             bar.set_postfix(ret=f"{stats.episode_return:.1f}", win=int(row["success"]))
@@ -535,7 +549,8 @@ def run_training(
         best.online.load_state_dict(best_state)
         summary["mdqn_best"] = ex_situ_evaluation(best, eval_env, spec.eval_episodes, eval_seed)
     if out_dir is not None:
-        agent.save(out_dir / "last.pt", command=command, save_replay=True, extra=_extra(spec, 0))
+        extra = _extra(spec, 0.0, env)
+        agent.save(out_dir / "last.pt", command=command, save_replay=True, extra=extra)
         write_csv(out_dir / "episodes.csv", frame)
         write_figure(out_dir / "learning_curve.png", learning_curve_figure(frame, spec))
         write_json(out_dir / "summary.json", summary)
@@ -547,24 +562,62 @@ def _first_full_success(frame: pd.DataFrame) -> int | None:
     return None if hits.empty else int(hits.iloc[0])
 
 
-def _extra(spec: TrainSpec, greedy_success: float) -> dict[str, Any]:
-    return {"train_spec": spec.to_dict(), "greedy_success": float(greedy_success)}
+def _extra(spec: TrainSpec, greedy_success: float, env: gym.Env) -> dict[str, Any]:
+    """The sidecar's ``extra`` of a run's checkpoint: the spec, the greedy success, and the
+    training env's generator state (what a resumed run continues from)."""
+    return {
+        "train_spec": spec.to_dict(),
+        "greedy_success": float(greedy_success),
+        "env_rng": env.unwrapped.np_random.bit_generator.state,
+    }
+
+
+#: :class:`TrainSpec` fields a resumed run may change: how much longer it trains and how it
+#: is evaluated. Every other field must be the checkpoint's.
+RESUMABLE_FIELDS = ("episodes", "eval_every", "eval_episodes")
+#: Fields the command line does not set.
+_NO_OPTION = ("eval_max_steps", "convergence_window", "convergence_threshold", "mdqn")
+
+
+def _option(name: str) -> str:
+    """The command-line option of a :class:`TrainSpec` field (the field's name if none)."""
+    if name == "scenario":
+        return "--env"
+    return name if name in _NO_OPTION else "--" + name.replace("_", "-")
 
 
 def _load_for_resume(spec: TrainSpec, path: str | Path, env: gym.Env) -> DQNAgent:
+    """The agent of checkpoint ``path``, after checking that it was trained with ``spec``
+    (but for :data:`RESUMABLE_FIELDS`), and ``env``'s generator set to the saved state, so that
+    the run continues as an uninterrupted one would."""
     from nav.agents import env_dims
+    from nav.agents.checkpoint import CheckpointError, load_checkpoint, read_sidecar
 
+    extra = read_sidecar(path).get("extra") or {}
+    recorded = extra.get("train_spec")
+    if not isinstance(recorded, dict) or "env_rng" not in extra:
+        raise CheckpointError(
+            f"--resume: {str(path)!r} records no train spec or env state (not a checkpoint "
+            "written by nav.train)"
+        )
+    for name, value in spec.to_dict().items():
+        if name not in RESUMABLE_FIELDS and recorded.get(name) != value:
+            raise ValueError(
+                f"{_option(name)}: the checkpoint {str(path)!r} was trained with "
+                f"{recorded.get(name)!r}, not {value!r}"
+            )
     obs_dim, n_actions = env_dims(env)
-    cls: type[DQNAgent] = DQNAgent
-    if spec.algo == "mdqn":
-        from nav.mdqn import HardwareAwareAgent
-
-        cls = HardwareAwareAgent
-    elif spec.fusion == "multi_level":
-        from nav.multimodal import MultiModalAgent
-
-        cls = MultiModalAgent
-    return cls.load(path, obs_dim=obs_dim, n_actions=n_actions)
+    agent = load_checkpoint(
+        path, obs_dim=obs_dim, n_actions=n_actions, agent_cls=agent_factory(spec)
+    )
+    try:
+        state = extra["env_rng"]
+        bit_generator = getattr(np.random, state["bit_generator"])()
+        bit_generator.state = state
+    except (AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r}: bad env_rng state: {exc}") from None
+    env.unwrapped.np_random = np.random.Generator(bit_generator)
+    return agent
 
 
 def _progress_bar(total: int, enabled: bool) -> Any:

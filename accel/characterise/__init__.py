@@ -13,10 +13,9 @@ from __future__ import annotations
 import argparse
 import importlib
 from collections.abc import Sequence
-from pathlib import Path
 
 from accel.cli import OneLineParser, nonnegative_int, run_cli
-from accel.outputs import prepare_out_dir, write_json
+from accel.outputs import output_folder, write_json
 
 #: Modules that contribute subcommands, in the order they appear in ``--help``.
 STUDY_MODULES = ("accel.characterise.device_studies", "accel.characterise.array_studies")
@@ -43,16 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv``, run the study, write ``summary.json``; return the exit status."""
     args = build_parser().parse_args(argv)
-    created = not Path(args.out).exists()
-    out = prepare_out_dir(args.out)
-    try:
+    with output_folder(args.out) as out:
         summary = args.run(args, out)
-    except BaseException:
-        if created and not any(out.iterdir()):
-            out.rmdir()  # a run that failed before writing anything leaves no trace
-        raise
-    summary = {"study": args.study, "seed": args.seed, **summary}
-    write_json(out / "summary.json", summary)
+        write_json(out / "summary.json", {"study": args.study, "seed": args.seed, **summary})
     if not args.quiet:
         print(f"{args.study}: wrote {', '.join(sorted(p.name for p in out.iterdir()))} to {out}")
     return 0

@@ -2,7 +2,8 @@
 
 A checkpoint at ``DIR/NAME.pt`` is up to three files:
 
-- ``NAME.pt`` — ``torch.save`` of the online and target state_dicts and the optimizer state;
+- ``NAME.pt`` — ``torch.save`` of the online and target state_dicts, the optimizer state and
+  the states of the agent's own torch generators (:meth:`DQNAgent.torch_generators`);
 - ``NAME.json`` — the sidecar: format and version, ``algo``, ``obs_dim``, ``n_actions``,
   ``seed``, the full config (ε schedule included), the counters (``env_steps``, ``updates``,
   ``episodes``), the current ε, the generator states for ε-greedy and replay sampling, layer
@@ -34,6 +35,7 @@ import platform
 import shlex
 import sys
 import warnings
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -132,6 +134,7 @@ def save_checkpoint(
         "online": agent.online.state_dict(),
         "target": agent.target.state_dict(),
         "optimizer": agent.optimizer.state_dict(),
+        "generators": {name: g.get_state() for name, g in agent.torch_generators().items()},
     }
     atomic_write(weights, lambda tmp: torch.save(payload, tmp))
     replay_info = None
@@ -209,13 +212,15 @@ def load_checkpoint(
     load_replay: bool = True,
     obs_dim: int | None = None,
     n_actions: int | None = None,
-    agent_cls: type[DQNAgent] | None = None,
+    agent_cls: Callable[..., DQNAgent] | None = None,
 ) -> DQNAgent:
     """Rebuild the agent saved at ``path``, ready to act or to resume training.
 
     ``obs_dim`` / ``n_actions``, when given, must match the checkpoint (pass the environment's,
     so that resuming against an env of another size fails with a clear message).
-    ``load_replay=False`` skips a saved replay buffer. Raises :class:`CheckpointError`.
+    ``load_replay=False`` skips a saved replay buffer. ``agent_cls`` builds the agent, called
+    as ``(obs_dim, n_actions, config, seed=...)`` (default :class:`DQNAgent`). Raises
+    :class:`CheckpointError`.
     """
     from nav.agents.dqn import DQNAgent
 
@@ -259,6 +264,14 @@ def load_checkpoint(
         raise CheckpointError(
             f"checkpoint {where!r}: optimizer state does not fit: {exc}"
         ) from None
+    saved_generators = payload.get("generators", {})
+    for name, generator in agent.torch_generators().items():
+        try:
+            generator.set_state(saved_generators[name])
+        except (KeyError, TypeError, RuntimeError) as exc:
+            raise CheckpointError(
+                f"checkpoint {where!r}: no usable state of the {name} generator ({exc})"
+            ) from None
     counters = meta["counters"]
     try:
         agent.env_steps = int(counters["env_steps"])

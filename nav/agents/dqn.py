@@ -577,6 +577,11 @@ class DQNAgent:
 
     # ------------------------------------------------------------------ checkpoints
 
+    def torch_generators(self) -> dict[str, torch.Generator]:
+        """The agent's own torch generators by name, saved and restored by checkpoints
+        (none here; subclasses that draw noise in training add theirs)."""
+        return {}
+
     def save(
         self,
         path: str | os.PathLike[str],

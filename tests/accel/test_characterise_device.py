@@ -92,14 +92,15 @@ def test_program_study(tmp_path):
     ],
 )
 def test_bad_options_exit_2_with_one_line(tmp_path, capsys, args, option):
-    out = tmp_path / "never"
-    with pytest.raises(SystemExit) as exit_info:
-        cli([*args, "--out", str(out), "--quiet"])
-        raise SystemExit(2)  # cli returned instead of raising: it must have returned 2
-    assert exit_info.value.code == 2
+    out = tmp_path / "never" / "made"
+    try:
+        status = cli([*args, "--out", str(out), "--quiet"])
+    except SystemExit as exc:  # argparse rejected the option before the study ran
+        status = exc.code
+    assert status == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and option in err
-    assert not out.exists()
+    assert not (tmp_path / "never").exists()
 
 
 def test_unwritable_out_exits_2(tmp_path):

@@ -110,3 +110,15 @@ def test_split_frames_cuts_by_length_fields() -> None:
     assert ml.split_frames(a + b[:-1]) == [a, None]
     assert ml.split_frames(a[:2]) == [None]
     assert ml.split_frames(b"") == []
+
+
+def test_accept_unsigned_still_rejects_a_wrong_signature() -> None:
+    key = secrets.token_bytes(32)
+    receiver = ml.Codec(1, 1, key, accept_unsigned=True)
+    forged = ml.Codec(255, 190, secrets.token_bytes(32))
+    unsigned = ml.Codec(254, 190, None)
+    assert receiver.parse(forged.pack(sample_messages(forged)[0])) == []
+    assert receiver.counters.rejected_bad_signature == 1
+    accepted = receiver.parse(unsigned.pack(sample_messages(unsigned)[0]))
+    assert [m.get_type() for m in accepted] == ["HEARTBEAT"]
+    assert receiver.counters.accepted_unsigned == 1

@@ -12,6 +12,7 @@ import sys
 import pandas as pd
 import pytest
 
+from accel.cli import run_cli
 from cosim.master import EPISODE_COLUMNS, STEP_COLUMNS
 from cosim.mavlink import read_tlog
 from cosim.run import main
@@ -115,6 +116,9 @@ def test_digital_mode(tmp_path, checkpoint):
     steps = pd.read_csv(out / "steps.csv")
     assert (steps.inference_energy_j == steps.digital_inference_energy_j).all()
     assert steps.inference_latency_s.isna().all()
+    ledger = pd.read_csv(out / "ledger.csv").set_index(["hardware", "component"])
+    baseline = ledger.loc[("digital_baseline", "total"), "energy_j"]
+    assert baseline == pytest.approx(steps.digital_inference_energy_j.sum())
 
 
 @pytest.mark.parametrize(
@@ -132,6 +136,15 @@ def test_bad_scenarios_exit_2_with_one_line_per_problem(tmp_path, capsys, conten
     err = capsys.readouterr().err
     assert expected in err and "Traceback" not in err
     assert all(line.startswith("error: ") for line in err.strip().splitlines())
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path, capsys, checkpoint):
+    (tmp_path / "afile").write_text("")
+    scenario = scenario_file(tmp_path, checkpoint)
+    assert run_cli(main, [str(scenario), "--out", str(tmp_path / "afile" / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --out")
 
 
 def test_command_line_end_to_end(tmp_path, checkpoint):

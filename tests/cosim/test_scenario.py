@@ -72,6 +72,10 @@ def test_degradation_entries_and_cross_checks():
         ("[policy]\nname = 'static'\ncheckpoint = 'a.pt'", "policy.name: give a name or"),
         ("[[sensors.degradation]]\nkind = 'lidar_dropout'", "sensors.degradation[0].kind: must be"),
         ("[accelerator\n", "not valid TOML"),
+        ("[vehicle]\na_max_z_mps2 = 10.0", "vehicle.a_max_z_mps2: must be in (0, 9.80665)"),
+        ("[vehicle]\ncontrol_period_s = 0.0015", "vehicle.control_period_s: must be a whole"),
+        ("max_steps = 100000\n[vehicle]\ncontrol_period_s = 60", "max_steps: max_steps ×"),
+        ("[link]\naddress = 'localhost:5'", "link.address: must be an IPv4 address"),
     ],
 )
 def test_bad_files_name_the_field(text, expected):

@@ -315,6 +315,8 @@ def test_config_validation() -> None:
         VehicleConfig(v_max_xy=-1.0)
     with pytest.raises(ValueError, match="home latitude"):
         VehicleConfig(home=(95.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="a_max_z must be below standard gravity"):
+        VehicleConfig(a_max_z=10.0)
     config = VehicleConfig(period_s=0.05, fmu_params={"k_pos": 1.5}, lockstep=False)
     assert config.period_ms == 50
     args = config.to_args()

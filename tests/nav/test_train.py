@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from dataclasses import replace
 from importlib import resources
 
 import numpy as np
@@ -15,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from accel.cli import run_cli
+from nav.agents import DQNConfig
 from nav.planners import astar, bfs_distances, path_length
 from nav.train import (
     EPISODE_COLUMNS,
@@ -218,3 +220,56 @@ def test_multi_level_fusion_run_trains_the_gate_and_evaluates_by_decision_fusion
 def test_multi_level_fusion_is_not_combined_with_mdqn():
     with pytest.raises(ValueError, match="fusion"):
         TrainSpec(fusion="multi_level", algo="mdqn")
+
+
+def test_resumed_run_continues_as_the_uninterrupted_run(tmp_path, monkeypatch):
+    # learning from the 8th step, so that the resumed half trains, on restored replay and Adam
+    learning = TrainSpec.dqn_config
+    monkeypatch.setattr(
+        TrainSpec,
+        "dqn_config",
+        lambda self: replace(learning(self), learning_starts=8, batch_size=8),
+    )
+    spec = TrainSpec(episodes=4, eval_every=2, eval_episodes=1, train_max_steps=12)
+    whole = run_training(spec)
+    run_training(replace(spec, episodes=2), tmp_path)
+    rest = run_training(replace(spec, episodes=2), resume=tmp_path / "last.pt")
+    assert rest.agent.updates > 0
+    pd.testing.assert_frame_equal(
+        rest.episodes.reset_index(drop=True), whole.episodes.iloc[2:].reset_index(drop=True)
+    )
+    for key, value in whole.agent.online.state_dict().items():
+        assert torch.equal(rest.agent.online.state_dict()[key], value), key
+
+
+def test_resume_refuses_a_spec_the_checkpoint_was_not_trained_with(tmp_path, capsys):
+    run_training(TrainSpec(**TINY), tmp_path / "a")
+    argv = ["--episodes", "1", "--train-max-steps", "12", "--lr", "0.01"]
+    code = run_cli(main, [*argv, "--resume", str(tmp_path / "a" / "last.pt"), "--out",
+                          str(tmp_path / "b")])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--lr" in err[0] and "0.0005" in err[0]
+    assert not (tmp_path / "b").exists()
+
+
+def test_resume_takes_more_episodes_and_other_evaluation_settings(tmp_path):
+    run_training(TrainSpec(**TINY), tmp_path)
+    more = replace(TrainSpec(**TINY), episodes=1, eval_every=1, eval_episodes=2)
+    assert run_training(more, resume=tmp_path / "last.pt").episodes["episode"].tolist() == [4]
+
+
+def test_mdqn_checkpoint_restores_the_weight_noise_generator(tmp_path):
+    from nav.mdqn import HardwareAwareAgent
+
+    agent = HardwareAwareAgent(6, 3, DQNConfig(hidden=(4,)), seed=1)
+    torch.randn(5, generator=agent.noise_gen)  # move it off its seeded start
+    agent.save(tmp_path / "m.pt")
+    loaded = HardwareAwareAgent.load(tmp_path / "m.pt")
+    assert torch.equal(torch.randn(5, generator=loaded.noise_gen),
+                       torch.randn(5, generator=agent.noise_gen))  # fmt: skip
+
+
+def test_bad_height_map_leaves_no_output_directory(tmp_path, capsys):
+    code = run_cli(main, ["--height-map", "nosuch", "--out", str(tmp_path / "run")])
+    assert code == 2 and "nosuch" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
