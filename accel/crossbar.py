@@ -199,8 +199,12 @@ class TileConfig:
     input_scaling : str
         ``"abs_max"`` (default): each input vector is divided by its largest |x| (and the
         result multiplied back digitally), so it uses the DAC's full range — the noise
-        management aihwkit applies by default. ``"none"``: inputs must already lie in
-        [−1, 1]; larger ones clip at the DAC (counted as ``dac_clipped``).
+        management aihwkit applies by default. A layer's bias row is driven by the constant
+        input 1 and divided alike, so its largest |x| counts 1 too: inputs with max |x| < 1
+        use only that fraction of the range (aihwkit's ``digital_bias`` avoids this by adding
+        the bias digitally; here the bias stays in the array as its extra row).
+        ``"none"``: inputs must already lie in [−1, 1]; larger ones clip at the DAC (counted
+        as ``dac_clipped``).
     dtype : str
         Floating-point type of the read path, ``"float64"`` (default: exact to rounding, as
         the characterisation studies and ideal-converter references need) or ``"float32"``
@@ -765,8 +769,8 @@ class TiledCrossbar:
         generator: torch.Generator | None = None,
     ) -> None:
         w = np.asarray(weight, dtype=float)
-        if w.ndim != 2:
-            raise ValueError(f"weight must be 2-D (n_out, n_in), got shape {w.shape}")
+        if w.ndim != 2 or 0 in w.shape:
+            raise ValueError(f"weight must be 2-D (n_out, n_in) and non-empty, got shape {w.shape}")
         self.n_out, self.n_in = w.shape
         self.has_bias = bias is not None
         augmented = w.T

@@ -524,6 +524,10 @@ class _Segment(NamedTuple):
     message: str
 
 
+class IntegrationError(RuntimeError):
+    """The ODE solver failed (an :class:`IntegrationResult` whose ``status`` is −1)."""
+
+
 def _with_end(t_eval: FloatArray | None, b: float) -> tuple[FloatArray | None, bool]:
     """Output times including the segment end ``b``; whether ``b`` was added (to drop it)."""
     if t_eval is None:
@@ -585,9 +589,11 @@ def _solve_segment(
     sol = solve_ivp(
         rhs, (a, b), y, method=method, t_eval=times, rtol=rtol, atol=atol_all, max_step=max_step
     )
-    t_out, y_out = sol.t, sol.y
-    end = y_out[:, -1].copy()
+    # A failed solve with t_eval may have produced no output at all (scipy then returns lists).
+    t_out = np.asarray(sol.t, dtype=float)
+    y_out = np.asarray(sol.y, dtype=float).reshape(len(y), t_out.size)
+    end = (y_out[:, -1] if t_out.size else y).copy()  # the last state reached
     end[:n] = np.clip(end[:n], 0.0, 1.0)
-    if added:
+    if added and t_out.size and t_out[-1] == b:
         t_out, y_out = t_out[:-1], y_out[:, :-1]
     return _Segment(t_out, y_out, end, sol.nfev, sol.status, sol.message)

@@ -82,10 +82,17 @@ def _layers_from_sequential(model: Any) -> list[Layer]:
 def _layers_from_state_dict(state: Mapping[str, Any]) -> list[Layer]:
     pattern = re.compile(r"^(.*?)(\d+)\.(weight|bias)$")
     found: dict[int, dict[str, FloatArray]] = {}
+    prefixes = set()
     for key, value in state.items():
         match = pattern.match(key)
         if match is None:
             raise ValueError(f"state_dict key {key!r} is not '<index>.weight' or '<index>.bias'")
+        prefixes.add(match.group(1))
+        if len(prefixes) > 1:  # e.g. '0.0.weight' and '1.0.weight': nested Sequentials
+            raise ValueError(
+                f"state_dict keys have several prefixes ({', '.join(map(repr, sorted(prefixes)))}"
+                "): give one flat nn.Sequential's state_dict"
+            )
         array = value.detach().cpu().double().numpy() if hasattr(value, "detach") else value
         found.setdefault(int(match.group(2)), {})[match.group(3)] = np.asarray(array, float)
     layers = []
@@ -121,8 +128,8 @@ def _to_layers(model: Any) -> list[Layer]:
     if not layers:
         raise ValueError("model has no Linear layer")
     for k, (w, b) in enumerate(layers):
-        if w.ndim != 2:
-            raise ValueError(f"layer {k}: weight must be 2-D, got shape {w.shape}")
+        if w.ndim != 2 or 0 in w.shape:
+            raise ValueError(f"layer {k}: weight must be 2-D and non-empty, got shape {w.shape}")
         if b is not None and b.shape != (w.shape[0],):
             raise ValueError(f"layer {k}: bias must have shape ({w.shape[0]},), got {b.shape}")
         if k and w.shape[1] != layers[k - 1][0].shape[0]:

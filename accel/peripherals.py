@@ -16,7 +16,9 @@ Signal chain of one column (all vectorised over samples and columns):
      sign (mid-tread, zero exact).
    * ``"two_phase"``: an unsigned DAC (n = 2^b − 1 codes) reads the array twice, first with
      the positive parts x̂⁺ = max(x̂, 0), then with the negative parts x̂⁻ = max(−x̂, 0); the
-     digital unit subtracts the two results. A phase whose inputs are all zero is skipped.
+     digital unit subtracts the two results. The second phase is read only for the samples
+     with a negative input on the tile's rows; the first is read for every sample (also
+     one whose positive parts are all zero, as a controller without a zero detector would).
 
 2. **Array** — I_j = Σ_i v_i·(G⁺_ij − G⁻_ij) (see :mod:`accel.crossbar`): each column pair's
    two currents are subtracted in the analog domain (a current mirror), so one TIA and one

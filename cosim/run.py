@@ -192,7 +192,7 @@ def fly(
     tlog_part = out / ".flight.tlog.part"
     bar = tqdm(
         total=scenario.episodes * scenario.max_steps,
-        disable=quiet,
+        disable=True if quiet else None,  # None: off when stderr is not a terminal
         unit="step",
         desc=scenario.name,
         leave=False,

@@ -146,10 +146,11 @@ class PolicySection:
 class VehicleSection:
     """``[vehicle]``: scale, control period, dynamic limits and position-controller gains.
 
-    Defaults let the FMU's point mass settle into the next cell within one control period
-    (a 1 m move under 3 m/s² and 2 m/s ends 0.07 m short with k_pos = 2 s⁻¹, k_vel = 4 s⁻¹),
-    so the grid world and the flown trajectory agree; the master counts every step where they
-    do not (tracking error above half a cell).
+    Defaults let the FMU's point mass reach the next cell within one control period (with
+    k_pos = 2 s⁻¹ and k_vel = 4 s⁻¹, a 1 m horizontal move under 3 m/s² and 2 m/s ends 0.14 m
+    short, a vertical one under 2 m/s² and 1 m/s 0.31 m short: both within half a cell), so
+    the grid world and the flown trajectory agree; the master counts every step where they do
+    not (tracking error above half a cell).
     """
 
     cell_size_m: float = spec(1.0, "edge of one grid cell [m]", lo=0, lo_open=True, hi=100)

@@ -194,6 +194,15 @@ class PoseFusion:
     growing innovation and loses weight; a biased IMU shows a growing step residual. A missing
     GPS fix has weight 0.
 
+    Limitation of this innovation-based estimate: the innovation also carries the fused pose's
+    own error, which the filter's variance does not know about. After a GPS drift ends, the
+    error the pose took on during the drift keeps the innovation large, so the clean GPS
+    regains weight only slowly. Measured on the default map (drift 0.1 m/step over steps
+    5–40, seed 0, flying the shortest path): the GPS weight is 0.001 at the drift's end,
+    0.04 fourteen steps later and 0.095 twenty steps later (about 0.7 without drift), and the
+    pose error peaks at 0.27 m twelve steps after the drift (0.02 m at most without drift)
+    before it falls — within half a cell here, so no voxel was misread.
+
     Parameters
     ----------
     gps_noise_m : float

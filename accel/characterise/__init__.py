@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import sys
 from collections.abc import Sequence
 
 from accel.cli import OneLineParser, nonnegative_int, run_cli
+from accel.device import IntegrationError
 from accel.outputs import output_folder, write_json
 
 #: Modules that contribute subcommands, in the order they appear in ``--help``.
@@ -43,7 +45,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv``, run the study, write ``summary.json``; return the exit status."""
     args = build_parser().parse_args(argv)
     with output_folder(args.out) as out:
-        summary = args.run(args, out)
+        try:
+            summary = args.run(args, out)
+        except IntegrationError as exc:  # a runtime failure, not bad input: exit status 1
+            sys.stderr.write(f"error: the ODE solver failed: {exc}\n")
+            return 1
         write_json(out / "summary.json", {"study": args.study, "seed": args.seed, **summary})
     if not args.quiet:
         print(f"{args.study}: wrote {', '.join(sorted(p.name for p in out.iterdir()))} to {out}")

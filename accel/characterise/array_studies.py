@@ -162,7 +162,9 @@ def run_variability(args: argparse.Namespace, out_dir: Path) -> dict[str, Any]:
     combos = list(itertools.product(args.sigmas, args.stuck_rates, args.adc_bits))
     seeds = device_seed.spawn(len(combos) * args.trials)
     rows = []
-    progress = tqdm(total=len(seeds), desc="variability", disable=args.quiet, leave=False)
+    progress = tqdm(
+        total=len(seeds), desc="variability", disable=True if args.quiet else None, leave=False
+    )
     for k, (sigma, stuck_rate, adc_bits) in enumerate(combos):
         config = _config(args, sigma=sigma, stuck_rate=stuck_rate, adc_bits=adc_bits)
         for trial in range(args.trials):

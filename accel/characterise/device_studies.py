@@ -22,7 +22,7 @@ from accel.cli import (
     positive_int,
     unit_interval,
 )
-from accel.device import DeviceArray, DeviceParams, Variation, integrate
+from accel.device import DeviceArray, DeviceParams, IntegrationError, Variation, integrate
 from accel.outputs import write_csv, write_figure
 from accel.programming import WriteVerifyConfig, apply_pulse, write_verify
 from accel.waveforms import PulseTrain, Sine
@@ -92,7 +92,9 @@ def device_params(args: argparse.Namespace) -> DeviceParams:
 def _progress(total: int, description: str, quiet: bool) -> Any:
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=description, disable=quiet, leave=False, unit="pulse")
+    return tqdm(
+        total=total, desc=description, disable=True if quiet else None, leave=False, unit="pulse"
+    )
 
 
 # --------------------------------------------------------------------------------------- iv
@@ -104,7 +106,7 @@ def run_iv(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     t = np.linspace(0.0, t_end, args.points)
     result = integrate(devices, Sine(args.amplitude, args.frequency), (0.0, t_end), t_eval=t)
     if not result.success:
-        raise RuntimeError(result.message)
+        raise IntegrationError(result.message)
     frame = pd.DataFrame(
         {
             "t_s": t,
@@ -214,7 +216,7 @@ def run_disturb(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     exposure = PulseTrain([0.0, t[-1]], amplitudes[:, None])
     result = integrate(devices, exposure, (0.0, t[-1]), t_eval=t)
     if not result.success:
-        raise RuntimeError(result.message)
+        raise IntegrationError(result.message)
     g0 = devices.conductance(devices.x0)
     g = 1.0 / result.r_ohm
     drift = (g - g0[:, None]) / g0[:, None]
@@ -328,6 +330,14 @@ def run_program(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     }
 
 
+def _sample_count(text: str) -> int:
+    """argparse type: an integer >= 2 (a loop's samples include its start and its end)."""
+    value = positive_int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
+    return value
+
+
 def _amplitude_list(text: str) -> list[float]:
     values = [finite_float(part) for part in text.split(",") if part.strip()]
     if not values:
@@ -344,7 +354,7 @@ def add_parsers(subparsers: Any, common: argparse.ArgumentParser) -> None:
         "--frequency", type=positive_float, default=6.0, help="[Hz] (default 6, Table 5)"
     )
     iv.add_argument("--cycles", type=positive_int, default=2)
-    iv.add_argument("--points", type=positive_int, default=2001, help="rows of iv.csv")
+    iv.add_argument("--points", type=_sample_count, default=2001, help="rows of iv.csv (>= 2)")
     iv.set_defaults(run=run_iv)
 
     pulse = subparsers.add_parser(

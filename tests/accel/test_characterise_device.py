@@ -86,6 +86,7 @@ def test_program_study(tmp_path):
         (["iv", "--amplitude", "inf"], "--amplitude"),
         (["iv", "--p", "0.5"], "--p"),
         (["iv", "--window", "square"], "--window"),
+        (["iv", "--points", "1"], "--points"),
         (["pulse", "--pulses", "0"], "--pulses"),
         (["disturb", "--amplitudes", "0.2,nan"], "--amplitudes"),
         (["program", "--g-lo", "0.5", "--g-hi", "0.5"], "--g-lo"),
@@ -126,3 +127,11 @@ def test_any_frequency_text_is_accepted_or_refused_cleanly(tmp_path_factory, tex
     except SystemExit as exc:
         status = exc.code
     assert status in (0, 2)
+
+
+def test_a_solver_failure_is_one_line_exit_1_and_leaves_no_folder(tmp_path, capsys):
+    out = tmp_path / "iv"
+    assert cli(["iv", "--frequency", "1e-20", "--points", "5", "--out", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: the ODE solver failed")
+    assert not out.exists()

@@ -488,6 +488,8 @@ def test_bad_inputs():
         layer.matvec(np.full_like(x, np.nan))
     with pytest.raises(ValueError, match="at most"):
         AnalogTile(np.ones((200, 2)), np.ones((200, 2)), TileConfig(), np.random.default_rng())
+    with pytest.raises(ValueError, match=r"non-empty, got shape \(3, 0\)"):
+        TiledCrossbar(np.zeros((3, 0)))
 
 
 def test_float32_read_path_agrees_with_float64():

@@ -229,3 +229,15 @@ def test_nan_in_waveform_raises():
         Sine(float("nan"), 1.0)
     with pytest.raises(ValueError, match="width_s"):
         PulseTrain.rectangular(1.0, -1e-3, 0.0, 3)
+
+
+@pytest.mark.parametrize("with_t_eval", [False, True])
+def test_a_failed_solve_reports_status_instead_of_raising(with_t_eval):
+    # a 1e-20 Hz sine over 1e20 s: the solver's step falls below the spacing of floats
+    devices = DeviceArray.nominal(DeviceParams(), 1)
+    t_end = 1e20
+    t_eval = np.linspace(0.0, t_end, 5) if with_t_eval else None
+    result = integrate(devices, Sine(1.0, 1.0 / t_end), (0.0, t_end), t_eval=t_eval)
+    assert result.status == -1 and not result.success
+    assert "segment" in result.message
+    assert np.all((result.x >= 0.0) & (result.x <= 1.0))

@@ -160,6 +160,11 @@ def test_unsupported_models_are_rejected():
         )
     with pytest.raises(ValueError, match="shape"):
         MemristiveMLP([(np.ones((2, 3)), None)]).forward(np.ones((1, 4)))
+    with pytest.raises(ValueError, match=r"layer 0: weight must be 2-D and non-empty.*\(3, 0\)"):
+        MemristiveMLP([(np.ones((3, 0)), None)])
+    nested = nn.Sequential(nn.Sequential(nn.Linear(8, 16), nn.ReLU()), nn.Linear(16, 4))
+    with pytest.raises(ValueError, match="several prefixes"):
+        MemristiveMLP(nested.state_dict())
 
 
 def test_digital_baseline_from_operation_counts():

@@ -9,8 +9,10 @@ import pytest
 
 from reports.paper import TABLE3, TABLE4, TABLE6, TABLE8, TABLE9, TABLES, PaperTable
 
-# The paper's text is not shipped with memcosim; CI points here at its copy (see .ci/run).
-PAPER_TEXT = Path(os.environ.get("MEMCOSIM_PAPER_TEXT", "mf-mrl-paper.txt"))
+# The paper's text is not shipped with memcosim: by default, the workplace's copy beside the
+# checkout (where .ci/run looks too); MEMCOSIM_PAPER_TEXT names another.
+_BESIDE = Path(__file__).resolve().parents[2].parent / "shared" / "reference" / "mf-mrl-paper.txt"
+PAPER_TEXT = Path(os.environ.get("MEMCOSIM_PAPER_TEXT", _BESIDE))
 
 
 def test_every_table_is_numbered_keyed_and_paper_prefixed():
