@@ -303,7 +303,13 @@ class ADCConfig:
         return max(2 ** (self.adc_bits - 1) - 1, 1)
 
     def serial_conversions(self, tile_cols: int, used_cols: int) -> int:
-        """Conversions each ADC performs one after another for one read [-]."""
+        """Conversions each ADC performs one after another for one read [-].
+
+        The multiplexers are wired interleaved — column j to ADC j mod n_adc — so the
+        ``used_cols`` columns a tile's first columns hold are spread over all its ADCs:
+        ceil(used_cols/n_adc). (With adjacent columns sharing an ADC, as in NeuroSim's column
+        mux, a partly used tile would take up to ``adc_cols_per_adc`` conversions.)
+        """
         n_adc = math.ceil(tile_cols / self.adc_cols_per_adc)
         return math.ceil(used_cols / n_adc)
 

@@ -284,7 +284,8 @@ def write_verify(
     _require(bool(np.all((x >= 0) & (x <= 1))), "x_start must be in [0, 1]")
     _require(
         bool(np.all(config.v_read_v <= devices.v_th_v)),
-        "v_read_v must not exceed any device's v_th_v (the verify read would disturb)",
+        f"v_read_v ({config.v_read_v:g} V) must not exceed any device's v_th_v (lowest "
+        f"{float(np.min(devices.v_th_v)):g} V): the verify read would disturb",
     )
 
     pulses = np.zeros(n, dtype=np.int64)
