@@ -11,8 +11,8 @@ It writes to ``--out DIR``:
   training env's generator state, so that ``--resume DIR/last.pt`` continues as the
   uninterrupted run would: same episodes, same weights) — ``best`` is the policy of the greedy
   evaluation with the highest success, then the shortest path, then the latest. A resumed run
-  must be given the checkpoint's options; only ``--episodes`` (how many more),
-  ``--eval-every`` and ``--eval-episodes`` may differ;
+  takes the checkpoint's options; of those given again, only ``--episodes`` (how many more),
+  ``--eval-every`` and ``--eval-episodes`` may differ from the checkpoint's;
 - ``summary.json`` — ``greedy_success``, ``greedy_path_length`` (final evaluation),
   ``best_greedy_success``, ``best_greedy_path_length``, ``optimal_path_length``,
   ``convergence_episode``, ``first_greedy_success_episode``, ``episodes``, ``seed``,
@@ -575,15 +575,68 @@ def _extra(spec: TrainSpec, greedy_success: float, env: gym.Env) -> dict[str, An
 #: :class:`TrainSpec` fields a resumed run may change: how much longer it trains and how it
 #: is evaluated. Every other field must be the checkpoint's.
 RESUMABLE_FIELDS = ("episodes", "eval_every", "eval_episodes")
-#: Fields the command line does not set.
-_NO_OPTION = ("eval_max_steps", "convergence_window", "convergence_threshold", "mdqn")
+#: The :class:`TrainSpec` fields the command line sets (argparse ``dest`` = field name).
+_CLI_FIELDS = (
+    "scenario",
+    "reward",
+    "algo",
+    "sensing",
+    "fusion",
+    "episodes",
+    "lr",
+    "seed",
+    "epsilon_episodes",
+    "hidden",
+    "train_max_steps",
+    "eval_every",
+    "eval_episodes",
+    "height_map",
+)
 
 
 def _option(name: str) -> str:
     """The command-line option of a :class:`TrainSpec` field (the field's name if none)."""
-    if name == "scenario":
-        return "--env"
-    return name if name in _NO_OPTION else "--" + name.replace("_", "-")
+    if name not in _CLI_FIELDS:
+        return name
+    return "--env" if name == "scenario" else "--" + name.replace("_", "-")
+
+
+def recorded_spec(path: str | Path) -> TrainSpec:
+    """The :class:`TrainSpec` a ``nav.train`` checkpoint was trained with (its sidecar's
+    ``extra.train_spec``); raises :class:`~nav.agents.checkpoint.CheckpointError`."""
+    from nav.agents.checkpoint import CheckpointError, read_sidecar
+
+    extra = read_sidecar(path).get("extra") or {}
+    recorded = extra.get("train_spec")
+    if not isinstance(recorded, dict) or "env_rng" not in extra:
+        raise CheckpointError(
+            f"--resume: {str(path)!r} records no train spec or env state (not a checkpoint "
+            "written by nav.train)"
+        )
+    try:
+        return TrainSpec(**recorded)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"--resume: {str(path)!r} has an invalid train spec: {exc}") from None
+
+
+def resume_spec(path: str | Path, given: dict[str, Any]) -> TrainSpec:
+    """The spec of a run resuming checkpoint ``path``: the checkpoint's, with the fields
+    ``given`` (options set on the command line) replaced; raises ``ValueError`` naming the
+    option if one outside :data:`RESUMABLE_FIELDS` differs from the checkpoint's."""
+    recorded = recorded_spec(path)
+    spec = replace(recorded, **given)
+    _check_same_training(spec, recorded, path)
+    return spec
+
+
+def _check_same_training(spec: TrainSpec, recorded: TrainSpec, path: str | Path) -> None:
+    mine, theirs = spec.to_dict(), recorded.to_dict()
+    for name, value in mine.items():
+        if name not in RESUMABLE_FIELDS and theirs[name] != value:
+            raise ValueError(
+                f"{_option(name)}: the checkpoint {str(path)!r} was trained with "
+                f"{theirs[name]!r}, not {value!r}"
+            )
 
 
 def _load_for_resume(spec: TrainSpec, path: str | Path, env: gym.Env) -> DQNAgent:
@@ -593,25 +646,13 @@ def _load_for_resume(spec: TrainSpec, path: str | Path, env: gym.Env) -> DQNAgen
     from nav.agents import env_dims
     from nav.agents.checkpoint import CheckpointError, load_checkpoint, read_sidecar
 
-    extra = read_sidecar(path).get("extra") or {}
-    recorded = extra.get("train_spec")
-    if not isinstance(recorded, dict) or "env_rng" not in extra:
-        raise CheckpointError(
-            f"--resume: {str(path)!r} records no train spec or env state (not a checkpoint "
-            "written by nav.train)"
-        )
-    for name, value in spec.to_dict().items():
-        if name not in RESUMABLE_FIELDS and recorded.get(name) != value:
-            raise ValueError(
-                f"{_option(name)}: the checkpoint {str(path)!r} was trained with "
-                f"{recorded.get(name)!r}, not {value!r}"
-            )
+    _check_same_training(spec, recorded_spec(path), path)
     obs_dim, n_actions = env_dims(env)
     agent = load_checkpoint(
         path, obs_dim=obs_dim, n_actions=n_actions, agent_cls=agent_factory(spec)
     )
     try:
-        state = extra["env_rng"]
+        state = read_sidecar(path)["extra"]["env_rng"]
         bit_generator = getattr(np.random, state["bit_generator"])()
         bit_generator.state = state
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
@@ -659,27 +700,32 @@ def learning_curve_figure(frame: pd.DataFrame, spec: TrainSpec, window: int | No
     return fig
 
 
-def build_parser() -> OneLineParser:
-    """The command-line interface (see the module doc)."""
-    d = TrainSpec()
+def build_parser(*, defaults: bool = True) -> OneLineParser:
+    """The command-line interface (see the module doc); ``defaults=False`` leaves every option
+    that is not given as ``None`` (how :func:`main` tells which ones a resumed run sets)."""
     p = OneLineParser(prog="python -m nav.train", description=__doc__.splitlines()[0])
-    p.add_argument("--env", dest="scenario", choices=tuple(SCENARIOS), default=d.scenario)
-    p.add_argument("--reward", choices=REWARD_DESIGNS, default=d.reward)
-    p.add_argument("--algo", choices=ALGOS, default=d.algo)
-    p.add_argument("--sensing", choices=SENSING, default=d.sensing)
-    p.add_argument("--fusion", choices=FUSION, default=d.fusion)
-    p.add_argument("--episodes", type=positive_int, default=d.episodes)
-    p.add_argument("--lr", type=positive_float, default=d.lr)
-    p.add_argument("--seed", type=seed_type, default=d.seed)
-    p.add_argument("--hidden", type=_widths, default=d.hidden, help="e.g. 128,128")
-    p.add_argument("--epsilon-episodes", type=positive_int, default=d.epsilon_episodes)
-    p.add_argument("--train-max-steps", type=positive_int, default=d.train_max_steps)
-    p.add_argument("--eval-every", type=positive_int, default=d.eval_every)
-    p.add_argument("--eval-episodes", type=positive_int, default=d.eval_episodes)
-    p.add_argument("--height-map", metavar="MAP", default=None, help="map name or file")
-    p.add_argument("--resume", metavar="CKPT", default=None)
+    p.add_argument("--env", dest="scenario", choices=tuple(SCENARIOS))
+    p.add_argument("--reward", choices=REWARD_DESIGNS)
+    p.add_argument("--algo", choices=ALGOS)
+    p.add_argument("--sensing", choices=SENSING)
+    p.add_argument("--fusion", choices=FUSION)
+    p.add_argument("--episodes", type=positive_int)
+    p.add_argument("--lr", type=positive_float)
+    p.add_argument("--seed", type=seed_type)
+    p.add_argument("--hidden", type=_widths, help="e.g. 128,128")
+    p.add_argument("--epsilon-episodes", type=positive_int)
+    p.add_argument("--train-max-steps", type=positive_int)
+    p.add_argument("--eval-every", type=positive_int)
+    p.add_argument("--eval-episodes", type=positive_int)
+    p.add_argument("--height-map", metavar="MAP", help="map name or file")
+    p.add_argument(
+        "--resume", metavar="CKPT", help="continue this checkpoint (its options by default)"
+    )
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    if defaults:
+        d = TrainSpec()
+        p.set_defaults(**{name: getattr(d, name) for name in _CLI_FIELDS})
     return p
 
 
@@ -702,31 +748,19 @@ def seed_type(text: str) -> int:
 
 def spec_from_args(args: argparse.Namespace) -> TrainSpec:
     """The :class:`TrainSpec` of parsed command-line arguments."""
-    return replace(
-        TrainSpec(),
-        scenario=args.scenario,
-        reward=args.reward,
-        algo=args.algo,
-        sensing=args.sensing,
-        fusion=args.fusion,
-        episodes=args.episodes,
-        lr=args.lr,
-        seed=args.seed,
-        epsilon_episodes=args.epsilon_episodes,
-        hidden=args.hidden,
-        train_max_steps=args.train_max_steps,
-        eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes,
-        height_map=args.height_map,
-    )
+    return replace(TrainSpec(), **{name: getattr(args, name) for name in _CLI_FIELDS})
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m nav.train``."""
     args = build_parser().parse_args(argv)
-    if args.resume is not None and not Path(args.resume).exists():
+    if args.resume is None:
+        spec = spec_from_args(args)
+    elif not Path(args.resume).exists():
         raise ValueError(f"--resume: checkpoint {args.resume!r} not found")
-    spec = spec_from_args(args)
+    else:
+        given = vars(build_parser(defaults=False).parse_args(argv))
+        spec = resume_spec(args.resume, {k: given[k] for k in _CLI_FIELDS if given[k] is not None})
     argv_list = list(sys.argv[1:] if argv is None else argv)
     command = shlex.join(["python", "-m", "nav.train", *argv_list])
     result = run_training(

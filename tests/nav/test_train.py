@@ -252,6 +252,17 @@ def test_resume_refuses_a_spec_the_checkpoint_was_not_trained_with(tmp_path, cap
     assert not (tmp_path / "b").exists()
 
 
+def test_cli_resume_takes_the_checkpoints_options(tmp_path, capsys):
+    run_training(replace(TrainSpec(**TINY), seed=1, reward="basic"), tmp_path / "a")
+    resume = ["--resume", str(tmp_path / "a" / "last.pt"), "--episodes", "1", "--quiet"]
+    assert run_cli(main, [*resume, "--out", str(tmp_path / "b")]) == 0
+    spec = json.loads((tmp_path / "b" / "summary.json").read_text())["spec"]
+    assert (spec["seed"], spec["reward"], spec["train_max_steps"], spec["episodes"]) == (
+        1, "basic", 12, 1
+    )  # fmt: skip
+    capsys.readouterr()
+
+
 def test_resume_takes_more_episodes_and_other_evaluation_settings(tmp_path):
     run_training(TrainSpec(**TINY), tmp_path)
     more = replace(TrainSpec(**TINY), episodes=1, eval_every=1, eval_episodes=2)
