@@ -525,7 +525,8 @@ class _Segment(NamedTuple):
 
 
 class IntegrationError(RuntimeError):
-    """The ODE solver failed (an :class:`IntegrationResult` whose ``status`` is −1)."""
+    """The ODE solver failed where a caller needs its result (a study's drive, a programming
+    pulse, a window's flow map); :func:`integrate` itself reports failure in ``status``."""
 
 
 def _with_end(t_eval: FloatArray | None, b: float) -> tuple[FloatArray | None, bool]:

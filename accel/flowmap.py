@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 
+from accel.device import IntegrationError
 from accel.windows import get_window
 
 FloatArray = NDArray[np.float64]
@@ -102,7 +103,7 @@ def table(window: str, p: float, j: float, sign: float) -> _Table:
             atol=1e-14,
         )
         if not sol.success:
-            raise RuntimeError(f"tabulating the {window} window failed: {sol.message}")
+            raise IntegrationError(f"tabulating the {window} window failed: {sol.message}")
         values[np.searchsorted(nodes, side)] = sol.y.T
     inv_f = 1.0 / f(nodes, np.full(nodes.size, sign), p, j)
     slopes = np.column_stack([inv_f, nodes * inv_f])

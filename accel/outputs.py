@@ -42,8 +42,9 @@ def output_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
     """:func:`prepare_out_dir` for the span of a run: the folders it creates (``path`` and any
     missing parents) are removed again if the run leaves them empty, so that a run that fails
     before writing anything leaves no trace; a folder that existed is never removed."""
-    out = Path(path)
-    created = [folder for folder in (out, *out.parents) if not folder.exists()]
+    out = Path(os.path.normpath(path))  # 'a/../b' is b: no folder a is made on the way
+    absolute = Path(os.path.abspath(out))
+    created = [folder for folder in (absolute, *absolute.parents) if not folder.exists()]
     prepare_out_dir(out)
     try:
         yield out

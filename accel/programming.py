@@ -37,7 +37,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from accel.device import DeviceArray, integrate, read
+from accel.device import DeviceArray, IntegrationError, integrate, read
 from accel.flowmap import pulse_response
 from accel.waveforms import PulseTrain
 
@@ -136,7 +136,7 @@ def _direct_pulse(
         pulse = PulseTrain([0.0, w], v[group][:, None])
         result = integrate(devices.take(group), pulse, (0.0, w), x0=x[group], t_eval=[w])
         if not result.success:
-            raise RuntimeError(f"pulse integration failed: {result.message}")
+            raise IntegrationError(f"pulse integration failed: {result.message}")
         x_new[group] = result.x[:, -1]
         energy[group] = result.energy_j[:, -1]
     return x_new, energy

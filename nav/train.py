@@ -490,7 +490,8 @@ def run_training(
             "greedy_path_length": math.nan,
             "greedy_local_minimum_rate": math.nan,
         }
-        if (k + 1) % spec.eval_every == 0 or k + 1 == spec.episodes:
+        # on the run's episode count, so that a resumed run evaluates where the whole one would
+        if agent.episodes % spec.eval_every == 0 or k + 1 == spec.episodes:
             g = greedy_stats(
                 eval_env,
                 agent,
@@ -608,10 +609,14 @@ def recorded_spec(path: str | Path) -> TrainSpec:
 
     extra = read_sidecar(path).get("extra") or {}
     recorded = extra.get("train_spec")
-    if not isinstance(recorded, dict) or "env_rng" not in extra:
+    if not isinstance(recorded, dict):
         raise CheckpointError(
-            f"--resume: {str(path)!r} records no train spec or env state (not a checkpoint "
-            "written by nav.train)"
+            f"--resume: {str(path)!r} records no train spec (not a checkpoint of nav.train)"
+        )
+    if "env_rng" not in extra:
+        raise CheckpointError(
+            f"--resume: {str(path)!r} was written before nav.train saved the training env's "
+            "generator state, so it cannot be continued exactly: start a new run"
         )
     try:
         return TrainSpec(**recorded)
@@ -621,12 +626,9 @@ def recorded_spec(path: str | Path) -> TrainSpec:
 
 def resume_spec(path: str | Path, given: dict[str, Any]) -> TrainSpec:
     """The spec of a run resuming checkpoint ``path``: the checkpoint's, with the fields
-    ``given`` (options set on the command line) replaced; raises ``ValueError`` naming the
-    option if one outside :data:`RESUMABLE_FIELDS` differs from the checkpoint's."""
-    recorded = recorded_spec(path)
-    spec = replace(recorded, **given)
-    _check_same_training(spec, recorded, path)
-    return spec
+    ``given`` (options set on the command line) replaced (:func:`run_training` refuses it if
+    one outside :data:`RESUMABLE_FIELDS` then differs from the checkpoint's)."""
+    return replace(recorded_spec(path), **given)
 
 
 def _check_same_training(spec: TrainSpec, recorded: TrainSpec, path: str | Path) -> None:

@@ -266,11 +266,19 @@ def load_checkpoint(
         ) from None
     saved_generators = payload.get("generators", {})
     for name, generator in agent.torch_generators().items():
+        if name not in saved_generators:  # written before generator states were saved
+            warnings.warn(
+                f"checkpoint {where!r} has no state of the {name} generator: it starts from "
+                "its seed (training that resumes from here draws other noise than the run did)",
+                CheckpointWarning,
+                stacklevel=2,
+            )
+            continue
         try:
             generator.set_state(saved_generators[name])
-        except (KeyError, TypeError, RuntimeError) as exc:
+        except (TypeError, RuntimeError) as exc:
             raise CheckpointError(
-                f"checkpoint {where!r}: no usable state of the {name} generator ({exc})"
+                f"checkpoint {where!r}: unusable state of the {name} generator ({exc})"
             ) from None
     counters = meta["counters"]
     try:

@@ -12,7 +12,6 @@ import sys
 import pandas as pd
 import pytest
 
-from accel.cli import run_cli
 from cosim.master import EPISODE_COLUMNS, STEP_COLUMNS
 from cosim.mavlink import read_tlog
 from cosim.run import main
@@ -139,12 +138,17 @@ def test_bad_scenarios_exit_2_with_one_line_per_problem(tmp_path, capsys, conten
     assert not (tmp_path / "o").exists()
 
 
-def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path, capsys, checkpoint):
+def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path, checkpoint):
     (tmp_path / "afile").write_text("")
     scenario = scenario_file(tmp_path, checkpoint)
-    assert run_cli(main, [str(scenario), "--out", str(tmp_path / "afile" / "o")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: --out")
+    completed = subprocess.run(
+        [sys.executable, "-m", "cosim.run", str(scenario), "--out", str(tmp_path / "afile" / "o")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    err = completed.stderr.strip().splitlines()
+    assert completed.returncode == 2 and len(err) == 1 and err[0].startswith("error: --out")
 
 
 def test_command_line_end_to_end(tmp_path, checkpoint):

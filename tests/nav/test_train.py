@@ -230,13 +230,15 @@ def test_resumed_run_continues_as_the_uninterrupted_run(tmp_path, monkeypatch):
         "dqn_config",
         lambda self: replace(learning(self), learning_starts=8, batch_size=8),
     )
-    spec = TrainSpec(episodes=4, eval_every=2, eval_episodes=1, train_max_steps=12)
+    # split after episode 3, between two evaluations (every 2 episodes)
+    spec = TrainSpec(episodes=5, eval_every=2, eval_episodes=1, train_max_steps=12)
     whole = run_training(spec)
-    run_training(replace(spec, episodes=2), tmp_path)
+    run_training(replace(spec, episodes=3), tmp_path)
     rest = run_training(replace(spec, episodes=2), resume=tmp_path / "last.pt")
     assert rest.agent.updates > 0
+    assert rest.episodes["greedy_success"].notna().tolist() == [True, True]  # episodes 4, 5
     pd.testing.assert_frame_equal(
-        rest.episodes.reset_index(drop=True), whole.episodes.iloc[2:].reset_index(drop=True)
+        rest.episodes.reset_index(drop=True), whole.episodes.iloc[3:].reset_index(drop=True)
     )
     for key, value in whole.agent.online.state_dict().items():
         assert torch.equal(rest.agent.online.state_dict()[key], value), key
