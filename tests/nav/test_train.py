@@ -286,3 +286,17 @@ def test_bad_height_map_leaves_no_output_directory(tmp_path, capsys):
     code = run_cli(main, ["--height-map", "nosuch", "--out", str(tmp_path / "run")])
     assert code == 2 and "nosuch" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_an_mdqn_checkpoint_without_its_generator_state_loads_with_a_warning(tmp_path):
+    from nav.agents.checkpoint import CheckpointWarning
+    from nav.mdqn import HardwareAwareAgent
+
+    agent = HardwareAwareAgent(6, 3, DQNConfig(hidden=(4,)), seed=1)
+    agent.torch_generators = dict  # as saved before generator states were checkpointed
+    agent.save(tmp_path / "old.pt")
+    with pytest.warns(CheckpointWarning, match="weight_noise generator"):
+        loaded = HardwareAwareAgent.load(tmp_path / "old.pt")
+    seeded = HardwareAwareAgent(6, 3, DQNConfig(hidden=(4,)), seed=1)
+    assert torch.equal(torch.randn(3, generator=loaded.noise_gen),
+                       torch.randn(3, generator=seeded.noise_gen))  # fmt: skip
