@@ -99,7 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height-map", help="map name or file (default: the bundled map)")
     parser.add_argument("--in-situ-updates", type=int, default=20)
     parser.add_argument("--json", type=Path, help="write the results to this JSON file")
+    parser.add_argument(
+        "--quick", action="store_true", help="seed 0, 30 episodes, 2 in-situ updates"
+    )
     args = parser.parse_args(argv)
+    if args.quick:  # smaller defaults; options given explicitly still win
+        parser.set_defaults(seeds=[0], episodes=30, in_situ_updates=2)
+        args = parser.parse_args(argv)
     if args.episodes < 1 or any(s < 0 for s in args.seeds) or args.in_situ_updates < 0:
         parser.error("--episodes must be >= 1, seeds >= 0, --in-situ-updates >= 0")
     torch.set_num_threads(1)

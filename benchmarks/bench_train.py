@@ -102,7 +102,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", choices=("static", "dynamic"), default="static")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", type=Path, help="write the results to this JSON file")
+    parser.add_argument("--quick", action="store_true", help="1000 steps, 1 repeat")
     args = parser.parse_args(argv)
+    if args.quick:  # smaller defaults; options given explicitly still win
+        parser.set_defaults(steps=1000, repeats=1)
+        args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1:
         parser.error("--steps and --repeats must be >= 1")
     torch.set_num_threads(1)
