@@ -602,9 +602,10 @@ def _option(name: str) -> str:
     return "--env" if name == "scenario" else "--" + name.replace("_", "-")
 
 
-def recorded_spec(path: str | Path) -> TrainSpec:
-    """The :class:`TrainSpec` a ``nav.train`` checkpoint was trained with (its sidecar's
-    ``extra.train_spec``); raises :class:`~nav.agents.checkpoint.CheckpointError`."""
+def _recorded_run(path: str | Path) -> tuple[TrainSpec, dict[str, Any]]:
+    """The :class:`TrainSpec` a ``nav.train`` checkpoint was trained with and its training env's
+    generator state (the sidecar's ``extra``); raises
+    :class:`~nav.agents.checkpoint.CheckpointError`."""
     from nav.agents.checkpoint import CheckpointError, read_sidecar
 
     extra = read_sidecar(path).get("extra") or {}
@@ -613,13 +614,13 @@ def recorded_spec(path: str | Path) -> TrainSpec:
         raise CheckpointError(
             f"--resume: {str(path)!r} records no train spec (not a checkpoint of nav.train)"
         )
-    if "env_rng" not in extra:
+    if not isinstance(extra.get("env_rng"), dict):
         raise CheckpointError(
             f"--resume: {str(path)!r} was written before nav.train saved the training env's "
             "generator state, so it cannot be continued exactly: start a new run"
         )
     try:
-        return TrainSpec(**recorded)
+        return TrainSpec(**recorded), extra["env_rng"]
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"--resume: {str(path)!r} has an invalid train spec: {exc}") from None
 
@@ -628,17 +629,7 @@ def resume_spec(path: str | Path, given: dict[str, Any]) -> TrainSpec:
     """The spec of a run resuming checkpoint ``path``: the checkpoint's, with the fields
     ``given`` (options set on the command line) replaced (:func:`run_training` refuses it if
     one outside :data:`RESUMABLE_FIELDS` then differs from the checkpoint's)."""
-    return replace(recorded_spec(path), **given)
-
-
-def _check_same_training(spec: TrainSpec, recorded: TrainSpec, path: str | Path) -> None:
-    mine, theirs = spec.to_dict(), recorded.to_dict()
-    for name, value in mine.items():
-        if name not in RESUMABLE_FIELDS and theirs[name] != value:
-            raise ValueError(
-                f"{_option(name)}: the checkpoint {str(path)!r} was trained with "
-                f"{theirs[name]!r}, not {value!r}"
-            )
+    return replace(_recorded_run(path)[0], **given)
 
 
 def _load_for_resume(spec: TrainSpec, path: str | Path, env: gym.Env) -> DQNAgent:
@@ -646,17 +637,23 @@ def _load_for_resume(spec: TrainSpec, path: str | Path, env: gym.Env) -> DQNAgen
     (but for :data:`RESUMABLE_FIELDS`), and ``env``'s generator set to the saved state, so that
     the run continues as an uninterrupted one would."""
     from nav.agents import env_dims
-    from nav.agents.checkpoint import CheckpointError, load_checkpoint, read_sidecar
+    from nav.agents.checkpoint import CheckpointError, load_checkpoint
 
-    _check_same_training(spec, recorded_spec(path), path)
+    recorded, env_rng = _recorded_run(path)
+    mine, theirs = spec.to_dict(), recorded.to_dict()
+    for name, value in mine.items():
+        if name not in RESUMABLE_FIELDS and theirs[name] != value:
+            raise ValueError(
+                f"{_option(name)}: the checkpoint {str(path)!r} was trained with "
+                f"{theirs[name]!r}, not {value!r}"
+            )
     obs_dim, n_actions = env_dims(env)
     agent = load_checkpoint(
         path, obs_dim=obs_dim, n_actions=n_actions, agent_cls=agent_factory(spec)
     )
     try:
-        state = read_sidecar(path)["extra"]["env_rng"]
-        bit_generator = getattr(np.random, state["bit_generator"])()
-        bit_generator.state = state
+        bit_generator = getattr(np.random, env_rng["bit_generator"])()
+        bit_generator.state = env_rng
     except (AttributeError, KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {str(path)!r}: bad env_rng state: {exc}") from None
     env.unwrapped.np_random = np.random.Generator(bit_generator)
