@@ -25,7 +25,8 @@ Outputs in ``--out DIR``
     pose error over time in the degraded runs.
     ``summary.json``: per run ``iou_mean``, ``iou_var`` (sample variance over episodes), weights
     and pose error, the Table 3 comparison with the paper's values, and the degraded-run
-    comparisons.
+    comparisons: IoU, weight and pose error in the degradation's window, and the pose error
+    over the :data:`AFTER_STEPS` steps after it (how fast the estimate recovers).
 """
 
 from __future__ import annotations
@@ -105,6 +106,9 @@ class Run:
     fusion: str
     degradation: str  # "none", "vision_occluded" or "gps_drift"
 
+
+#: Steps after a degradation window over which the recovery of the pose is averaged.
+AFTER_STEPS = 20
 
 #: The runs, in the order of the outputs.
 RUNS = (
@@ -420,6 +424,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if adaptive in per_run and fixed in per_run:
             window = args.occlusion if kind == "vision_occluded" else args.drift
             during = steps[(steps["t"] >= window[0]) & (steps["t"] < window[1])]
+            after = steps[(steps["t"] >= window[1]) & (steps["t"] < window[1] + AFTER_STEPS)]
             sensor = "w_vision" if kind == "vision_occluded" else "w_gps"
             summary.setdefault("degraded", {})[kind] = {
                 "iou_mean_adaptive": per_run[adaptive]["iou_mean"],
@@ -436,6 +441,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 ),
                 "pose_error_in_window_fixed_m": float(
                     during[during["run"] == fixed]["pose_error_m"].mean()
+                ),
+                "pose_error_after_window_adaptive_m": float(
+                    after[after["run"] == adaptive]["pose_error_m"].mean()
+                ),
+                "pose_error_after_window_fixed_m": float(
+                    after[after["run"] == fixed]["pose_error_m"].mean()
                 ),
             }
     write_json(out / "summary.json", summary)

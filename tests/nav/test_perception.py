@@ -58,6 +58,14 @@ def test_summary_has_table3_beside_the_paper_and_the_degraded_comparisons(study)
     drift = degraded["gps_drift"]
     assert drift["w_gps_in_window_adaptive"] < 0.1 < drift["w_gps_in_window_fixed"]
     assert drift["pose_error_in_window_adaptive_m"] < 0.5 < drift["pose_error_in_window_fixed_m"]
+    # the recovery after the drift: the pose error over the 20 steps after the window
+    steps = pd.read_csv(study / "steps.csv")
+    end = drift["window"][1]
+    after = steps[(steps["t"] >= end) & (steps["t"] < end + 20)]
+    for method in ("adaptive", "fixed"):
+        rows = after[after["run"] == f"gps_drift_{method}"]
+        expected = rows["pose_error_m"].mean()
+        assert drift[f"pose_error_after_window_{method}_m"] == pytest.approx(expected)
 
 
 def test_same_seed_same_study(study, tmp_path):
