@@ -157,9 +157,12 @@ class ResidualVariance:
         """The current estimates as a list (a copy)."""
         return list(self._var)
 
-    def reset(self) -> None:
-        """Back to the initial variances."""
-        self._var = list(self.initial)
+    def reset(self, index: int | None = None) -> None:
+        """Back to the initial variances (only estimate ``index`` when given)."""
+        if index is None:
+            self._var = list(self.initial)
+        else:
+            self._var[index] = self.initial[index]
 
     def update(
         self, residual_sq: Sequence[float], observed: Sequence[bool] | None = None
@@ -194,14 +197,22 @@ class PoseFusion:
     growing innovation and loses weight; a biased IMU shows a growing step residual. A missing
     GPS fix has weight 0.
 
-    Limitation of this innovation-based estimate: the innovation also carries the fused pose's
-    own error, which the filter's variance does not know about. After a GPS drift ends, the
-    error the pose took on during the drift keeps the innovation large, so the clean GPS
-    regains weight only slowly. Measured on the default map (drift 0.1 m/step over steps
-    5–40, seed 0, flying the shortest path): the GPS weight is 0.001 at the drift's end,
-    0.04 fourteen steps later and 0.095 twenty steps later (about 0.7 without drift), and the
-    pose error peaks at 0.27 m twelve steps after the drift (0.02 m at most without drift)
-    before it falls — within half a cell here, so no voxel was misread.
+    The innovation also carries the fused pose's own error, which ``V`` does not know about:
+    after a drift, the error the pose took on would keep the clean GPS distrusted (and the
+    pose on dead reckoning) long after the drift ends. So the adaptive method also checks the
+    GPS against itself: the step of two successive fixes against the IMU's displacement,
+    ``e = (Z_gps,t - Z_gps,t-1) - delta_imu``, independent of the fused pose, has
+    ``E[e^2] = 2 sigma^2 + Q`` for a sound GPS. When ``R`` has grown past
+    :data:`DISTRUSTED_RATIO` times its noise model and the last :data:`REACQUIRE_STEPS` steps
+    each had ``e^2 <= REACQUIRE_RATIO (2 sigma^2 + Q)``, the GPS counts as reacquired: ``R``
+    restarts from its noise model (this step's innovation is not folded in), so the fused pose
+    moves back to the fixes. A drift of 0.1 m/step is 7 sigma of ``e`` with the default
+    noise, so it never passes. Without degradation ``R`` seldom grows that far, and when it
+    does the cause is the same — the pose's own error, from dead reckoning, blamed on a sound
+    GPS — so the reset helps there too (it fired in one of the 50 episodes of the perception
+    study's undegraded multi-modal run, bringing a 0.07 m pose error down to 0.02 m). A GPS
+    that jumps to a constant offset looks sound to this check once the jump is past; with only
+    GPS and IMU it cannot be told from an error of the fused pose.
 
     Parameters
     ----------
@@ -236,6 +247,8 @@ class PoseFusion:
         self._pose_var = 0.0
         self.position_m = np.zeros(3)
         self.weights = np.array([0.5, 0.5])
+        self._last_gps: tuple[float, float, float] | None = None
+        self._consistent_steps = 0
 
     def reset(self, position_m: Sequence[float]) -> None:
         """Start from a known pose (the take-off point, variance 0)."""
@@ -243,6 +256,16 @@ class PoseFusion:
         self.tracker.reset()
         self._pose_var = 0.0
         self.weights = np.array([0.5, 0.5])
+        self._last_gps = None
+        self._consistent_steps = 0
+
+    def _gps_step_residual(self, gps: tuple[float, float, float], imu: Sequence[float]) -> float:
+        """``e^2`` per axis: the step between this fix and the last against the IMU's
+        displacement (``nan`` without a last fix)."""
+        last = self._last_gps
+        if last is None:
+            return math.nan
+        return sum((g - g0 - d) ** 2 for g, g0, d in zip(gps, last, imu, strict=True)) / 3.0
 
     def variance(self) -> float:
         """Variance of the fused pose per axis [m^2]."""
@@ -270,9 +293,19 @@ class PoseFusion:
             q_prev = self.tracker.values[1]
             var_imu = self._pose_var + (q_prev if q_prev > q_model else q_model)
             if have_gps:
-                nu2 = ((gx - ix) ** 2 + (gy - iy) ** 2 + (gz - iz) ** 2) / 3.0
-                r_gps, q = self.tracker.update((max(nu2 - var_imu, 0.0), r_imu))
+                e2 = self._gps_step_residual((gx, gy, gz), (dx, dy, dz))
+                sound = e2 <= REACQUIRE_RATIO * (2.0 * self.gps_var + q_model)  # False if nan
+                self._consistent_steps = self._consistent_steps + 1 if sound else 0
+                self._last_gps = (gx, gy, gz)
+                distrusted = self.tracker.values[0] > DISTRUSTED_RATIO * self.gps_var
+                if distrusted and self._consistent_steps >= REACQUIRE_STEPS:
+                    self.tracker.reset(0)  # reacquired: R back to the noise model, and kept
+                    r_gps, q = self.tracker.update((0.0, r_imu), (False, True))  # this step
+                else:
+                    nu2 = ((gx - ix) ** 2 + (gy - iy) ** 2 + (gz - iz) ** 2) / 3.0
+                    r_gps, q = self.tracker.update((max(nu2 - var_imu, 0.0), r_imu))
             else:
+                self._last_gps, self._consistent_steps = None, 0
                 r_gps, q = self.tracker.update((0.0, r_imu), (False, True))
             var_imu = self._pose_var + (q if q > q_model else q_model)
         else:
@@ -295,6 +328,16 @@ class PoseFusion:
         )
         return self.position_m.copy()
 
+
+#: Successive self-consistent GPS steps after which the GPS counts as reacquired
+#: (:class:`PoseFusion`; assumption: three, so that one lucky step does not restore trust).
+REACQUIRE_STEPS = 3
+#: Bound on e^2 / (2 sigma^2 + Q) of a self-consistent GPS step (assumption: 4, the mean of
+#: three axes' chi-square exceeding it with probability 0.7 %).
+REACQUIRE_RATIO = 4.0
+#: R above this many times the GPS noise model's variance: the GPS is distrusted (assumption:
+#: 25, a 5x larger sigma, which a sound GPS's innovations do not reach).
+DISTRUSTED_RATIO = 25.0
 
 #: Weights (gps, imu) without a GPS fix.
 _IMU_ONLY = np.array([0.0, 1.0])

@@ -169,9 +169,10 @@ class TrainSpec:
         ``"huber"`` (ours: the ±100 terminal rewards make MSE gradients spiky) or ``"mse"``.
     train_max_steps : int
         Episode cap during training [steps]. Ours: 256, twice the evaluation cap: improved-APF
-        DQN met the learning target (``benchmarks/bench_learning.py``) for 14 of 15 seeds
-        (0–4, 10–19) with it against 5 of 15 with 128, and for 10 of 10 held-out seeds
-        (20–29). (Runs before 2026-12-16 record 256 but
+        DQN met the learning target (``benchmarks/bench_learning.py``) for 13 of 15 seeds
+        (0–4, 10–19; 14 when this was chosen, before the GPS reacquisition check of
+        :class:`nav.fusion.PoseFusion`) with it against 5 of 15 with 128, and for 10 of 10
+        held-out seeds (20–29). (Runs before 2026-12-16 record 256 but
         trained with 128: the env then cut every made env at its own default; the bundled
         policies' sidecars say so.)
     eval_max_steps : int

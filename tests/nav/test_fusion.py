@@ -107,6 +107,16 @@ def test_a_drifting_gps_loses_weight_over_time_only_with_adaptive_weights():
     assert err_a[20:40].mean() < 0.5 < err_f[20:40].mean()
 
 
+def test_a_reacquired_gps_regains_its_weight_and_corrects_the_pose():
+    # the drift of steps 10..39 ends (index 39 is step 40): the GPS is clean again
+    adaptive, errors = run_pose("adaptive", steps=70)
+    nominal, _ = run_pose("adaptive", drift_window=(0, 0), steps=70)
+    assert adaptive[35:39, 0].max() < 0.05  # distrusted while it drifted
+    recovered = adaptive[45:70, 0]  # from six steps after the drift on
+    assert recovered.min() > 0.5 * nominal[45:70, 0].mean()
+    assert errors[49:70].max() < 0.05 < errors[30:39].max()
+
+
 def test_gps_outage_gives_it_zero_weight():
     weights, errors = run_pose("adaptive", drift_window=(0, 0), outage=range(20, 30))
     assert np.all(weights[19:29, 0] == 0.0) and np.all(weights[19:29, 1] == 1.0)

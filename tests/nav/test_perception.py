@@ -66,6 +66,8 @@ def test_summary_has_table3_beside_the_paper_and_the_degraded_comparisons(study)
         rows = after[after["run"] == f"gps_drift_{method}"]
         expected = rows["pose_error_m"].mean()
         assert drift[f"pose_error_after_window_{method}_m"] == pytest.approx(expected)
+    # the reacquired GPS brings the estimate back: no worse than with fixed weights
+    assert drift["pose_error_after_window_adaptive_m"] <= drift["pose_error_after_window_fixed_m"]
 
 
 def test_same_seed_same_study(study, tmp_path):
