@@ -277,6 +277,13 @@ def _build(cls: type, data: Any, path: str, problems: list[str]) -> Any:
     return cls(**values)
 
 
+def whole_ms(seconds: float) -> int | None:
+    """``seconds`` as a whole number of milliseconds (the unit of MAVLink's ``time_boot_ms``,
+    which identifies lockstep steps), or ``None`` if it is not one."""
+    ms = seconds * 1000
+    return round(ms) if abs(ms - round(ms)) <= 1e-9 else None
+
+
 def _cross_checks(scenario: Scenario) -> list[str]:
     problems = []
     for k, item in enumerate(scenario.sensors.degradation):
@@ -293,16 +300,16 @@ def _cross_checks(scenario: Scenario) -> list[str]:
     acc = scenario.accelerator
     if acc.stuck_on_rate + acc.stuck_off_rate > 1:
         problems.append("accelerator.stuck_on_rate: stuck_on_rate + stuck_off_rate must be <= 1")
-    period_ms = scenario.vehicle.control_period_s * 1000
-    if abs(period_ms - round(period_ms)) > 1e-9:
+    period_ms = whole_ms(scenario.vehicle.control_period_s)
+    if period_ms is None:
         problems.append(
             f"vehicle.control_period_s: must be a whole number of ms (time_boot_ms identifies "
             f"steps); got {scenario.vehicle.control_period_s}"
         )
-    elif scenario.max_steps * round(period_ms) >= 2**32:
+    elif scenario.max_steps * period_ms >= 2**32:
         problems.append(
             "max_steps: max_steps × vehicle.control_period_s must stay below 2³² ms (MAVLink's "
-            f"32-bit time_boot_ms); got {scenario.max_steps} × {period_ms:g} ms"
+            f"32-bit time_boot_ms); got {scenario.max_steps} × {period_ms} ms"
         )
     try:
         ipaddress.IPv4Address(scenario.link.address)

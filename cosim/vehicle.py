@@ -97,6 +97,7 @@ from pathlib import Path
 from typing import Any
 
 from cosim import mavlink as ml
+from cosim.scenario import whole_ms
 from cosim.signing import key_from_passphrase, load_key_file, write_new_key
 from fmu.multirotor.reference import G0
 
@@ -168,7 +169,7 @@ class VehicleConfig:
 
     def __post_init__(self) -> None:
         period = _positive(self.period_s, "period_s")
-        if abs(period * 1000 - round(period * 1000)) > 1e-9 or period > 60:
+        if whole_ms(period) is None or period > 60:
             raise ValueError(f"period_s must be a whole number of ms up to 60 s, got {period}")
         for name in ("system_id", "component_id"):
             value = getattr(self, name)

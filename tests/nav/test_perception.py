@@ -9,7 +9,16 @@ import pandas as pd
 import pytest
 
 from nav.env import UAVGridEnv
-from nav.perception import EPISODE_COLUMNS, RUNS, STEP_COLUMNS, Pilot, cli, main, run_episode
+from nav.perception import (
+    AFTER_STEPS,
+    EPISODE_COLUMNS,
+    RUNS,
+    STEP_COLUMNS,
+    Pilot,
+    cli,
+    main,
+    run_episode,
+)
 from nav.world import bfs_path_length
 
 
@@ -58,10 +67,10 @@ def test_summary_has_table3_beside_the_paper_and_the_degraded_comparisons(study)
     drift = degraded["gps_drift"]
     assert drift["w_gps_in_window_adaptive"] < 0.1 < drift["w_gps_in_window_fixed"]
     assert drift["pose_error_in_window_adaptive_m"] < 0.5 < drift["pose_error_in_window_fixed_m"]
-    # the recovery after the drift: the pose error over the 20 steps after the window
+    # the recovery after the drift: the pose error over the steps after the window
     steps = pd.read_csv(study / "steps.csv")
     end = drift["window"][1]
-    after = steps[(steps["t"] >= end) & (steps["t"] < end + 20)]
+    after = steps[(steps["t"] >= end) & (steps["t"] < end + AFTER_STEPS)]
     for method in ("adaptive", "fixed"):
         rows = after[after["run"] == f"gps_drift_{method}"]
         expected = rows["pose_error_m"].mean()
