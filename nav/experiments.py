@@ -15,7 +15,10 @@
     energy per step from the ledger, convergence episode.
 
 Each writes to ``--out DIR``: ``runs.csv`` (one row per run, rewritten after every run, so
-an interrupted experiment keeps what it finished), ``table.csv`` (mean and standard
+an interrupted experiment keeps what it finished), ``episodes.csv`` (every run's training
+history: one row per training episode with the run's configuration and seed, the columns of
+:data:`nav.train.EPISODE_COLUMNS`; the greedy evaluation's ``greedy_success`` is filled on
+evaluation episodes only — the learning curves of the report), ``table.csv`` (mean and standard
 deviation over seeds per configuration), ``table.png`` and ``summary.json`` (the table, the
 seeds, the run settings and the command). ``--quick`` shrinks the runs (episodes, evaluation)
 for a smoke test; its numbers are not the table's.
@@ -57,15 +60,20 @@ def ablation_runs(
     quick: bool = False,
     designs: Sequence[str] = ABLATION_DESIGNS,
     on_run: Callable[[pd.DataFrame], None] | None = None,
+    history: list[pd.DataFrame] | None = None,
 ) -> pd.DataFrame:
     """One row per (design, seed): the ablation's per-run measurements; ``on_run`` receives the
-    rows so far after every run."""
+    rows so far after every run; ``history`` (when given) receives each run's training episodes
+    (:func:`_history`)."""
     size = SIZES["quick" if quick else "full"]
     rows = []
     for design in designs:
         for seed in seeds:
             spec = TrainSpec(scenario="static", reward=design, algo="dqn", seed=seed, **size)
-            s = run_training(spec).summary
+            result = run_training(spec)
+            s = result.summary
+            if history is not None:
+                history.append(_history(result.episodes, design=design, seed=seed))
             rows.append(
                 {
                     "design": design,
@@ -93,16 +101,20 @@ def lr_runs(
     rates: Sequence[float] = LEARNING_RATES,
     scenarios: Sequence[str] = ("static", "dynamic"),
     on_run: Callable[[pd.DataFrame], None] | None = None,
+    history: list[pd.DataFrame] | None = None,
 ) -> pd.DataFrame:
-    """One row per (scenario, lr, seed): M-DQN on the hardware; ``on_run`` as in
-    :func:`ablation_runs`."""
+    """One row per (scenario, lr, seed): M-DQN on the hardware; ``on_run`` and ``history`` as
+    in :func:`ablation_runs`."""
     size = SIZES["quick" if quick else "full"]
     rows = []
     for scenario in scenarios:
         for lr in rates:
             for seed in seeds:
                 spec = TrainSpec(scenario=scenario, algo="mdqn", lr=lr, seed=seed, **size)
-                s = run_training(spec).summary
+                result = run_training(spec)
+                s = result.summary
+                if history is not None:
+                    history.append(_history(result.episodes, scenario=scenario, lr=lr, seed=seed))
                 hw = s["mdqn"]
                 rows.append(
                     {
@@ -125,6 +137,15 @@ def lr_runs(
                 if on_run is not None:
                     on_run(pd.DataFrame(rows))
     return pd.DataFrame(rows)
+
+
+def _history(episodes: pd.DataFrame, **config: Any) -> pd.DataFrame:
+    """A run's training episodes with its configuration (``design`` or ``scenario`` and ``lr``,
+    and ``seed``) as leading columns."""
+    frame = episodes.copy()
+    for position, (key, value) in enumerate(config.items()):
+        frame.insert(position, key, value)
+    return frame
 
 
 def aggregate(runs: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
@@ -165,12 +186,14 @@ def run_experiment(
 ) -> dict[str, Any]:
     """Run ``ablation`` or ``lr`` and write its files; returns the summary."""
     out_dir = prepare_out_dir(out)
+    history: list[pd.DataFrame] = []
 
     def checkpoint(rows: pd.DataFrame) -> None:  # an interrupted experiment keeps its runs
         write_csv(out_dir / "runs.csv", rows)
+        write_csv(out_dir / "episodes.csv", pd.concat(history, ignore_index=True))
 
     if name == "ablation":
-        runs = ablation_runs(seeds, quick, on_run=checkpoint)
+        runs = ablation_runs(seeds, quick, on_run=checkpoint, history=history)
         table = aggregate(runs, ["design"])
         fig = _figure(
             table,
@@ -184,7 +207,7 @@ def run_experiment(
             ],
         )
     elif name == "lr":
-        runs = lr_runs(seeds, quick, on_run=checkpoint)
+        runs = lr_runs(seeds, quick, on_run=checkpoint, history=history)
         table = aggregate(runs, ["scenario", "lr"])
         table.insert(0, "config", table["scenario"] + " lr=" + table["lr"].map("{:g}".format))
         fig = _figure(
@@ -213,6 +236,7 @@ def run_experiment(
     else:
         summary["run_settings"].update(algo="mdqn", lr=None, scenario=None)
     write_csv(out_dir / "runs.csv", runs)
+    write_csv(out_dir / "episodes.csv", pd.concat(history, ignore_index=True))
     write_csv(out_dir / "table.csv", table)
     write_figure(out_dir / "table.png", fig)
     write_json(out_dir / "summary.json", summary)

@@ -678,8 +678,7 @@ def make_figures(
         if slug in ("table4_ablation", "table9_learning_rate"):
             name = "ablation" if slug == "table4_ablation" else "lr"
             add(slug, lambda s=slug, n=name: fg.learning(s, outcomes.get(n, none), out_dir),
-                "learning curves: nav.experiments writes no per-episode training history "
-                "(runs.csv has one row per trained run), so there is nothing to plot")  # fmt: skip
+                "learning curves: no episodes.csv with greedy evaluations")  # fmt: skip
     return drawn, missing
 
 

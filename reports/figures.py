@@ -293,6 +293,9 @@ def learning(slug: str, outcome: Outcome, out_dir: Path | None) -> Figure | None
     if value is None or "episode" not in frame:
         return None
     keys = [c for c in ("design", "scenario", "lr") if c in frame]
+    frame = frame.dropna(subset=[value])  # greedy success exists on evaluation episodes only
+    if frame.empty:
+        return None
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 3.6), layout="constrained")
     for key, group in frame.groupby(keys) if keys else [("all", frame)]:
@@ -302,6 +305,6 @@ def learning(slug: str, outcome: Outcome, out_dir: Path | None) -> Figure | None
         ci = np.nan_to_num(np.array([s.ci95 for s in stats]))
         line = ax.plot(x, mean, label=str(key))
         ax.fill_between(x, mean - ci, mean + ci, alpha=0.2, color=line[0].get_color())
-    ax.set(xlabel="training episode", ylabel=f"{value.replace('_', ' ')} [-]")
+    ax.set(xlabel="training episode", ylabel=f"{value.replace('_', ' ')} [-]", ylim=(-0.05, 1.05))
     ax.legend(fontsize=7)
     return save(fig, f"{slug}_learning", "Learning curve, mean ± 95 % CI over seeds.", out_dir)

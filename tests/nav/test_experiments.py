@@ -14,7 +14,7 @@ from nav.experiments import aggregate, main
 
 torch.set_num_threads(1)
 
-TINY = {"episodes": 1, "eval_every": 1, "eval_episodes": 1, "train_max_steps": 8}
+TINY = {"episodes": 2, "eval_every": 2, "eval_episodes": 1, "train_max_steps": 8}
 
 
 def test_aggregate_mean_std_and_counts():
@@ -71,6 +71,14 @@ def test_quick_experiment_writes_table_and_records_seeds(name, keys, n_rows, tmp
     assert summary["seeds"] == [3] and summary["quick"] is True
     assert summary["command"].startswith("python -m nav.experiments " + name)
     assert (tmp_path / "table.png").stat().st_size > 0
+    history = pd.read_csv(tmp_path / "episodes.csv")  # every run's training episodes
+    assert list(history.columns[: len(keys) + 1]) == [*keys, "seed"]
+    per_run = history.groupby(keys).size()
+    assert len(per_run) == n_rows and (per_run == TINY["episodes"]).all()
+    evaluated = history.dropna(subset=["greedy_success"])
+    assert set(evaluated["episode"]) == set(
+        range(TINY["eval_every"], TINY["episodes"] + 1, TINY["eval_every"])
+    ) | {TINY["episodes"]}
     if name == "lr":
         assert (runs["energy_per_step_j"] > 0).all()
         assert sorted(set(runs["lr"])) == [0.001, 0.01, 0.1]

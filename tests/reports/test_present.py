@@ -154,3 +154,22 @@ def test_only_and_from_rerender_one_table(tmp_path):
     assert build["only"] == ["table6"] and build["git_commit"]
     with pytest.raises(ValueError, match="--only"):
         rb.build(out, rb.QUICK, only=["table5"], from_dir=tmp_path / "old")
+
+
+def test_learning_curves_are_drawn_from_the_training_history(tmp_path):
+    from reports import figures as fg
+
+    folder = tmp_path / "ablation"
+    folder.mkdir()
+    rows = [
+        {"design": d, "seed": s, "episode": e, "greedy_success": (e / 4 if e % 2 == 0 else None)}
+        for d in ("sparse", "improved_apf")
+        for s in (0, 1)
+        for e in range(1, 5)
+    ]
+    write_csv(folder / "episodes.csv", pd.DataFrame(rows))
+    figure = fg.learning("table4_ablation", Outcome("ablation", folder), tmp_path / "out")
+    assert figure is not None and figure.name == "table4_ablation_learning"
+    assert (tmp_path / "out" / "figures" / "table4_ablation_learning.png").stat().st_size > 0
+    write_csv(folder / "episodes.csv", pd.DataFrame(rows).assign(greedy_success=None))
+    assert fg.learning("table4_ablation", Outcome("ablation", folder), None) is None
