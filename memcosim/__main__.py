@@ -1,0 +1,8 @@
+"""``python -m memcosim``: the same as the ``memcosim`` console command."""
+
+import sys
+
+from memcosim.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())
