@@ -103,7 +103,6 @@ def test_more_than_one_worker_without_dask_says_how_to_install_it(
 def test_unreachable_scheduler_is_one_line(
     tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    pytest.importorskip("dask.distributed")
     monkeypatch.setattr(sweep, "CONNECT_TIMEOUT_S", 1.0)
     with socket.socket() as probe:  # a free port nobody listens on
         probe.bind(("127.0.0.1", 0))

@@ -185,7 +185,6 @@ def test_a_worker_side_failure_without_a_folder_is_a_failed_row(
         sweep.PointTask(p.id, p.scenario, str(tmp_path / p.id), "c", True) for p in spec.points
     ]
     records: list[dict[str, Any]] = []
-    pytest.importorskip("dask.distributed")
     from unittest import mock
 
     with mock.patch("dask.distributed.as_completed", lambda futures: list(futures)):
@@ -200,7 +199,8 @@ def test_a_worker_side_failure_without_a_folder_is_a_failed_row(
 def test_a_real_local_cluster_gives_the_serial_table(serial: Path, tiny_file: Path, tmp_path: Path):
     """4 points on a LocalCluster started here (2 worker processes on 127.0.0.1), through
     --scheduler: the same sweep.csv as the serial run, and the workers import this tree."""
-    distributed = pytest.importorskip("dask.distributed")
+    from dask import distributed
+
     with (
         distributed.LocalCluster(
             n_workers=2,

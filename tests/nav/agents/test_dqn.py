@@ -436,7 +436,7 @@ def test_loop_time_limit_marks_truncation(chain_env):
 
 
 def test_works_with_a_real_gymnasium_env_and_time_limit(chain_env):
-    gym = pytest.importorskip("gymnasium")
+    import gymnasium as gym
     from gymnasium import spaces
     from gymnasium.wrappers import TimeLimit
 
