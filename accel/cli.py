@@ -1,17 +1,24 @@
-"""Argument types and error handling shared by memcosim's command-line tools.
+"""Argument types, error handling and thread limits shared by memcosim's command-line tools.
 
 A user's mistake ends a command with exit status 2 and one line on stderr naming the
 option, never a traceback. The types below check values as argparse parses them; model
 constructors check the rest and raise ``ValueError`` naming the parameter, which
 :func:`run_cli` turns into the same one-line exit.
+
+Thread counts are a process-wide setting, so library objects never change them; the
+command-line tools do, through :func:`run_cli`, which holds BLAS and torch to one thread
+while the tool runs (:func:`limited_threads`). One thread is the faster choice for this
+project's work: networks of a few hundred units, 128 × 128 tile solves, and several worker
+processes side by side, where OpenBLAS's spin-waiting idle threads slow one another down.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 
 def finite_float(text: str) -> float:
@@ -91,10 +98,40 @@ class OneLineParser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def run_cli(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None = None) -> int:
-    """Run ``main(argv)``; a ``ValueError`` becomes one line on stderr and exit status 2."""
+@contextlib.contextmanager
+def limited_threads(threads: int | None) -> Iterator[None]:
+    """Hold the BLAS and OpenMP pools (through threadpoolctl) and, when torch is loaded,
+    torch's intra-op pool to ``threads`` for the ``with`` block, then restore them
+    (``None``: leave them alone). Load torch before entering (import it at module level)
+    for its pool to be held."""
+    if threads is None:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    torch = sys.modules.get("torch")
+    before = torch.get_num_threads() if torch is not None else None
     try:
-        return main(argv)
+        with threadpool_limits(threads):
+            if torch is not None:
+                torch.set_num_threads(threads)
+            yield
+    finally:
+        if torch is not None and before is not None:
+            torch.set_num_threads(before)
+
+
+def run_cli(
+    main: Callable[[Sequence[str] | None], int],
+    argv: Sequence[str] | None = None,
+    *,
+    threads: int | None = 1,
+) -> int:
+    """Run ``main(argv)`` with :func:`limited_threads` ``(threads)``; a ``ValueError`` becomes
+    one line on stderr and exit status 2, an interrupt exit status 130."""
+    try:
+        with limited_threads(threads):
+            return main(argv)
     except ValueError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2

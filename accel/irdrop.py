@@ -36,7 +36,6 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import cho_factor, cho_solve, solve_banded
-from threadpoolctl import threadpool_limits
 
 FloatArray = NDArray[np.float64]
 
@@ -87,8 +86,10 @@ def solve_ir_drop(g_s: ArrayLike, r_line_ohm: float) -> IRDrop:
     in all. Every step is a direct solve of a symmetric positive-definite matrix (g_w·I + Y_j
     has eigenvalues >= g_w), so the result is exact up to rounding: ~1e-13 relative to an
     independent sparse nodal solve. The R×R operations are too small to gain from BLAS
-    threads, so they run on one (0.26 s per 128×256 array against 3.5–4.5 s with two threads on
-    the machine of the module docstring).
+    threads: run it on one (0.26 s per 128×256 array against 3.5–4.5 s with two threads on the
+    machine of the module docstring). The command-line tools do (:func:`accel.cli.run_cli`);
+    elsewhere use ``threadpoolctl.threadpool_limits(1)`` around the call — this function does
+    not change the process-wide setting itself.
 
     Parameters
     ----------
@@ -124,21 +125,20 @@ def solve_ir_drop(g_s: ArrayLike, r_line_ohm: float) -> IRDrop:
     diag = np.arange(rows)
     tia = np.empty((cols, rows))  # row j': TIA current of column j' per volt on a_{j−1}
     z = np.zeros((rows, rows))
-    with threadpool_limits(1, user_api="blas"):
-        for j in range(cols - 1, -1, -1):
-            gj = g[:, j]
-            band[1] = gw * degree + gj
-            rhs[diag, diag] = gj
-            s = solve_banded((1, 1), band, rhs, check_finite=False)
-            y = z - gj[:, None] * s[:, :rows]
-            y[diag, diag] += gj
-            y = 0.5 * (y + y.T)
-            tia[j] = gw * gj * s[:, rows]
-            factor = cho_factor(gw * eye + y, check_finite=False)
-            k = cho_solve(factor, gw * eye, check_finite=False)
-            tia[j:] = tia[j:] @ k
-            z = k @ y
-            z = 0.5 * (z + z.T)
+    for j in range(cols - 1, -1, -1):
+        gj = g[:, j]
+        band[1] = gw * degree + gj
+        rhs[diag, diag] = gj
+        s = solve_banded((1, 1), band, rhs, check_finite=False)
+        y = z - gj[:, None] * s[:, :rows]
+        y[diag, diag] += gj
+        y = 0.5 * (y + y.T)
+        tia[j] = gw * gj * s[:, rows]
+        factor = cho_factor(gw * eye + y, check_finite=False)
+        k = cho_solve(factor, gw * eye, check_finite=False)
+        tia[j:] = tia[j:] @ k
+        z = k @ y
+        z = 0.5 * (z + z.T)
     return IRDrop(tia.T.copy(), z)
 
 

@@ -605,7 +605,7 @@ def _load_for_resume(spec: TrainSpec, path: str | Path, env: gym.Env) -> DQNAgen
     (but for :data:`RESUMABLE_FIELDS`), and ``env``'s generator set to the saved state, so that
     the run continues as an uninterrupted one would."""
     from nav.agents import env_dims
-    from nav.agents.checkpoint import CheckpointError, load_checkpoint
+    from nav.agents.checkpoint import CheckpointError
 
     recorded, env_rng = _recorded_run(path)
     mine, theirs = spec.to_dict(), recorded.to_dict()
@@ -616,9 +616,7 @@ def _load_for_resume(spec: TrainSpec, path: str | Path, env: gym.Env) -> DQNAgen
                 f"{theirs[name]!r}, not {value!r}"
             )
     obs_dim, n_actions = env_dims(env)
-    agent = load_checkpoint(
-        path, obs_dim=obs_dim, n_actions=n_actions, agent_cls=agent_factory(spec)
-    )
+    agent = DQNAgent.load(path, obs_dim=obs_dim, n_actions=n_actions, factory=agent_factory(spec))
     try:
         bit_generator = getattr(np.random, env_rng["bit_generator"])()
         bit_generator.state = env_rng

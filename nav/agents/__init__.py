@@ -5,7 +5,8 @@
   terminated/truncated handling and action masks, the replaceable act-time Q-function hook;
 - :mod:`nav.agents.replay` — the uniform replay buffer;
 - :mod:`nav.agents.schedules` — the ε-greedy schedule;
-- :mod:`nav.agents.checkpoint` — weights + JSON sidecar (+ optional replay), resume, validation;
+- :mod:`nav.agents.checkpoint` — the checkpoint files (weights + JSON sidecar + optional
+  replay) and their validation; :meth:`DQNAgent.save` / :meth:`DQNAgent.load` use it;
 - :mod:`nav.agents.loop` — episode, evaluation and training loops over a gymnasium-style env.
 
 Typical use::
@@ -15,20 +16,16 @@ Typical use::
     agent.save("runs/x/last.pt", save_replay=True)
     agent = DQNAgent.load("runs/x/last.pt", obs_dim=agent.obs_dim, n_actions=agent.n_actions)
 
-Importing this package does not change thread counts; constructing an agent holds torch's
-intra-op pool and numpy's BLAS (the numpy update's matrix products) to
-``DQNConfig.torch_threads`` (1 by default: faster for these small networks, and several
-processes do not oversubscribe the cores with spin-waiting BLAS threads; ``None`` leaves both
-alone). That setting is process-wide.
+Neither importing this package nor constructing an agent changes thread counts (a
+process-wide setting); the command-line tools hold torch and BLAS to one thread while they
+run (:func:`accel.cli.run_cli`), the faster choice for these small networks.
 """
 
 from nav.agents.checkpoint import (
     CheckpointError,
     CheckpointVersionWarning,
     CheckpointWarning,
-    load_checkpoint,
     read_sidecar,
-    save_checkpoint,
 )
 from nav.agents.dqn import DQNAgent, DQNConfig, build_q_network, env_dims
 from nav.agents.loop import EpisodeStats, evaluate, run_episode, train
@@ -48,9 +45,7 @@ __all__ = [
     "build_q_network",
     "env_dims",
     "evaluate",
-    "load_checkpoint",
     "read_sidecar",
     "run_episode",
-    "save_checkpoint",
     "train",
 ]

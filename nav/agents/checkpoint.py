@@ -1,4 +1,8 @@
-"""Checkpoints of a :class:`~nav.agents.dqn.DQNAgent`: weights, a JSON sidecar, optional replay.
+"""Checkpoint files of a DQN agent: weights, a JSON sidecar, optional replay.
+
+This module knows files, not agents: :meth:`nav.agents.dqn.DQNAgent.save` hands it the
+agent's state (:func:`write_checkpoint`) and :meth:`~nav.agents.dqn.DQNAgent.load` restores
+the agent from what :func:`read_checkpoint` validated; it imports nothing of the agent.
 
 A checkpoint at ``DIR/NAME.pt`` is up to three files:
 
@@ -35,19 +39,16 @@ import platform
 import shlex
 import sys
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
 from accel.outputs import atomic_write, write_json
-from nav.agents.dqn import DQNConfig
-
-if TYPE_CHECKING:
-    from nav.agents.dqn import DQNAgent
 
 #: ``format`` field of the sidecar.
 CHECKPOINT_FORMAT = "memcosim.dqn-checkpoint"
@@ -113,66 +114,55 @@ def default_command() -> str:
     return shlex.join(argv)
 
 
-def save_checkpoint(
-    agent: DQNAgent,
+def write_checkpoint(
     path: str | os.PathLike[str],
+    tensors: Mapping[str, Any],
+    meta: Mapping[str, Any],
     *,
     command: str | None = None,
-    save_replay: bool = False,
-    extra: dict[str, Any] | None = None,
+    replay: Callable[[Path], None] | None = None,
+    replay_size: int = 0,
+    extra: Mapping[str, Any] | None = None,
 ) -> Path:
-    """Write ``agent`` to ``path`` (``.pt`` + ``.json`` sidecar [+ ``.replay.npz``]).
+    """Write a checkpoint at ``path`` (``.pt`` + ``.json`` sidecar [+ ``.replay.npz``]).
 
-    ``command`` is recorded in the sidecar (default: this process's command line); ``extra``
-    is stored under ``"extra"`` (JSON-able values, e.g. the env and reward settings).
+    ``tensors`` go to the weights file (``torch.save``; it must hold the ``online`` network's
+    state_dict, whose layer shapes the sidecar records); ``meta`` (JSON-able: ``algo``,
+    ``obs_dim``, ``n_actions``, ``seed``, ``config``, ``counters``, ``epsilon``, ``rng``) opens
+    the sidecar. ``replay``, when given, writes the replay buffer to the path it is handed
+    (``replay_size`` transitions). ``command`` is recorded (default: this process's command
+    line); ``extra`` is stored under ``"extra"``. Weights first, sidecar last, each atomically.
     Returns the sidecar's path.
     """
-    weights, sidecar, replay = checkpoint_paths(path)
+    weights, sidecar, replay_path = checkpoint_paths(path)
     weights.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "format": CHECKPOINT_FORMAT,
-        "online": agent.online.state_dict(),
-        "target": agent.target.state_dict(),
-        "optimizer": agent.optimizer.state_dict(),
-        "generators": {name: g.get_state() for name, g in agent.torch_generators().items()},
-    }
+    payload = {"format": CHECKPOINT_FORMAT, **tensors}
     atomic_write(weights, lambda tmp: torch.save(payload, tmp))
     replay_info = None
-    if save_replay:
-        atomic_write(replay, agent.replay.save)
-        replay_info = {"file": replay.name, "sha256": _sha256(replay), "size": len(agent.replay)}
-    meta = {
-        "format": CHECKPOINT_FORMAT,
-        "format_version": CHECKPOINT_VERSION,
-        "algo": agent.config.algo,
-        "obs_dim": agent.obs_dim,
-        "n_actions": agent.n_actions,
-        "seed": agent.seed,
-        "config": agent.config.to_dict(),
-        "counters": {
-            "env_steps": agent.env_steps,
-            "updates": agent.updates,
-            "episodes": agent.episodes,
+    if replay is not None:
+        atomic_write(replay_path, replay)
+        replay_info = {"file": replay_path.name, "sha256": _sha256(replay_path),
+                       "size": int(replay_size)}  # fmt: skip
+    write_json(
+        sidecar,
+        {
+            "format": CHECKPOINT_FORMAT,
+            "format_version": CHECKPOINT_VERSION,
+            **meta,
+            "weights": {
+                "file": weights.name,
+                "sha256": _sha256(weights),
+                "layers": {k: list(v.shape) for k, v in tensors["online"].items()},
+            },
+            "replay": replay_info,
+            "versions": versions(),
+            "command": command if command is not None else default_command(),
+            "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "extra": dict(extra or {}),
         },
-        "epsilon": agent.epsilon,
-        "rng": {
-            "act": agent.act_rng.bit_generator.state,
-            "replay": agent.replay.rng.bit_generator.state,
-        },
-        "weights": {
-            "file": weights.name,
-            "sha256": _sha256(weights),
-            "layers": {k: list(v.shape) for k, v in agent.online.state_dict().items()},
-        },
-        "replay": replay_info,
-        "versions": versions(),
-        "command": command if command is not None else default_command(),
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "extra": extra or {},
-    }
-    write_json(sidecar, meta)
-    if not save_replay:
-        replay.unlink(missing_ok=True)  # a buffer left by an earlier save is no longer valid
+    )
+    if replay is None:
+        replay_path.unlink(missing_ok=True)  # a buffer left by an earlier save is no longer valid
     return sidecar
 
 
@@ -206,25 +196,34 @@ def read_sidecar(path: str | os.PathLike[str]) -> dict[str, Any]:
     return meta
 
 
-def load_checkpoint(
+@dataclass(frozen=True)
+class Checkpoint:
+    """A checkpoint whose files :func:`read_checkpoint` checked, ready to restore from."""
+
+    meta: dict[str, Any]
+    """The validated sidecar."""
+    tensors: dict[str, Any]
+    """The weights file's content (state_dicts, generator states)."""
+    replay: Path | None
+    """The saved replay buffer, sha256 checked; None when none was saved or it is not wanted."""
+    where: str
+    """The weights file's path, for messages."""
+    sidecar: str
+    """The sidecar's path, for messages."""
+
+
+def read_checkpoint(
     path: str | os.PathLike[str],
     *,
     load_replay: bool = True,
     obs_dim: int | None = None,
     n_actions: int | None = None,
-    agent_cls: Callable[..., DQNAgent] | None = None,
-) -> DQNAgent:
-    """Rebuild the agent saved at ``path``, ready to act or to resume training.
-
-    ``obs_dim`` / ``n_actions``, when given, must match the checkpoint (pass the environment's,
-    so that resuming against an env of another size fails with a clear message).
-    ``load_replay=False`` skips a saved replay buffer. ``agent_cls`` builds the agent, called
-    as ``(obs_dim, n_actions, config, seed=...)`` (default :class:`DQNAgent`). Raises
-    :class:`CheckpointError`.
-    """
-    from nav.agents.dqn import DQNAgent
-
-    cls = agent_cls or DQNAgent
+) -> Checkpoint:
+    """Read and check the checkpoint at ``path``: sidecar, sha256 of the weights (and of the
+    replay buffer when ``load_replay``), the weights file's format, and — when given — that
+    ``obs_dim`` / ``n_actions`` match (pass the environment's, so that resuming against an
+    env of another size fails with a clear message). Raises :class:`CheckpointError`; warns
+    :class:`CheckpointVersionWarning` for another memcosim or torch version."""
     weights, sidecar, replay = checkpoint_paths(path)
     meta = read_sidecar(path)
     where = str(weights)
@@ -235,10 +234,6 @@ def load_checkpoint(
                 f"environment has {name} = {want}"
             )
     _check_versions(meta["versions"], where)
-    try:
-        config = DQNConfig.from_dict(meta["config"])
-    except (TypeError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {str(sidecar)!r} has an invalid config: {exc}") from None
     if not weights.is_file():
         raise CheckpointError(f"checkpoint weights {where!r} not found (sidecar {sidecar.name})")
     if _sha256(weights) != meta["weights"].get("sha256"):
@@ -247,51 +242,13 @@ def load_checkpoint(
             "the file was modified, truncated or left from an interrupted save"
         )
     try:
-        payload = torch.load(weights, map_location="cpu", weights_only=True)
+        tensors = torch.load(weights, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for corrupt files
         raise CheckpointError(f"cannot read checkpoint weights {where!r}: {exc}") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(tensors, dict) or tensors.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{where!r} is not a memcosim DQN checkpoint")
-    try:
-        agent = cls(int(meta["obs_dim"]), int(meta["n_actions"]), config, seed=int(meta["seed"]))
-    except ValueError as exc:
-        raise CheckpointError(f"checkpoint {str(sidecar)!r}: {exc}") from None
-    for key in ("online", "target"):
-        _load_state(agent, key, payload.get(key), where)
-    try:
-        agent.optimizer.load_state_dict(payload["optimizer"])
-    except (KeyError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(
-            f"checkpoint {where!r}: optimizer state does not fit: {exc}"
-        ) from None
-    saved_generators = payload.get("generators", {})
-    for name, generator in agent.torch_generators().items():
-        if name not in saved_generators:  # written before generator states were saved
-            warnings.warn(
-                f"checkpoint {where!r} has no state of the {name} generator: it starts from "
-                "its seed (training that resumes from here draws other noise than the run did)",
-                CheckpointWarning,
-                stacklevel=2,
-            )
-            continue
-        try:
-            generator.set_state(saved_generators[name])
-        except (TypeError, RuntimeError) as exc:
-            raise CheckpointError(
-                f"checkpoint {where!r}: unusable state of the {name} generator ({exc})"
-            ) from None
-    counters = meta["counters"]
-    try:
-        agent.env_steps = int(counters["env_steps"])
-        agent.updates = int(counters["updates"])
-        agent.episodes = int(counters["episodes"])
-        agent.act_rng.bit_generator.state = meta["rng"]["act"]
-        agent.replay.rng.bit_generator.state = meta["rng"]["replay"]
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(
-            f"checkpoint {str(sidecar)!r}: bad counters or rng state: {exc}"
-        ) from None
     info = meta.get("replay")
+    saved_replay = None
     if load_replay and info:
         if not replay.is_file():
             raise CheckpointError(
@@ -302,33 +259,53 @@ def load_checkpoint(
             raise CheckpointError(
                 f"replay buffer {str(replay)!r} does not match its sidecar (sha256 differs)"
             )
-        try:
-            agent.replay.load(replay)
-        except ValueError as exc:
-            raise CheckpointError(str(exc)) from None
-    return agent
+        saved_replay = replay
+    return Checkpoint(meta, tensors, saved_replay, where, str(sidecar))
 
 
-def _load_state(agent: DQNAgent, key: str, state: Any, where: str) -> None:
-    net = getattr(agent, key)
+def restore_module(module: torch.nn.Module, state: Any, name: str, where: str) -> None:
+    """Load ``state`` into ``module`` after checking that its layers and shapes are the
+    module's (raises :class:`CheckpointError` naming the layer)."""
     if not isinstance(state, dict):
-        raise CheckpointError(f"checkpoint {where!r} lacks the {key} network's state_dict")
-    expected = net.state_dict()
+        raise CheckpointError(f"checkpoint {where!r} lacks the {name} network's state_dict")
+    expected = module.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
     if missing or unexpected:
         raise CheckpointError(
-            f"checkpoint {where!r}: {key} network layers do not match the config "
+            f"checkpoint {where!r}: {name} network layers do not match the config "
             f"(missing {missing or 'none'}, unexpected {unexpected or 'none'})"
         )
-    for name, tensor in expected.items():
-        got = tuple(state[name].shape)
+    for layer, tensor in expected.items():
+        got = tuple(state[layer].shape)
         if got != tuple(tensor.shape):
             raise CheckpointError(
-                f"checkpoint {where!r}: {key} layer {name} has shape {got}, but the config "
+                f"checkpoint {where!r}: {name} layer {layer} has shape {got}, but the config "
                 f"builds {tuple(tensor.shape)}"
             )
-    net.load_state_dict(state)
+    module.load_state_dict(state)
+
+
+def restore_generators(
+    generators: Mapping[str, torch.Generator], saved: Mapping[str, Any], where: str
+) -> None:
+    """Set each of ``generators`` to its saved state; one without a saved state (a checkpoint
+    written before it was saved) keeps its seed, with a :class:`CheckpointWarning`."""
+    for name, generator in generators.items():
+        if name not in saved:
+            warnings.warn(
+                f"checkpoint {where!r} has no state of the {name} generator: it starts from "
+                "its seed (training that resumes from here draws other noise than the run did)",
+                CheckpointWarning,
+                stacklevel=3,
+            )
+            continue
+        try:
+            generator.set_state(saved[name])
+        except (TypeError, RuntimeError) as exc:
+            raise CheckpointError(
+                f"checkpoint {where!r}: unusable state of the {name} generator ({exc})"
+            ) from None
 
 
 def _check_versions(saved: Any, where: str) -> None:

@@ -49,7 +49,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from threadpoolctl import threadpool_limits
 from torch import nn
 from torch.nn import functional as F
 
@@ -63,6 +62,12 @@ TargetUnit = Literal["env_steps", "updates"]
 
 #: A replacement act-time Q-function: observation(s) in, Q values (last axis n_actions) out.
 QFunction = Callable[[Any], Any]
+
+
+#: Fields that older sidecars carry and :meth:`DQNConfig.from_dict` drops: ``torch_threads``
+#: (a process-wide thread count the agent set on construction; the command-line tools hold
+#: thread counts now, :func:`accel.cli.run_cli`).
+RETIRED_CONFIG_FIELDS = ("torch_threads",)
 
 
 @dataclass(frozen=True)
@@ -84,7 +89,6 @@ class DQNConfig:
     double: bool = False
     hidden: tuple[int, ...] = (64, 64)
     optimizer: OptimizerName = "adam"
-    torch_threads: int | None = 1
 
     def __post_init__(self) -> None:
         if isinstance(self.epsilon, dict):
@@ -126,8 +130,6 @@ class DQNConfig:
             raise ValueError(
                 f"optimizer must be 'adam', 'rmsprop' or 'sgd', got {self.optimizer!r}"
             )
-        if self.torch_threads is not None and _int(self.torch_threads, "torch_threads") < 1:
-            raise ValueError(f"torch_threads must be >= 1 or None, got {self.torch_threads}")
 
     @property
     def algo(self) -> str:
@@ -146,8 +148,10 @@ class DQNConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them, but for
+        :data:`RETIRED_CONFIG_FIELDS`, which are dropped."""
         known = {f.name for f in dataclasses.fields(cls)}
+        data = {k: v for k, v in data.items() if k not in RETIRED_CONFIG_FIELDS}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(
@@ -194,18 +198,6 @@ def _make_optimizer(name: str, params: Any, lr: float) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=lr)
 
 
-def _limit_threads(threads: int) -> None:
-    """Hold torch's intra-op pool and numpy's BLAS (through threadpoolctl) to ``threads``.
-
-    The update runs its matrix products in numpy, so BLAS matters as much as torch: OpenBLAS
-    spin-waits its idle threads, so several training processes each running several BLAS
-    threads slow one another sharply. Both settings are process-wide.
-    """
-    if torch.get_num_threads() != threads:
-        torch.set_num_threads(threads)
-    threadpool_limits(threads, user_api="blas")
-
-
 class DQNAgent:
     """A DQN / Double-DQN agent for a flat (Box) observation and ``n_actions`` discrete actions.
 
@@ -247,8 +239,6 @@ class DQNAgent:
         if config is not None and not isinstance(config, DQNConfig):
             raise ValueError(f"config must be a DQNConfig or None, got {type(config).__name__}")
         self.config = config if config is not None else DQNConfig()
-        if self.config.torch_threads is not None:
-            _limit_threads(self.config.torch_threads)
         self.obs_dim = obs_dim
         self.n_actions = n_actions
         self.seed = seed
@@ -589,10 +579,45 @@ class DQNAgent:
         save_replay: bool = False,
         extra: dict[str, Any] | None = None,
     ) -> Path:
-        """Write a checkpoint (see :func:`nav.agents.checkpoint.save_checkpoint`)."""
-        from nav.agents.checkpoint import save_checkpoint
+        """Write a checkpoint (the files of :mod:`nav.agents.checkpoint`): the online and
+        target networks, the optimizer and the agent's torch generators in the weights file;
+        config, counters, ε and the ε-greedy and replay generator states in the sidecar; the
+        replay buffer too with ``save_replay``. ``command`` and ``extra`` are recorded.
+        Returns the sidecar's path."""
+        from nav.agents.checkpoint import write_checkpoint
 
-        return save_checkpoint(self, path, command=command, save_replay=save_replay, extra=extra)
+        tensors = {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generators": {name: g.get_state() for name, g in self.torch_generators().items()},
+        }
+        meta = {
+            "algo": self.config.algo,
+            "obs_dim": self.obs_dim,
+            "n_actions": self.n_actions,
+            "seed": self.seed,
+            "config": self.config.to_dict(),
+            "counters": {
+                "env_steps": self.env_steps,
+                "updates": self.updates,
+                "episodes": self.episodes,
+            },
+            "epsilon": self.epsilon,
+            "rng": {
+                "act": self.act_rng.bit_generator.state,
+                "replay": self.replay.rng.bit_generator.state,
+            },
+        }
+        return write_checkpoint(
+            path,
+            tensors,
+            meta,
+            command=command,
+            replay=self.replay.save if save_replay else None,
+            replay_size=len(self.replay),
+            extra=extra,
+        )
 
     @classmethod
     def load(
@@ -602,13 +627,62 @@ class DQNAgent:
         load_replay: bool = True,
         obs_dim: int | None = None,
         n_actions: int | None = None,
+        factory: Callable[..., DQNAgent] | None = None,
     ) -> DQNAgent:
-        """Read a checkpoint (see :func:`nav.agents.checkpoint.load_checkpoint`)."""
-        from nav.agents.checkpoint import load_checkpoint
-
-        return load_checkpoint(
-            path, load_replay=load_replay, obs_dim=obs_dim, n_actions=n_actions, agent_cls=cls
+        """Rebuild the agent saved at ``path`` (by :meth:`save`), ready to act or to resume
+        training: networks, optimizer, generators, counters and — unless ``load_replay`` is
+        False — a saved replay buffer. ``obs_dim`` / ``n_actions``, when given, must match the
+        checkpoint (:func:`nav.agents.checkpoint.read_checkpoint`). ``factory`` builds the
+        agent, called as ``(obs_dim, n_actions, config, seed=...)`` (default: this class).
+        Raises :class:`~nav.agents.checkpoint.CheckpointError` naming the file and the
+        problem."""
+        from nav.agents.checkpoint import (
+            CheckpointError,
+            read_checkpoint,
+            restore_generators,
+            restore_module,
         )
+
+        ck = read_checkpoint(path, load_replay=load_replay, obs_dim=obs_dim, n_actions=n_actions)
+        meta, where = ck.meta, ck.where
+        try:
+            config = DQNConfig.from_dict(meta["config"])
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(
+                f"checkpoint {ck.sidecar!r} has an invalid config: {exc}"
+            ) from None
+        try:
+            agent = (factory or cls)(
+                int(meta["obs_dim"]), int(meta["n_actions"]), config, seed=int(meta["seed"])
+            )
+        except ValueError as exc:
+            raise CheckpointError(f"checkpoint {ck.sidecar!r}: {exc}") from None
+        for name in ("online", "target"):
+            restore_module(getattr(agent, name), ck.tensors.get(name), name, where)
+        try:
+            agent.optimizer.load_state_dict(ck.tensors["optimizer"])
+        except (KeyError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(
+                f"checkpoint {where!r}: optimizer state does not fit: {exc}"
+            ) from None
+        restore_generators(agent.torch_generators(), ck.tensors.get("generators", {}), where)
+        try:
+            counters = meta["counters"]
+            agent.env_steps = int(counters["env_steps"])
+            agent.updates = int(counters["updates"])
+            agent.episodes = int(counters["episodes"])
+            agent.act_rng.bit_generator.state = meta["rng"]["act"]
+            agent.replay.rng.bit_generator.state = meta["rng"]["replay"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(
+                f"checkpoint {ck.sidecar!r}: bad counters or rng state: {exc}"
+            ) from None
+        if ck.replay is not None:
+            try:
+                agent.replay.load(ck.replay)
+            except ValueError as exc:
+                raise CheckpointError(str(exc)) from None
+        return agent
 
 
 def clip_gradients(params: Iterable[nn.Parameter], max_norm: float | None) -> float:

@@ -291,7 +291,7 @@ def test_same_seed_same_network_different_seed_different():
     assert torch.equal(torch.get_rng_state(), state)  # construction leaves the global RNG alone
 
 
-def test_table2_defaults_and_threads():
+def test_table2_defaults():
     cfg = DQNConfig()
     assert (cfg.gamma, cfg.lr, cfg.buffer_size, cfg.target_update_every) == (
         0.99,
@@ -301,22 +301,31 @@ def test_table2_defaults_and_threads():
     )
     assert cfg.target_update_unit == "env_steps" and cfg.double is False and cfg.algo == "dqn"
     assert DQNConfig(double=True).algo == "ddqn"
-    DQNAgent(2, 2, seed=0)
-    assert torch.get_num_threads() == 1
 
 
 def _blas_threads() -> set[int]:
     return {pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"}
 
 
-def test_agent_holds_numpy_blas_to_its_thread_count():
-    """The numpy update's matrix products run on BLAS: construction limits it like torch."""
+def test_constructing_an_agent_leaves_the_thread_counts_alone():
+    """Thread counts are process-wide: a library object must not change them (a notebook that
+    builds an agent keeps its threads)."""
     with threadpool_limits(2, user_api="blas"):
-        assert _blas_threads() == {2}
-        DQNAgent(2, 2, DQNConfig(torch_threads=None), seed=0)
-        assert _blas_threads() == {2}  # None leaves it alone
-        DQNAgent(2, 2, seed=0)
-        assert _blas_threads() == {1}
+        before = torch.get_num_threads()
+        torch.set_num_threads(2)
+        try:
+            DQNAgent(2, 2, seed=0)
+            assert _blas_threads() == {2} and torch.get_num_threads() == 2
+        finally:
+            torch.set_num_threads(before)
+
+
+def test_older_sidecars_with_a_thread_count_still_load():
+    data = DQNConfig().to_dict()
+    assert "torch_threads" not in data
+    assert DQNConfig.from_dict({**data, "torch_threads": 1}) == DQNConfig()
+    with pytest.raises(ValueError, match=r"unknown DQN config field.*threads_per_core"):
+        DQNConfig.from_dict({**data, "threads_per_core": 1})
 
 
 @pytest.mark.parametrize(
