@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import ipaddress
 import math
+import re
 import socket
 import sys
 import types
@@ -326,7 +327,7 @@ def _build(cls: type, data: Any, path: str, problems: list[str]) -> Any:
     known = {f.name: f for f in fields(cls)}
     for key in sorted(set(data) - set(known), key=str):
         prefix = f"{path}." if path else ""
-        shown = key if str(key).isidentifier() else repr(key)
+        shown = key if re.fullmatch(r"\w+", str(key)) else repr(key)  # odd keys as their repr
         problems.append(f"{prefix}{shown}: unknown key (allowed: {', '.join(sorted(known))})")
     values: dict[str, Any] = {}
     for name, f in known.items():

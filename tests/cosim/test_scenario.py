@@ -4,7 +4,7 @@ import re
 from dataclasses import fields
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from cosim.scenario import (
@@ -135,6 +135,7 @@ _tables = st.dictionaries(
 
 @settings(max_examples=300, deadline=None)
 @given(_tables)
+@example({"world": {"A·": 1}})  # an identifier that is not \w+: shown as its repr
 def test_random_tables_validate_or_fail_cleanly(data):
     try:
         validate(data)
