@@ -23,25 +23,29 @@ def test_the_console_script_is_declared():
     assert any(s.name == "memcosim" and s.value == "memcosim.cli:main" for s in scripts)
 
 
-def test_a_subcommand_prints_what_its_module_prints(capsys):
-    assert main(["world", "--json"]) == 0
-    ours = capsys.readouterr().out
-    theirs = subprocess.run(
-        [sys.executable, "-m", "nav.world", "--json"], capture_output=True, text=True, check=True
-    ).stdout
-    assert ours == theirs and ours.startswith("{")
+def _run(*argv: str) -> subprocess.CompletedProcess[str]:
+    # a fresh process: runpy runs the subcommand's module as __main__, which must not have
+    # been imported before (as it would be inside the test process)
+    return subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True)
+
+
+def test_a_subcommand_prints_what_its_module_prints():
+    ours, theirs = _run("memcosim", "world", "--json"), _run("nav.world", "--json")
+    assert ours.returncode == theirs.returncode == 0 and ours.stderr == ""
+    assert ours.stdout == theirs.stdout and ours.stdout.startswith("{")
+
+
+def test_a_subcommands_exit_status_and_message_are_its_modules():
+    done = _run("memcosim", "run", "no-such-scenario")
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "scenario: 'no-such-scenario'" in done.stderr
 
 
 @pytest.mark.parametrize(
-    "argv, code, message",
-    [
-        ([], 2, "usage: memcosim"),
-        (["bogus"], 2, "unknown subcommand 'bogus'"),
-        (["run", "no-such-scenario"], 2, "scenario: 'no-such-scenario'"),
-    ],
+    "argv, message", [([], "usage: memcosim"), (["bogus"], "unknown subcommand 'bogus'")]
 )
-def test_bad_subcommands_and_arguments_exit_with_one_line(argv, code, message, capsys):
-    assert main(argv) == code
+def test_bad_subcommands_exit_2_with_one_line(argv, message, capsys):
+    assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err
     if argv:
