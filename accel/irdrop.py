@@ -87,7 +87,7 @@ def solve_ir_drop(g_s: ArrayLike, r_line_ohm: float) -> IRDrop:
     has eigenvalues >= g_w), so the result is exact up to rounding: ~1e-13 relative to an
     independent sparse nodal solve. The R×R operations are too small to gain from BLAS
     threads: run it on one (0.26 s per 128×256 array against 3.5–4.5 s with two threads on the
-    machine of the module docstring). The command-line tools do (:func:`accel.cli.run_cli`);
+    machine of the module docstring). The command-line tools do (:func:`memcosim.cli.run_cli`);
     elsewhere use ``threadpoolctl.threadpool_limits(1)`` around the call — this function does
     not change the process-wide setting itself.
 

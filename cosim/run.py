@@ -45,9 +45,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from accel.cli import OneLineParser, nonnegative_int, positive_int, run_cli
-from accel.outputs import atomic_write, output_folder, write_csv, write_json
 from cosim.scenario import ScenarioError, load_scenario
+from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
+from memcosim.outputs import atomic_write, output_folder, write_csv, write_json
 
 
 def build_parser() -> argparse.ArgumentParser:

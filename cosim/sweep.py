@@ -58,10 +58,10 @@ from typing import Any
 
 import pandas as pd
 
-from accel.cli import OneLineParser, nonnegative_int, positive_int, run_cli
-from accel.outputs import atomic_write, prepare_out_dir, write_csv, write_json
 from cosim.scenario import Scenario, ScenarioError
 from cosim.sweepfile import Point, SweepSpec, apply_settings, build_spec, is_sweep_file, load_sweep
+from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
+from memcosim.outputs import atomic_write, prepare_out_dir, write_csv, write_json
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -21,8 +21,8 @@ from typing import Any
 
 import pandas as pd
 
-from accel.outputs import atomic_write
 from accel.stats import mean_ci95
+from memcosim.outputs import atomic_write
 
 #: Metrics plotted, with their labels.
 METRICS = {

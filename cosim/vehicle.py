@@ -1035,7 +1035,7 @@ def _fmu_param(text: str) -> tuple[str, float]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from accel.cli import OneLineParser, nonnegative_float, positive_float
+    from memcosim.cli import OneLineParser, nonnegative_float, positive_float
 
     p = OneLineParser(
         prog="python -m cosim.vehicle",
@@ -1189,6 +1189,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from accel.cli import run_cli
+    from memcosim.cli import run_cli
 
     sys.exit(run_cli(main))

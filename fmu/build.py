@@ -318,7 +318,7 @@ def fmu_path(model: str = DEFAULT_MODEL) -> Path:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m fmu.build --out PATH``: write an FMU and print its path."""
-    from accel.cli import OneLineParser
+    from memcosim.cli import OneLineParser
 
     parser = OneLineParser(
         prog="python -m fmu.build", description="Build a memcosim FMI 2.0 co-simulation FMU."
@@ -348,6 +348,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from accel.cli import run_cli
+    from memcosim.cli import run_cli
 
     sys.exit(run_cli(main))

@@ -1,6 +1,8 @@
-"""memcosim: one console command, ``memcosim SUBCOMMAND ...``, for the ``python -m`` tools.
+"""memcosim's shared layer and its console command.
 
-The packages are :mod:`accel` (the accelerator, circuit level), :mod:`nav` (the navigation
-problem), :mod:`cosim` (the co-simulation), :mod:`fmu` (the vehicle's FMU) and :mod:`reports`
-(the paper's tables); this package only dispatches (:mod:`memcosim.cli`).
+Below every other package: :mod:`memcosim.cli` (argument types, one-line errors, thread
+limits of the command-line tools) and :mod:`memcosim.outputs` (output folders and atomic
+writes), which :mod:`accel`, :mod:`nav`, :mod:`cosim`, :mod:`reports` and :mod:`fmu` use and
+which import none of them. :mod:`memcosim.commands` is the ``memcosim SUBCOMMAND`` console
+command; it runs the tools by module name and imports none of them either.
 """

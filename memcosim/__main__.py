@@ -2,7 +2,7 @@
 
 import sys
 
-from memcosim.cli import main
+from memcosim.commands import main
 
 if __name__ == "__main__":
     sys.exit(main())

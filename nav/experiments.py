@@ -36,8 +36,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from accel.cli import OneLineParser, run_cli
-from accel.outputs import prepare_out_dir, write_csv, write_figure, write_json
+from memcosim.cli import OneLineParser, run_cli
+from memcosim.outputs import prepare_out_dir, write_csv, write_figure, write_json
 from nav.train import REWARD_DESIGNS, TrainSpec, run_training, seed_type
 
 #: Reward designs of the ablation, in table order.

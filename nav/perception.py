@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from accel.cli import (
+from memcosim.cli import (
     OneLineParser,
     finite_float,
     nonnegative_int,
@@ -48,7 +48,7 @@ from accel.cli import (
     run_cli,
     unit_interval,
 )
-from accel.outputs import prepare_out_dir, write_csv, write_figure, write_json
+from memcosim.outputs import prepare_out_dir, write_csv, write_figure, write_json
 from nav.env import UAVGridEnv
 from nav.fusion import iou
 from nav.sensors import Degradations

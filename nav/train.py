@@ -92,14 +92,14 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from accel.cli import (
+from memcosim.cli import (
     OneLineParser,
     finite_float,
     positive_float,
     positive_int,
     run_cli,
 )
-from accel.outputs import prepare_out_dir, write_csv, write_figure, write_json
+from memcosim.outputs import prepare_out_dir, write_csv, write_figure, write_json
 from nav.agents import DQNAgent, DQNConfig, EpisodeStats, EpsilonSchedule, run_episode
 from nav.rewards import REWARDS
 

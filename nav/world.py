@@ -562,7 +562,7 @@ def plan_text(world: World, path: Sequence[Sequence[int]] | None = None) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m nav.world``: print a map's optimal path length (BFS, 6-connected), or with
     ``--scenario`` whether the static optimum meets a moving obstacle."""
-    from accel.cli import OneLineParser
+    from memcosim.cli import OneLineParser
 
     parser = OneLineParser(
         prog="python -m nav.world",
@@ -616,6 +616,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 if __name__ == "__main__":
     import sys
 
-    from accel.cli import run_cli
+    from memcosim.cli import run_cli
 
     sys.exit(run_cli(main))

@@ -58,8 +58,8 @@ from typing import Any
 
 import pandas as pd
 
-from accel.cli import OneLineParser, nonnegative_int, positive_int, run_cli
-from accel.outputs import atomic_write, prepare_out_dir, write_csv, write_json
+from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
+from memcosim.outputs import atomic_write, prepare_out_dir, write_csv, write_json
 from reports.paper import TABLE6, TABLE8
 from reports.tables import (
     HOST_TIME_COLUMNS,

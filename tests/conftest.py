@@ -1,5 +1,5 @@
 """Session-wide settings of the test process, which is a caller like the command-line tools:
-it holds BLAS and torch to one thread (:func:`accel.cli.limited_threads`), as the tools do,
+it holds BLAS and torch to one thread (:func:`memcosim.cli.limited_threads`), as the tools do,
 so that the library code under test runs as it runs from them."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy  # noqa: F401  (loaded first, so that its BLAS pool is held)
 import pytest
 import torch  # noqa: F401  (loaded first, so that its pool is held)
 
-from accel.cli import limited_threads
+from memcosim.cli import limited_threads
 
 
 @pytest.fixture(autouse=True, scope="session")

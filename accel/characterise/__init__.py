@@ -15,9 +15,9 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from accel.cli import OneLineParser, nonnegative_int, run_cli
 from accel.device import IntegrationError
-from accel.outputs import output_folder, write_json
+from memcosim.cli import OneLineParser, nonnegative_int, run_cli
+from memcosim.outputs import output_folder, write_json
 
 #: Modules that contribute subcommands, in the order they appear in ``--help``.
 STUDY_MODULES = ("accel.characterise.device_studies", "accel.characterise.array_studies")

@@ -28,18 +28,18 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from accel.cli import (
+from accel.crossbar import CrossbarConfig, TileConfig, TiledCrossbar
+from accel.ledger import INFERENCE_COMPONENTS, Ledger
+from accel.network import relative_error
+from accel.peripherals import ADCConfig, DACConfig
+from memcosim.cli import (
     nonnegative_float,
     nonnegative_int,
     positive_float,
     positive_int,
     unit_interval,
 )
-from accel.crossbar import CrossbarConfig, TileConfig, TiledCrossbar
-from accel.ledger import INFERENCE_COMPONENTS, Ledger
-from accel.network import relative_error
-from accel.outputs import write_csv, write_figure
-from accel.peripherals import ADCConfig, DACConfig
+from memcosim.outputs import write_csv, write_figure
 
 #: Columns of each study's CSV.
 CSV_COLUMNS = {

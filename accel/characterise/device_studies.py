@@ -15,18 +15,18 @@ import numpy as np
 import pandas as pd
 
 from accel.analysis import lobe_areas
-from accel.cli import (
+from accel.device import DeviceArray, DeviceParams, IntegrationError, Variation, integrate
+from accel.programming import WriteVerifyConfig, apply_pulse, write_verify
+from accel.waveforms import PulseTrain, Sine
+from accel.windows import WINDOWS
+from memcosim.cli import (
     finite_float,
     nonnegative_float,
     positive_float,
     positive_int,
     unit_interval,
 )
-from accel.device import DeviceArray, DeviceParams, IntegrationError, Variation, integrate
-from accel.outputs import write_csv, write_figure
-from accel.programming import WriteVerifyConfig, apply_pulse, write_verify
-from accel.waveforms import PulseTrain, Sine
-from accel.windows import WINDOWS
+from memcosim.outputs import write_csv, write_figure
 
 TABLE5 = DeviceParams()
 CSV_COLUMNS = {

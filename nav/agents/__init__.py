@@ -18,7 +18,7 @@ Typical use::
 
 Neither importing this package nor constructing an agent changes thread counts (a
 process-wide setting); the command-line tools hold torch and BLAS to one thread while they
-run (:func:`accel.cli.run_cli`), the faster choice for these small networks.
+run (:func:`memcosim.cli.run_cli`), the faster choice for these small networks.
 """
 
 from nav.agents.checkpoint import (

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from accel.outputs import atomic_write, write_json
+from memcosim.outputs import atomic_write, write_json
 
 #: ``format`` field of the sidecar.
 CHECKPOINT_FORMAT = "memcosim.dqn-checkpoint"

@@ -66,7 +66,7 @@ QFunction = Callable[[Any], Any]
 
 #: Fields that older sidecars carry and :meth:`DQNConfig.from_dict` drops: ``torch_threads``
 #: (a process-wide thread count the agent set on construction; the command-line tools hold
-#: thread counts now, :func:`accel.cli.run_cli`).
+#: thread counts now, :func:`memcosim.cli.run_cli`).
 RETIRED_CONFIG_FIELDS = ("torch_threads",)
 
 

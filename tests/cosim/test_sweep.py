@@ -13,10 +13,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from accel.cli import run_cli
 from cosim import run as cosim_run
 from cosim import sweep
 from cosim.scenario import ScenarioError, load_scenario
+from memcosim.cli import run_cli
 
 
 def test_shorthand_grid_is_the_product_with_seeds_slowest() -> None:

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 import torch
 
-from accel.cli import run_cli
+from memcosim.cli import run_cli
 from nav import experiments
 from nav.experiments import aggregate, main
 

@@ -15,7 +15,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from accel.cli import run_cli
+from memcosim.cli import run_cli
 from nav.agents import DQNConfig
 from nav.planners import astar, bfs_distances, path_length
 from nav.rewards import GeodesicPotential

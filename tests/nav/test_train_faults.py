@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from accel.cli import run_cli
+from memcosim.cli import run_cli
 from nav.mdqn import NoiseModel
 from nav.train import build_parser, main, spec_from_args
 

@@ -16,8 +16,8 @@ import scipy.stats
 from hypothesis import given
 from hypothesis import strategies as st
 
-from accel.outputs import write_csv, write_json
 from cosim.scenario import BUNDLED, load_scenario, parse
+from memcosim.outputs import write_csv, write_json
 from reports import build as rb
 from reports.paper import TABLE6, TABLES
 from reports.tables import (

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from accel.outputs import write_csv, write_json
+from memcosim.outputs import write_csv, write_json
 from reports import build as rb
 from reports.html import render
 from reports.paper import TABLE6

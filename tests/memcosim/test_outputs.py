@@ -1,10 +1,10 @@
-"""accel.outputs: atomic writes and output folders that a failed run does not leave behind."""
+"""memcosim.outputs: atomic writes and output folders that a failed run does not leave behind."""
 
 from __future__ import annotations
 
 import pytest
 
-from accel.outputs import atomic_write, output_folder
+from memcosim.outputs import atomic_write, output_folder
 
 
 def test_a_failed_run_removes_the_folders_it_created(tmp_path, monkeypatch):
@@ -46,7 +46,7 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask):
 
     import pandas as pd
 
-    from accel.outputs import write_csv, write_json
+    from memcosim.outputs import write_csv, write_json
 
     previous = os.umask(umask)
     try:

@@ -7,7 +7,7 @@ import pytest
 import torch
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from accel.cli import limited_threads, run_cli
+from memcosim.cli import limited_threads, run_cli
 
 
 def _blas() -> set[int]:

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from memcosim.cli import COMMANDS, main
+from memcosim.commands import COMMANDS, main
 
 
 def test_every_subcommand_names_a_runnable_module():
@@ -20,7 +20,7 @@ def test_every_subcommand_names_a_runnable_module():
 
 def test_the_console_script_is_declared():
     scripts = importlib.metadata.entry_points(group="console_scripts")
-    assert any(s.name == "memcosim" and s.value == "memcosim.cli:main" for s in scripts)
+    assert any(s.name == "memcosim" and s.value == "memcosim.commands:main" for s in scripts)
 
 
 def _run(*argv: str) -> subprocess.CompletedProcess[str]:
