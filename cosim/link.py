@@ -322,7 +322,9 @@ class Link:
         self._acks: list[Any] = []
         self._partial: dict[int, dict[str, Any]] = {}
         self._refusal: str | None = None
+        self._not_flown: str | None = None
         self._sequence_error: str | None = None
+        self._bundles = 0  # complete telemetry bundles received
         self._step_in_flight: _StepInFlight | None = None
         self._created = time.monotonic()
         self._last_heartbeat = -math.inf
@@ -404,6 +406,8 @@ class Link:
             self.statustexts.append(text)
             if text.startswith(ml.TEXT_SETPOINT_REFUSED):
                 self._refusal = text
+            elif text.startswith(ml.TEXT_NOT_FLOWN):
+                self._not_flown = text
             elif text.startswith(ml.TEXT_OUT_OF_SEQUENCE):
                 self._sequence_error = text
         elif kind == "PARAM_VALUE":
@@ -425,6 +429,7 @@ class Link:
             gp.lat / 1e7, gp.lon / 1e7, gp.alt / 1000.0, gp.relative_alt / 1000.0,
             parts[ml.POWER_NAME].value, parts[ml.ENERGY_NAME].value,
         )  # fmt: skip
+        self._bundles += 1
         if self.telemetry is None or t >= self.telemetry.time_boot_ms:
             self.telemetry = telemetry
 
@@ -522,8 +527,20 @@ class Link:
     def arm(self) -> None:
         self.command(d.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
 
-    def disarm(self) -> None:
-        self.command(d.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+    def disarm(self, *, force: bool = True) -> None:
+        """COMPONENT_ARM_DISARM 0. ``force`` adds PX4's force code (param2 = 21196): a
+        co-simulation episode ends in the air and the simulation is reset, and PX4 refuses a
+        disarm in the air without it (MAV_RESULT_TEMPORARILY_REJECTED)."""
+        self.command(d.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, ml.ARM_FORCE if force else 0.0))
+
+    def takeoff(self, altitude_amsl_m: float = math.nan) -> None:
+        """MAV_CMD_NAV_TAKEOFF (param7 the altitude AMSL [m]; NaN: the vehicle's
+        MIS_TAKEOFF_ALT above home)."""
+        self.command(d.MAV_CMD_NAV_TAKEOFF, (0.0,) * 6 + (altitude_amsl_m,))
+
+    def land(self) -> None:
+        """MAV_CMD_NAV_LAND: land where the vehicle is."""
+        self.command(d.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan))
 
     def set_mode(self, custom_mode: int) -> None:
         """DO_SET_MODE to a PX4 custom mode (:data:`cosim.mavlink.CUSTOM_MODE_GUIDED` / HOLD),
@@ -532,7 +549,46 @@ class Link:
         self.command(d.MAV_CMD_DO_SET_MODE, (d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub))
 
     def set_guided(self) -> None:
-        self.set_mode(ml.CUSTOM_MODE_GUIDED)
+        """Enter OFFBOARD as a PX4 offboard client does: a setpoint first, then the switch.
+
+        PX4 enters OFFBOARD only while setpoints are arriving (> 2 Hz), so the link sends
+        the vehicle's current position as a setpoint and waits for its answer (in lockstep
+        the STATUSTEXT ``setpoint not flown: ...``, time does not advance; in realtime the
+        next period's telemetry), then sends DO_SET_MODE OFFBOARD. A TEMPORARILY_REJECTED
+        switch (the setpoint was lost) is tried again, up to ``retries`` times. In realtime
+        the caller keeps the stream up from then on (:meth:`send_setpoint` at > 2 Hz), or the
+        vehicle's offboard-loss failsafe switches it to HOLD.
+        """
+        for attempt in range(self.retries + 1):
+            self._prove_life()
+            try:
+                self.set_mode(ml.CUSTOM_MODE_OFFBOARD)
+                return
+            except CommandRejected as exc:
+                if exc.result != d.MAV_RESULT_TEMPORARILY_REJECTED or attempt == self.retries:
+                    raise
+                self._stats.resent += 1
+
+    def _prove_life(self) -> None:
+        """Send the current position as a setpoint until a telemetry bundle follows it."""
+        telemetry = self.telemetry if self.telemetry is not None else self.sync()
+        target = (telemetry.x, telemetry.y, telemetry.z, None)
+        before = self._bundles
+
+        def answered() -> bool | None:
+            return True if self._not_flown or self._bundles > before else None
+
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self._stats.resent += 1
+            before, self._not_flown = self._bundles, None
+            self._send(self._setpoint(telemetry.time_boot_ms, *target))
+            if self._pump(answered, self.timeout_s):
+                self._stats.acknowledged += 1
+                self._not_flown = None
+                return
+            self._stats.lost += 1
+        raise LinkTimeout(f"no telemetry after a setpoint in {self.retries + 1} tries")
 
     def set_hold(self) -> None:
         self.set_mode(ml.CUSTOM_MODE_HOLD)
@@ -605,7 +661,7 @@ class Link:
         self._send_step_setpoint(self._step_in_flight)
 
     def _send_step_setpoint(self, flight: _StepInFlight) -> None:
-        self._refusal = self._sequence_error = None
+        self._refusal = self._not_flown = self._sequence_error = None
         self._send(self._setpoint(flight.t0, *flight.target))
         flight.sent_at = time.monotonic()
 
@@ -622,7 +678,7 @@ class Link:
         t0 = flight.t0
 
         def done() -> Telemetry | bool | None:
-            if self._refusal is not None or self._sequence_error is not None:
+            if self._refusal or self._not_flown or self._sequence_error:
                 return True
             tel = self.telemetry
             return tel if tel is not None and tel.time_boot_ms > t0 else None
@@ -634,9 +690,9 @@ class Link:
                     self._send_step_setpoint(flight)
                 remaining = flight.sent_at + self.timeout_s - time.monotonic()
                 result = self._pump(done, max(0.0, remaining))
-                if self._refusal is not None:
+                if self._refusal is not None or self._not_flown is not None:
                     self._stats.refused += 1
-                    raise SetpointRefused(self._refusal)
+                    raise SetpointRefused(self._refusal or self._not_flown)
                 if self._sequence_error is not None:
                     self._stats.refused += 1
                     raise LinkError(

@@ -57,10 +57,13 @@ if not mavutil.mavlink.__name__.startswith("pymavlink.dialects.v20."):
     mavutil.set_dialect(mavutil.current_dialect)
 
 __all__ = [
-    "BASE_MODE_FLAGS",
+    "ARM_FORCE",
     "CUSTOM_MODE_GUIDED",
     "CUSTOM_MODE_HOLD",
+    "CUSTOM_MODE_LAND",
     "CUSTOM_MODE_OFFBOARD",
+    "CUSTOM_MODE_POSCTL",
+    "CUSTOM_MODE_TAKEOFF",
     "ENERGY_NAME",
     "MAV_CMD_SIM_RESET",
     "MODE_NAMES",
@@ -71,6 +74,7 @@ __all__ = [
     "Codec",
     "CodecCounters",
     "TlogWriter",
+    "base_mode_flags",
     "dialect",
     "mavutil",
     "parse_address",
@@ -80,9 +84,12 @@ __all__ = [
 ]
 
 #: PX4's main and sub modes (``px4_custom_mode.h``; pymavlink's ``mavutil.px4_map``).
+PX4_MAIN_MODE_POSCTL = 3
 PX4_MAIN_MODE_AUTO = 4
 PX4_MAIN_MODE_OFFBOARD = 6
+PX4_SUB_MODE_AUTO_TAKEOFF = 2
 PX4_SUB_MODE_AUTO_LOITER = 3
+PX4_SUB_MODE_AUTO_LAND = 6
 
 
 def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
@@ -91,20 +98,48 @@ def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
     return (sub_mode & 0xFF) << 24 | (main_mode & 0xFF) << 16
 
 
-#: The memcosim vehicle's modes, PX4's convention (it advertises MAV_AUTOPILOT_PX4): HOLD is
-#: AUTO.LOITER (hold the position), GUIDED is OFFBOARD (fly the companion's setpoints).
+#: The PX4 modes the memcosim vehicle flies (it advertises MAV_AUTOPILOT_PX4). POSCTL and
+#: HOLD (AUTO.LOITER) hold the position (no RC: POSCTL's sticks are centred); TAKEOFF climbs
+#: to the takeoff altitude, then holds; LAND descends to the ground and disarms; OFFBOARD
+#: flies the companion's setpoints. GUIDED is this code's older name for OFFBOARD.
+CUSTOM_MODE_POSCTL = px4_custom_mode(PX4_MAIN_MODE_POSCTL)
 CUSTOM_MODE_HOLD = px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER)
+CUSTOM_MODE_TAKEOFF = px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_TAKEOFF)
+CUSTOM_MODE_LAND = px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND)
 CUSTOM_MODE_GUIDED = CUSTOM_MODE_OFFBOARD = px4_custom_mode(PX4_MAIN_MODE_OFFBOARD)
 #: Mode names as pymavlink (``mavutil.mode_string_v10``) and MAVProxy show them.
-MODE_NAMES = {CUSTOM_MODE_HOLD: "LOITER", CUSTOM_MODE_GUIDED: "OFFBOARD"}
-#: HEARTBEAT base_mode flags of both modes (as PX4 reports them, ``mavutil.px4_map``):
-#: custom mode, stabilize, guided and auto enabled; SAFETY_ARMED is added when armed.
-BASE_MODE_FLAGS = (
+MODE_NAMES = {
+    CUSTOM_MODE_POSCTL: "POSCTL",
+    CUSTOM_MODE_HOLD: "LOITER",
+    CUSTOM_MODE_TAKEOFF: "TAKEOFF",
+    CUSTOM_MODE_LAND: "LAND",
+    CUSTOM_MODE_OFFBOARD: "OFFBOARD",
+}
+_AUTO_FLAGS = (
     dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     | dialect.MAV_MODE_FLAG_AUTO_ENABLED
     | dialect.MAV_MODE_FLAG_GUIDED_ENABLED
     | dialect.MAV_MODE_FLAG_STABILIZE_ENABLED
 )
+_MANUAL_FLAGS = (
+    dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    | dialect.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    | dialect.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
+_MODE_FLAGS = {mode: _AUTO_FLAGS for mode in MODE_NAMES} | {CUSTOM_MODE_POSCTL: _MANUAL_FLAGS}
+
+
+def base_mode_flags(custom_mode: int, armed: bool) -> int:
+    """HEARTBEAT ``base_mode`` for a mode, as pymavlink's ``px4_map`` gives each PX4 mode
+    (custom mode, stabilize, and manual input for POSCTL or auto + guided for the auto and
+    offboard modes), plus MAV_MODE_FLAG_SAFETY_ARMED when armed."""
+    flags = _MODE_FLAGS.get(custom_mode, dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+    return flags | (dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+
+
+#: COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4's magic number, as
+#: MAVLink's ``MAV_CMD_COMPONENT_ARM_DISARM`` documents it).
+ARM_FORCE = 21196
 
 #: SET_POSITION_TARGET_LOCAL_NED type masks the vehicle accepts: position only (velocity,
 #: acceleration, yaw and yaw rate ignored) and position + yaw.
@@ -123,6 +158,9 @@ ENERGY_NAME = "motion_E"
 #: STATUSTEXT prefixes by which the vehicle tells a companion why a setpoint did nothing.
 TEXT_SETPOINT_REFUSED = "setpoint refused: "
 TEXT_OUT_OF_SEQUENCE = "out of sequence: "
+#: STATUSTEXT prefix of a lockstep setpoint that was received (PX4's offboard "proof of
+#: life") but not flown, because the vehicle is disarmed or not in OFFBOARD.
+TEXT_NOT_FLOWN = "setpoint not flown: "
 
 SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z, the MAVLink signing epoch
 _NEW_STREAM_WINDOW = 6000 * 1000  # a new stream may lag our timestamp by 60 s (10 µs units)

@@ -32,28 +32,57 @@ Python API — the master drives the vehicle either in another process or in its
 Behaviour (system 1, component 1 = autopilot by default):
 
 * Modes follow PX4's convention (the HEARTBEAT says MAV_AUTOPILOT_PX4, so pymavlink,
-  MAVProxy and QGroundControl read them with PX4's table): HOLD is PX4's AUTO.LOITER
-  (``custom_mode`` main mode 4 in bits 16-23, sub mode 3 in bits 24-31) and GUIDED, where
-  the companion's setpoints are flown, is OFFBOARD (main mode 6); see
-  :data:`cosim.mavlink.MODE_NAMES` and :func:`cosim.mavlink.px4_custom_mode`.
-* Telemetry: HEARTBEAT (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4; ``base_mode`` has
-  CUSTOM_MODE, STABILIZE, GUIDED and AUTO_ENABLED as PX4 reports for both modes, plus
-  SAFETY_ARMED when armed; ``custom_mode`` the PX4 mode; ``system_status`` STANDBY / ACTIVE
-  / CRITICAL during the failsafe) and SYS_STATUS once per second of simulated time; every
-  control period the *telemetry bundle* LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT
-  (from the configured home, flat-earth) and NAMED_VALUE_FLOAT ``motion_P`` (propulsion
-  power, W) and ``motion_E`` (propulsion energy since reset, J), all with the same
-  ``time_boot_ms``. The messages produced while handling one datagram (or one tick) travel
-  in one datagram; they go to every *peer*, at most 8. A sender becomes a peer by a valid
-  (with signing on: signed) HEARTBEAT or a message the vehicle handles addressed to it; when
-  a ninth arrives the least recently heard peer is dropped (counted ``peers_evicted``),
-  never the one that armed the vehicle. Frames carrying the vehicle's own system and
-  component id — its own signed frames sent back to it — are dropped unread (codec counter
-  ``reflected``), so a reflector without the key cannot become a peer.
-* Commands (COMMAND_LONG, answered with COMMAND_ACK): COMPONENT_ARM_DISARM; DO_SET_MODE as
-  PX4 takes it (param1 with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = PX4 main mode,
-  param3 = sub mode; or the GUIDED_ENABLED flag alone: OFFBOARD); REQUEST_MESSAGE
-  (HEARTBEAT, SYS_STATUS, AUTOPILOT_VERSION; any bundle message sends the whole bundle);
+  MAVProxy, QGroundControl and MAVSDK read them with PX4's table; ``custom_mode`` has the
+  main mode in bits 16-23 and the sub mode in bits 24-31, :func:`cosim.mavlink.px4_custom_mode`):
+  POSCTL (3) and HOLD = AUTO.LOITER (4/3) hold the position (POSCTL as with centred sticks:
+  there is no RC), AUTO.TAKEOFF (4/2), AUTO.LAND (4/6) and OFFBOARD (6), where the
+  companion's setpoints are flown (this code's older name for it is GUIDED). The vehicle
+  boots, and a simulation reset leaves it, disarmed in HOLD. Other PX4 modes are
+  MAV_RESULT_DENIED. ``base_mode`` is pymavlink's ``px4_map`` flags of the mode (custom
+  mode and stabilize; manual input for POSCTL; auto and guided for the others) plus
+  SAFETY_ARMED when armed.
+* PX4's offboard rules (PX4 User Guide, "Offboard Mode"; the parameters are listed by
+  PARAM_REQUEST_LIST): a setpoint is PX4's "proof of life" in every mode; OFFBOARD is
+  entered (DO_SET_MODE, SET_MODE, or arming while in it) only while setpoints are arriving
+  at more than :data:`OFFBOARD_MIN_RATE_HZ` = 2 Hz, i.e. the latest is younger than 0.5 s,
+  else MAV_RESULT_TEMPORARILY_REJECTED and ``offboard refused: no setpoint stream``
+  (counted ``modes_refused``). Offboard loss: armed in OFFBOARD with no setpoint for
+  COM_OF_LOSS_T = ``failsafe_timeout_s`` (PX4's default 1 s), the vehicle switches to the
+  COM_OBL_RC_ACT action this vehicle fixes, 5 = Hold (PX4's default 0, Position mode, also
+  holds without sticks), counts it (``failsafe_events``, SYS_STATUS ``errors_count1``),
+  sends STATUSTEXT ``offboard lost: ...``, logs a warning (``cosim.vehicle`` logger; the
+  command line prints it on stderr) and reports MAV_STATE_CRITICAL (SYS_STATUS
+  ``errors_count4`` = 1) until the next accepted mode switch. Setpoints arriving again do
+  not re-enter OFFBOARD. Time is the wall clock in realtime and simulated time in
+  lockstep, where time moves only with flown setpoints, so the loss cannot happen there.
+* Telemetry: once per second of simulated time HEARTBEAT (MAV_TYPE_QUADROTOR,
+  MAV_AUTOPILOT_PX4; ``system_status`` STANDBY disarmed, ACTIVE armed, CRITICAL after an
+  offboard loss), SYS_STATUS (battery voltage, current and remaining), BATTERY_STATUS,
+  EXTENDED_SYS_STATE (landed state, :attr:`Vehicle.landed_state`) and HOME_POSITION (the
+  configured home, the NED origin); battery figures from the FMU's propulsion energy
+  through :class:`Battery`. Every control period the *telemetry bundle* LOCAL_POSITION_NED,
+  ATTITUDE, GLOBAL_POSITION_INT (from the home, flat-earth) and NAMED_VALUE_FLOAT
+  ``motion_P`` (propulsion power, W) and ``motion_E`` (propulsion energy since reset, J),
+  all with the same ``time_boot_ms``. The messages produced while handling one datagram
+  (or one tick) travel in one datagram; they go to every *peer*, at most 8. A sender
+  becomes a peer by a valid (with signing on: signed) HEARTBEAT or a message the vehicle
+  handles addressed to it; when a ninth arrives the least recently heard peer is dropped
+  (counted ``peers_evicted``), never the one that armed the vehicle. Frames carrying the
+  vehicle's own system and component id — its own signed frames sent back to it — are
+  dropped unread (codec counter ``reflected``), so a reflector without the key cannot
+  become a peer.
+* Commands (COMMAND_LONG, answered with COMMAND_ACK as PX4's Commander answers them):
+  COMPONENT_ARM_DISARM (param1 1 arms, 0 disarms, anything else UNSUPPORTED; a disarm
+  while not on the ground is TEMPORARILY_REJECTED, ``Disarming denied: not landed``,
+  unless param2 is the force code 21196); DO_SET_MODE (param1 with
+  MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = PX4 main mode, param3 = sub mode; without
+  the custom flag, MANUAL_INPUT + GUIDED is POSCTL); NAV_TAKEOFF (AUTO.TAKEOFF to param7
+  m AMSL, or MIS_TAKEOFF_ALT = 2.5 m above home when NaN, never downwards; within
+  NAV_MC_ALT_RAD = 0.8 m it switches to HOLD there) and NAV_LAND (AUTO.LAND straight down
+  to the home altitude; below :data:`TOUCHDOWN_HEIGHT_M` it has landed and disarms
+  COM_DISARM_LAND = 2 s later), both TEMPORARILY_REJECTED while disarmed; REQUEST_MESSAGE
+  (HEARTBEAT, SYS_STATUS, AUTOPILOT_VERSION, BATTERY_STATUS, EXTENDED_SYS_STATE,
+  HOME_POSITION; any bundle message sends the whole bundle) and GET_HOME_POSITION;
   REQUEST_AUTOPILOT_CAPABILITIES; and :data:`cosim.mavlink.MAV_CMD_SIM_RESET`
   (MAV_CMD_USER_1, params 1-4 the new start pose, disarmed only; answered with the ACK and
   the bundle at time 0). Any other command, and every COMMAND_INT, is
@@ -62,24 +91,26 @@ Behaviour (system 1, component 1 = autopilot by default):
   parameters; a PARAM_SET is answered with the unchanged value), MISSION_REQUEST_LIST
   answers count 0 — enough for a GCS to finish connecting.
 * Setpoints: SET_POSITION_TARGET_LOCAL_NED with MAV_FRAME_LOCAL_NED and type mask 3576
-  (position only; the yaw setpoint is kept) or 2552 (position and yaw), finite and within
-  100 km, accepted only when armed and in GUIDED. Anything else is refused, counted and
-  answered with a STATUSTEXT ``setpoint refused: <reason>`` (texts fit one
-  50-character STATUSTEXT).
-* Lockstep (default of :class:`VehicleConfig`): simulated time advances only by setpoints.
-  A setpoint whose ``time_boot_ms`` equals the vehicle's current simulated time advances the
-  FMU by exactly one control period and is answered with the bundle stamped with the new
-  simulated time; a repeat of the previous step's setpoint (same time, sender and content:
-  a resend after a lost reply) re-sends that step's reply, signed afresh, without advancing;
-  any other ``time_boot_ms`` is refused with ``out of sequence: t=<got>, want <expected>``.
-  So every step happens exactly once however many datagrams are lost, and a run is
-  reproducible.
+  (position only; the yaw setpoint is kept) or 2552 (position and yaw, what MAVSDK's
+  ``offboard.set_position_ned`` sends), finite and within 100 km, are accepted in every
+  mode and flown only when armed in OFFBOARD. Anything else is refused, counted and
+  answered with a STATUSTEXT ``setpoint refused: <reason>`` (texts fit one 50-character
+  STATUSTEXT).
+* Lockstep (default of :class:`VehicleConfig`): simulated time advances only by flown
+  setpoints. A setpoint whose ``time_boot_ms`` equals the vehicle's current simulated time
+  advances the FMU by exactly one control period when armed in OFFBOARD and is answered
+  with the bundle stamped with the new simulated time; disarmed or in another mode it is
+  kept (the proof of life that lets OFFBOARD be entered), time does not move, and the
+  answer is STATUSTEXT ``setpoint not flown: not armed`` / ``... mode LOITER``. A repeat of
+  the previous step's setpoint (same time, sender and content: a resend after a lost reply)
+  re-sends that step's reply, signed afresh, without advancing; any other ``time_boot_ms``
+  is refused with ``out of sequence: t=<got>, want <expected>``. So every step happens
+  exactly once however many datagrams are lost, and a run is reproducible. TAKEOFF and
+  LAND make no progress in lockstep (no setpoint is flown there).
 * Realtime: :meth:`Vehicle.tick` (the server calls it) advances one control period per
-  period of wall-clock time with the latest setpoint (the FMU holds still while disarmed)
-  and streams the bundle each period. Failsafe: armed in GUIDED with no setpoint for
-  ``failsafe_timeout_s`` → hold the current position, STATUSTEXT, HEARTBEAT CRITICAL and
-  SYS_STATUS ``errors_count4`` = 1, until the next accepted setpoint. In lockstep time only
-  moves with setpoints, so the failsafe cannot trigger there.
+  period of wall-clock time, flying the latest setpoint in OFFBOARD and the mode's own
+  target otherwise (the FMU holds still while disarmed), and streams the bundle each
+  period.
 * Signing: on by default (a key is required unless signing is explicitly off); unsigned and
   wrongly signed messages are rejected and counted, and so are reflected frames and
   malformed datagrams — none of them can stop the vehicle. SYS_STATUS ``errors_comm``
@@ -91,6 +122,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import math
 import os
 import selectors
@@ -131,6 +163,25 @@ _SENSORS = (
     | d.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 )
+# PX4 behaviour this vehicle mirrors, each with the PX4 parameter (and its default) it stands
+# for (PX4 User Guide: "Offboard Mode", "Parameter Reference").
+#: Offboard mode is entered, and kept, only while setpoints arrive at more than 2 Hz: the
+#: switch needs a setpoint younger than 1 / 2 Hz = 0.5 s (PX4 User Guide, Offboard Mode).
+OFFBOARD_MIN_RATE_HZ = 2.0
+#: COM_OBL_RC_ACT, the offboard-loss action, as this vehicle fixes it: 5 = Hold mode (PX4's
+#: default 0, Position mode, holds the position as well when no RC sticks are moved).
+COM_OBL_RC_ACT = 5
+#: MIS_TAKEOFF_ALT: takeoff altitude above home when MAV_CMD_NAV_TAKEOFF gives none [m].
+MIS_TAKEOFF_ALT_M = 2.5
+#: NAV_MC_ALT_RAD: a takeoff is complete within this altitude of its target [m].
+NAV_MC_ALT_RAD_M = 0.8
+#: COM_DISARM_LAND: the vehicle disarms itself this long after touching down [s].
+COM_DISARM_LAND_S = 2.0
+#: The ground is the home altitude (NED z = 0); below this height the vehicle is on it [m].
+TOUCHDOWN_HEIGHT_M = 0.1
+
+_LOG = logging.getLogger(__name__)
+
 _PEER_KINDS = frozenset(
     (
         "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_INT", "SET_MODE",
@@ -244,6 +295,43 @@ class VehicleConfig:
         return args
 
 
+@dataclass(frozen=True)
+class Battery:
+    """The propulsion battery behind SYS_STATUS and BATTERY_STATUS (all SI units).
+
+    Defaults: a 4S 5000 mAh LiPo, the battery Holybro specifies for its X500 V2 frame (the
+    PX4 reference quadrotor); ``v_cell_charged`` / ``v_cell_empty`` are PX4's BAT1_V_CHARGED
+    and BAT1_V_EMPTY defaults, ``v_cell_nominal`` the LiPo nominal cell voltage. Only the
+    FMU's propulsion energy E [J] is drawn from it (avionics and sensors are not). With the
+    capacity E_bat = cells · v_cell_nominal · capacity_ah · 3600 [J]:
+
+        soc = max(0, 1 - E / E_bat)                         state of charge [-]
+        V = cells · (v_cell_empty + soc · (v_cell_charged - v_cell_empty))   [V]
+        I = P / V                                           current [A], P the power [W]
+        Q = E / (cells · v_cell_nominal)                    charge drawn [C]
+
+    (PX4's own voltage-based estimate read backwards: a linear cell curve, no sag.)
+    """
+
+    cells: int = 4
+    capacity_ah: float = 5.0
+    v_cell_nominal: float = 3.7
+    v_cell_charged: float = 4.05
+    v_cell_empty: float = 3.6
+
+    @property
+    def energy_j(self) -> float:
+        """E_bat, the usable energy [J]."""
+        return self.cells * self.v_cell_nominal * self.capacity_ah * 3600.0
+
+    def state(self, energy_j: float, power_w: float) -> tuple[float, float, float, float]:
+        """(soc [-], voltage [V], current [A], charge drawn [C]) after ``energy_j`` drawn at
+        ``power_w`` now."""
+        soc = max(0.0, 1.0 - energy_j / self.energy_j)
+        volts = self.cells * (self.v_cell_empty + soc * (self.v_cell_charged - self.v_cell_empty))
+        return soc, volts, power_w / volts, energy_j / (self.cells * self.v_cell_nominal)
+
+
 @dataclass
 class VehicleStats:
     """Counters of a vehicle (signature rejections etc. come from its codec)."""
@@ -260,7 +348,9 @@ class VehicleStats:
     setpoints_duplicate: int = 0
     setpoints_out_of_sequence: int = 0
     steps: int = 0
-    failsafe_events: int = 0
+    failsafe_events: int = 0  # offboard losses (each a switch to the COM_OBL_RC_ACT mode)
+    modes_refused: int = 0  # mode switches and takeoff/land commands refused
+    disarms_refused: int = 0  # disarms in the air without the force code
     send_errors: int = 0
     peers_evicted: int = 0
 
@@ -271,7 +361,7 @@ class Vehicle:
     ``key`` is the 32-byte signing key, or ``None`` to run without signing (then every
     message is accepted; say so explicitly). ``fmu`` overrides the FMU file. ``clock`` is the
     wall clock used in realtime mode and for the failsafe (``time.monotonic`` by default;
-    tests pass their own).
+    tests pass their own). ``battery`` is the battery the telemetry reports.
     """
 
     def __init__(
@@ -281,15 +371,25 @@ class Vehicle:
         *,
         fmu: str | os.PathLike[str] | None = None,
         clock: Any = time.monotonic,
+        battery: Battery = Battery(),
     ) -> None:
         from fmu.multirotor import Multirotor
 
         self.config = config
+        self.battery = battery
         self.codec = ml.Codec(config.system_id, config.component_id, key, link_id=0)
         self.stats = VehicleStats()
         self._clock = clock
         self.dynamics = Multirotor(config.fmu_parameters(), start=config.start, fmu=fmu)
         self.params = self._parameter_table()
+        self._requestable = {  # REQUEST_MESSAGE: message id -> what sends it
+            d.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
+            d.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            d.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            d.MAVLINK_MSG_ID_BATTERY_STATUS: self._battery_status,
+            d.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
+            d.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+        }
         self.peers: OrderedDict[Any, float] = OrderedDict()
         self.pinned_peer: Any = None  # the peer that armed the vehicle: never evicted
         self._sender: Any = None  # the peer whose datagram is being handled
@@ -297,12 +397,8 @@ class Vehicle:
         self._pending: list[bytes] = []
         self._pending_messages: list[Any] = []
         self.armed = False
-        self.mode = ml.CUSTOM_MODE_HOLD
-        self.failsafe = False
         self._reset_state(config.start)
         self._boot = clock()
-        self._guided_since: float | None = None
-        self._last_setpoint_wall: float | None = None
         self._last_refusal_text = -math.inf
 
     # -- state ------------------------------------------------------------------------------
@@ -316,7 +412,10 @@ class Vehicle:
         self.n_steps = 0
         self.sim_ms = 0
         self._last_step: tuple[tuple[Any, ...], list[Any]] | None = None
-        self.failsafe = False
+        self.mode = ml.CUSTOM_MODE_HOLD  # a reset is a fresh boot: HOLD, no setpoint stream
+        self.failsafe = False  # set by an offboard loss, cleared by the next mode switch
+        self._last_setpoint_t: float | None = None  # vehicle time of the latest setpoint [s]
+        self._touchdown_ms: int | None = None  # simulated time LAND touched down
 
     def _parameter_table(self) -> dict[str, float]:
         c = self.config
@@ -329,12 +428,42 @@ class Vehicle:
             "ACC_MAX_XY": c.a_max_xy,
             "ACC_MAX_Z": c.a_max_z,
             "YAWRATE_MAX": math.degrees(c.yaw_rate_max),
-            "FS_TIMEOUT": c.failsafe_timeout_s,
+            "COM_OF_LOSS_T": c.failsafe_timeout_s,
+            "COM_OBL_RC_ACT": float(COM_OBL_RC_ACT),
+            "COM_DISARM_LAND": COM_DISARM_LAND_S,
+            "MIS_TAKEOFF_ALT": MIS_TAKEOFF_ALT_M,
+            "NAV_MC_ALT_RAD": NAV_MC_ALT_RAD_M,
         }
 
     @property
     def guided(self) -> bool:
-        return self.mode == ml.CUSTOM_MODE_GUIDED
+        """Whether the vehicle is in OFFBOARD (flying the companion's setpoints)."""
+        return self.mode == ml.CUSTOM_MODE_OFFBOARD
+
+    @property
+    def landed_state(self) -> int:
+        """EXTENDED_SYS_STATE ``landed_state``: ON_GROUND while disarmed (the simulator holds a
+        disarmed vehicle still wherever it is) or below :data:`TOUCHDOWN_HEIGHT_M`; TAKEOFF
+        and LANDING while those modes are under way; IN_AIR otherwise."""
+        if not self.armed or self._touchdown_ms is not None:
+            return d.MAV_LANDED_STATE_ON_GROUND
+        if self.mode == ml.CUSTOM_MODE_TAKEOFF:
+            return d.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == ml.CUSTOM_MODE_LAND:
+            return d.MAV_LANDED_STATE_LANDING
+        if -self.state.z < TOUCHDOWN_HEIGHT_M:
+            return d.MAV_LANDED_STATE_ON_GROUND
+        return d.MAV_LANDED_STATE_IN_AIR
+
+    def _time_s(self, now: float) -> float:
+        """The vehicle's time base [s]: simulated time in lockstep, the wall clock otherwise."""
+        return self.sim_ms / 1000.0 if self.config.lockstep else now
+
+    def offboard_signal(self, now: float) -> bool:
+        """Whether setpoints are arriving fast enough to enter OFFBOARD: the latest is younger
+        than 1 / :data:`OFFBOARD_MIN_RATE_HZ` (PX4's "> 2 Hz")."""
+        last = self._last_setpoint_t
+        return last is not None and self._time_s(now) - last < 1.0 / OFFBOARD_MIN_RATE_HZ
 
     def counters(self) -> dict[str, int]:
         """Vehicle and codec counters, flat."""
@@ -372,9 +501,7 @@ class Vehicle:
         return out
 
     def _heartbeat(self) -> None:
-        base = ml.BASE_MODE_FLAGS
-        if self.armed:
-            base |= d.MAV_MODE_FLAG_SAFETY_ARMED
+        base = ml.base_mode_flags(self.mode, self.armed)
         if self.failsafe:
             status = d.MAV_STATE_CRITICAL
         elif self.armed:
@@ -386,20 +513,65 @@ class Vehicle:
             mav.heartbeat_encode(d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_PX4, base, self.mode, status)
         )
 
+    def _battery_state(self) -> tuple[int, int, int, int, int]:
+        """(remaining %, voltage mV, current cA, drawn mAh, drawn hJ) as MAVLink carries them."""
+        s = self.state
+        soc, volts, amps, coulombs = self.battery.state(s.energy, s.power)
+        return (
+            round(100 * soc), min(round(volts * 1000), 65534), min(round(amps * 100), 32767),
+            round(coulombs / 3.6), round(s.energy / 100),
+        )  # fmt: skip
+
     def _sys_status(self) -> None:
         counters = self.codec.counters
         errors_comm = counters.rejected + counters.reflected + counters.malformed
         received = counters.accepted + errors_comm
         drop = round(10000 * errors_comm / received) if received else 0
         s = self.stats
+        remaining, millivolts, centiamps, _, _ = self._battery_state()
         self._emit(
             self.codec.mav.sys_status_encode(
-                _SENSORS, _SENSORS, _SENSORS, 0, 65535, -1, -1,
+                _SENSORS, _SENSORS, _SENSORS, 0, millivolts, centiamps, remaining,
                 min(drop, 10000), min(errors_comm, 65535),
                 min(s.failsafe_events, 65535), min(s.setpoints_refused, 65535),
                 min(s.setpoints_out_of_sequence, 65535), 1 if self.failsafe else 0,
             )
         )  # fmt: skip
+
+    def _battery_status(self) -> None:
+        remaining, millivolts, centiamps, mah, hj = self._battery_state()
+        cell = min(round(millivolts / self.battery.cells), 65534)
+        cells = [cell] * self.battery.cells + [65535] * (10 - self.battery.cells)
+        self._emit(
+            self.codec.mav.battery_status_encode(
+                0, d.MAV_BATTERY_FUNCTION_ALL, d.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+                centiamps, mah, hj, remaining, 0, d.MAV_BATTERY_CHARGE_STATE_OK,
+            )
+        )  # fmt: skip
+
+    def _extended_sys_state(self) -> None:
+        self._emit(
+            self.codec.mav.extended_sys_state_encode(d.MAV_VTOL_STATE_UNDEFINED, self.landed_state)
+        )
+
+    def _home_position(self) -> None:
+        """HOME_POSITION: the configured home, which is the NED origin (x = y = z = 0)."""
+        lat, lon, alt = self.config.home
+        self._emit(
+            self.codec.mav.home_position_encode(
+                round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0.0, 0.0, 0.0,
+                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.sim_ms * 1000,
+            )
+        )  # fmt: skip
+
+    def _status(self) -> None:
+        """The once-a-second status: HEARTBEAT, SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE,
+        HOME_POSITION."""
+        self._heartbeat()
+        self._sys_status()
+        self._battery_status()
+        self._extended_sys_state()
+        self._home_position()
 
     def _statustext(self, severity: int, text: str) -> None:
         self._emit(self.codec.mav.statustext_encode(severity, text.encode("ascii", "replace")[:50]))
@@ -431,15 +603,36 @@ class Vehicle:
         cfg = self.config
         before = self.sim_ms
         if self.armed:
-            target = self.hold if (self.failsafe or not self.guided) else self.setpoint
+            target = self.setpoint if self.guided else self.hold
             self.state = self.dynamics.step(target, cfg.period_s)
         self.n_steps += 1
         self.sim_ms = self.n_steps * cfg.period_ms
         self.stats.steps += 1
+        self._progress_mode()
         if self.sim_ms // 1000 != before // 1000:
-            self._heartbeat()
-            self._sys_status()
+            self._status()
         self._bundle()
+
+    def _progress_mode(self) -> None:
+        """TAKEOFF ends in HOLD within NAV_MC_ALT_RAD of its altitude; LAND touches down below
+        TOUCHDOWN_HEIGHT_M and disarms COM_DISARM_LAND later (simulated time)."""
+        if not self.armed:
+            return
+        s = self.state
+        if self.mode == ml.CUSTOM_MODE_TAKEOFF and abs(s.z - self.hold[2]) < NAV_MC_ALT_RAD_M:
+            self.mode = ml.CUSTOM_MODE_HOLD
+            self._statustext(d.MAV_SEVERITY_INFO, "Takeoff complete: HOLD")
+            self._heartbeat()
+        elif self.mode == ml.CUSTOM_MODE_LAND:
+            if self._touchdown_ms is None and -s.z < TOUCHDOWN_HEIGHT_M:
+                self._touchdown_ms = self.sim_ms
+                self._statustext(d.MAV_SEVERITY_INFO, "Landing detected")
+                self._extended_sys_state()
+            elif (
+                self._touchdown_ms is not None
+                and self.sim_ms - self._touchdown_ms >= COM_DISARM_LAND_S * 1000
+            ):
+                self._disarm("Disarmed by landing")
 
     # -- input ------------------------------------------------------------------------------
 
@@ -561,67 +754,124 @@ class Vehicle:
             )
         )
 
-    def _set_mode(self, base_mode: float, custom_mode: int, now: float) -> bool:
-        """Switch to PX4 ``custom_mode`` (encoded) when ``base_mode`` enables custom modes."""
-        base = int(base_mode) if math.isfinite(base_mode) else -1
-        if base < 0:
-            return False
-        if base & d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            if custom_mode not in ml.MODE_NAMES:
-                return False
-            mode = custom_mode
-        elif base & d.MAV_MODE_FLAG_GUIDED_ENABLED:
-            mode = ml.CUSTOM_MODE_GUIDED
-        else:
-            return False
+    def _refuse_mode(self, text: str) -> int:
+        self.stats.modes_refused += 1
+        self._statustext(d.MAV_SEVERITY_WARNING, text)
+        return d.MAV_RESULT_TEMPORARILY_REJECTED
+
+    def _enter_mode(self, mode: int, now: float, *, altitude_amsl: float = math.nan) -> int:
+        """Switch to ``mode`` (a PX4 ``custom_mode``); the MAV_RESULT, as PX4's Commander
+        gives it: DENIED for a mode this vehicle does not fly, TEMPORARILY_REJECTED for one it
+        cannot enter now (OFFBOARD without a setpoint stream, TAKEOFF or LAND disarmed)."""
+        if mode not in ml.MODE_NAMES:
+            self.stats.modes_refused += 1
+            return d.MAV_RESULT_DENIED
+        if mode == ml.CUSTOM_MODE_OFFBOARD and not self.offboard_signal(now):
+            return self._refuse_mode("offboard refused: no setpoint stream")
+        if mode in (ml.CUSTOM_MODE_TAKEOFF, ml.CUSTOM_MODE_LAND) and not self.armed:
+            return self._refuse_mode(f"{ml.MODE_NAMES[mode].lower()} refused: disarmed")
+        s = self.state
+        if mode == ml.CUSTOM_MODE_TAKEOFF:
+            # param7 (AMSL) if given, else MIS_TAKEOFF_ALT above home; a takeoff never descends
+            alt0 = self.config.home[2]
+            height = altitude_amsl - alt0 if math.isfinite(altitude_amsl) else MIS_TAKEOFF_ALT_M
+            self.hold = (s.x, s.y, min(s.z, -height), s.yaw)
+        elif mode == ml.CUSTOM_MODE_LAND:
+            self.hold = (s.x, s.y, 0.0, s.yaw)  # straight down to the ground at home altitude
+        elif mode != ml.CUSTOM_MODE_OFFBOARD and mode != self.mode:
+            self.hold = (s.x, s.y, s.z, s.yaw)
         if mode != self.mode:
-            self.mode = mode
-            self.hold = (self.state.x, self.state.y, self.state.z, self.state.yaw)
-            self.setpoint = self.hold
-            self._guided_since = now if mode == ml.CUSTOM_MODE_GUIDED else None
-            self.failsafe = False
-        return True
+            _LOG.debug("mode %s -> %s", ml.MODE_NAMES[self.mode], ml.MODE_NAMES[mode])
+        self.mode = mode
+        self.failsafe = False
+        return d.MAV_RESULT_ACCEPTED
+
+    def _set_mode(self, base_mode: float, custom_mode: int, now: float) -> int:
+        """DO_SET_MODE / SET_MODE: a PX4 ``custom_mode`` when ``base_mode`` has
+        MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, else PX4's base-mode reading (MANUAL_INPUT and
+        GUIDED: POSCTL); the MAV_RESULT."""
+        base = int(base_mode) if math.isfinite(base_mode) and 0 <= base_mode <= 255 else -1
+        if base < 0:
+            return d.MAV_RESULT_DENIED
+        if base & d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return self._enter_mode(custom_mode, now)
+        wanted = d.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | d.MAV_MODE_FLAG_GUIDED_ENABLED
+        if base & wanted == wanted and not base & d.MAV_MODE_FLAG_AUTO_ENABLED:
+            return self._enter_mode(ml.CUSTOM_MODE_POSCTL, now)
+        self.stats.modes_refused += 1
+        return d.MAV_RESULT_DENIED
+
+    def _arm(self, now: float) -> int:
+        if self.armed:
+            return d.MAV_RESULT_ACCEPTED
+        if self.guided and not self.offboard_signal(now):
+            return self._refuse_mode("Arming denied: no offboard setpoints")
+        self.armed = True
+        if self._sender in self.peers:
+            self.pinned_peer = self._sender
+        s = self.state
+        self.hold = (s.x, s.y, s.z, s.yaw)
+        self._touchdown_ms = None
+        _LOG.debug("armed in %s", ml.MODE_NAMES[self.mode])
+        return d.MAV_RESULT_ACCEPTED
+
+    def _disarm(self, text: str) -> None:
+        self.armed = False
+        self.failsafe = False
+        self._touchdown_ms = None
+        _LOG.debug(text)
+        self._statustext(d.MAV_SEVERITY_INFO, text)
+        self._heartbeat()
+        self._extended_sys_state()
+
+    def _arm_disarm(self, p: Sequence[float], now: float) -> int:
+        """COMPONENT_ARM_DISARM as PX4 answers it: param1 1 arms, 0 disarms (anything else is
+        UNSUPPORTED); a disarm in the air is TEMPORARILY_REJECTED unless param2 is the force
+        code 21196 (:data:`cosim.mavlink.ARM_FORCE`); arming in OFFBOARD needs the stream."""
+        action = round(p[0]) if math.isfinite(p[0]) else -1
+        if action == 1:
+            return self._arm(now)
+        if action != 0:
+            return d.MAV_RESULT_UNSUPPORTED
+        if not self.armed:
+            return d.MAV_RESULT_ACCEPTED
+        forced = math.isfinite(p[1]) and round(p[1]) == ml.ARM_FORCE
+        if not forced and self.landed_state != d.MAV_LANDED_STATE_ON_GROUND:
+            self.stats.disarms_refused += 1
+            self._statustext(d.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return d.MAV_RESULT_TEMPORARILY_REJECTED
+        self._disarm("Disarmed by command" + (" (forced)" if forced else ""))
+        return d.MAV_RESULT_ACCEPTED
 
     def _command(self, msg: Any, now: float) -> None:
         self.stats.commands += 1
         cmd = msg.command
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         if cmd == d.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p[0] == 1.0:
-                if not self.armed:
-                    self.armed = True
-                    if self._sender in self.peers:
-                        self.pinned_peer = self._sender
-                    self.hold = (self.state.x, self.state.y, self.state.z, self.state.yaw)
-                    self.setpoint = self.hold
-                    if self.guided:
-                        self._guided_since = now
-                self._ack(msg, d.MAV_RESULT_ACCEPTED)
-            elif p[0] == 0.0:
-                self.armed = False
-                self.failsafe = False
-                self._ack(msg, d.MAV_RESULT_ACCEPTED)
-            else:
-                self._ack(msg, d.MAV_RESULT_DENIED)
+            self._ack(msg, self._arm_disarm(p, now))
             self._heartbeat()
         elif cmd == d.MAV_CMD_DO_SET_MODE:
             main, sub = (int(v) if math.isfinite(v) and 0 <= v <= 255 else -1 for v in p[1:3])
-            ok = main >= 0 and sub >= 0 and self._set_mode(p[0], ml.px4_custom_mode(main, sub), now)
-            self._ack(msg, d.MAV_RESULT_ACCEPTED if ok else d.MAV_RESULT_DENIED)
+            if main < 0 or sub < 0:
+                result = d.MAV_RESULT_DENIED
+            else:
+                result = self._set_mode(p[0], ml.px4_custom_mode(main, sub), now)
+            self._ack(msg, result)
             self._heartbeat()
-        elif cmd == d.MAV_CMD_REQUEST_MESSAGE:
+        elif cmd == d.MAV_CMD_NAV_TAKEOFF:  # param7: altitude AMSL [m], NaN: MIS_TAKEOFF_ALT
+            self._ack(msg, self._enter_mode(ml.CUSTOM_MODE_TAKEOFF, now, altitude_amsl=p[6]))
+            self._heartbeat()
+        elif cmd == d.MAV_CMD_NAV_LAND:  # lands where it is (params 5-7 are not used)
+            self._ack(msg, self._enter_mode(ml.CUSTOM_MODE_LAND, now))
+            self._heartbeat()
+        elif cmd in (d.MAV_CMD_REQUEST_MESSAGE, d.MAV_CMD_GET_HOME_POSITION):
             wanted = int(p[0]) if math.isfinite(p[0]) else -1
-            if wanted in (d.MAVLINK_MSG_ID_HEARTBEAT, d.MAVLINK_MSG_ID_SYS_STATUS,
-                          d.MAVLINK_MSG_ID_AUTOPILOT_VERSION, *_BUNDLE_IDS):  # fmt: skip
+            if cmd == d.MAV_CMD_GET_HOME_POSITION:
+                wanted = d.MAVLINK_MSG_ID_HOME_POSITION
+            send = self._requestable.get(wanted)
+            if send is not None or wanted in _BUNDLE_IDS:
                 self._ack(msg, d.MAV_RESULT_ACCEPTED)
-                if wanted == d.MAVLINK_MSG_ID_HEARTBEAT:
-                    self._heartbeat()
-                elif wanted == d.MAVLINK_MSG_ID_SYS_STATUS:
-                    self._sys_status()
-                elif wanted == d.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-                    self._autopilot_version()
-                else:
-                    self._bundle()
+                (send or self._bundle)()
             else:
                 self._ack(msg, d.MAV_RESULT_DENIED)
         elif cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -679,11 +929,7 @@ class Vehicle:
             return
         reason = None
         coords = (msg.x, msg.y, msg.z, msg.yaw)
-        if not self.armed:
-            reason = "not armed"
-        elif not self.guided:
-            reason = "not in GUIDED mode"
-        elif msg.coordinate_frame != d.MAV_FRAME_LOCAL_NED:
+        if msg.coordinate_frame != d.MAV_FRAME_LOCAL_NED:
             reason = f"frame {msg.coordinate_frame}, not LOCAL_NED (1)"
         elif msg.type_mask not in ml.SETPOINT_TYPE_MASKS:
             reason = f"type_mask {msg.type_mask} is not 3576 or 2552"
@@ -706,15 +952,18 @@ class Vehicle:
         yaw = msg.yaw if msg.type_mask == ml.TYPE_MASK_POSITION_YAW else self.setpoint[3]
         self.setpoint = (float(msg.x), float(msg.y), float(msg.z), float(yaw))
         self.stats.setpoints_accepted += 1
-        self._last_setpoint_wall = now
-        if self.failsafe:
-            self.failsafe = False
-            self._statustext(d.MAV_SEVERITY_NOTICE, "failsafe cleared: setpoints resumed")
-        if cfg.lockstep:
-            self._flush()  # anything queued before the step travels on its own
-            self._advance()
-            self._last_step = (identity, list(self._pending_messages))
-            self._flush()
+        self._last_setpoint_t = self._time_s(now)
+        if not cfg.lockstep:
+            return
+        if not (self.armed and self.guided):
+            # PX4's proof of life: kept, not flown, and in lockstep time does not move
+            state = "not armed" if not self.armed else f"mode {ml.MODE_NAMES[self.mode]}"
+            self._statustext(d.MAV_SEVERITY_INFO, ml.TEXT_NOT_FLOWN + state)
+            return
+        self._flush()  # anything queued before the step travels on its own
+        self._advance()
+        self._last_step = (identity, list(self._pending_messages))
+        self._flush()
 
     @staticmethod
     def _setpoint_identity(msg: Any) -> tuple[Any, ...]:
@@ -750,21 +999,26 @@ class Vehicle:
         return self._boot + (self.n_steps + 1) * cfg.period_s
 
     def _check_failsafe(self, now: float) -> None:
-        if not (self.armed and self.guided) or self.failsafe:
+        """Offboard loss (PX4's COM_OF_LOSS_T = ``failsafe_timeout_s``): armed in OFFBOARD
+        with no setpoint for that long, the vehicle switches to the COM_OBL_RC_ACT mode
+        (HOLD at the current position), counts the event, says so in a STATUSTEXT and the
+        log, and reports MAV_STATE_CRITICAL until the next accepted mode switch. Setpoints
+        arriving again do not re-enter OFFBOARD: the companion switches back, as on PX4."""
+        if not (self.armed and self.guided) or self._last_setpoint_t is None:
             return
-        reference = max(
-            v for v in (self._last_setpoint_wall, self._guided_since, -math.inf) if v is not None
-        )
-        if now - reference > self.config.failsafe_timeout_s:
-            self.failsafe = True
-            self.stats.failsafe_events += 1
-            self.hold = (self.state.x, self.state.y, self.state.z, self.state.yaw)
-            self._statustext(
-                d.MAV_SEVERITY_CRITICAL,
-                f"failsafe: no setpoint for {self.config.failsafe_timeout_s:g} s, holding",
-            )
-            self._heartbeat()
-            self._sys_status()
+        timeout = self.config.failsafe_timeout_s
+        if self._time_s(now) - self._last_setpoint_t <= timeout:
+            return
+        s = self.state
+        self.mode = ml.CUSTOM_MODE_HOLD
+        self.hold = (s.x, s.y, s.z, s.yaw)
+        self.failsafe = True
+        self.stats.failsafe_events += 1
+        text = f"offboard lost: no setpoint for {timeout:g} s, HOLD"
+        _LOG.warning("failsafe %d: %s", self.stats.failsafe_events, text)
+        self._statustext(d.MAV_SEVERITY_CRITICAL, text)
+        self._heartbeat()
+        self._sys_status()
 
     def close(self) -> None:
         self.dynamics.close()
@@ -1169,6 +1423,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def _stop(_signum: int, _frame: Any) -> None:
         server.stop()
 
+    logging.basicConfig(level=logging.INFO, format="vehicle: %(message)s", stream=sys.stderr)
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print(READY_PREFIX + server.listen_address, flush=True)

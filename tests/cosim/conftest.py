@@ -99,10 +99,14 @@ class RawPeer:
         return ack.result
 
     def arm_guided(self) -> None:
+        """Arm, stream one setpoint at the current position (PX4 needs one before the
+        switch), switch to OFFBOARD."""
         assert (
             self.ack_result(self.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 1))
             == d.MAV_RESULT_ACCEPTED
         )
+        s = self.vehicle.state
+        self.setpoint(self.vehicle.sim_ms, s.x, s.y, s.z)
         result = self.ack_result(
             self.command(
                 d.MAV_CMD_DO_SET_MODE,

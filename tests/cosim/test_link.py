@@ -35,7 +35,8 @@ def test_in_process_lockstep_flight(make_vehicle, key) -> None:
         assert trace[-1].energy_j == pytest.approx(vehicle.state.energy, rel=1e-6)
         assert link.vehicle_status.armed and link.vehicle_status.guided
         stats = link.stats
-        assert stats.steps == stats.acknowledged - 3 == len(TARGETS)  # + reset, arm, mode
+        # + reset, arm, the setpoint streamed before the switch (PX4's rule), the switch
+        assert stats.steps == stats.acknowledged - 4 == len(TARGETS)
         assert (stats.resent, stats.lost, stats.refused, stats.rejected) == (0, 0, 0, 0)
         link.disarm()
         assert vehicle.counters()["steps"] == len(TARGETS)
@@ -124,18 +125,21 @@ def test_refusals_raise_at_once(make_vehicle, key) -> None:
     vehicle = make_vehicle(key)
     with Link.in_process(vehicle, key) as link:
         link.connect()
-        with pytest.raises(SetpointRefused, match="setpoint refused: not armed"):
+        with pytest.raises(SetpointRefused, match="setpoint not flown: not armed"):
             link.step(1.0, 0.0, -10.0)
         assert link.stats.refused == 1 and link.stats.resent == 0
         link.arm()
-        with pytest.raises(SetpointRefused, match="not in GUIDED mode"):
+        with pytest.raises(SetpointRefused, match="setpoint not flown: mode LOITER"):
             link.step(1.0, 0.0, -10.0)
         with pytest.raises(CommandRejected, match="MAV_RESULT_TEMPORARILY_REJECTED"):
             link.reset()
-        with pytest.raises(CommandRejected, match="MAV_RESULT_UNSUPPORTED") as info:
-            link.command(d.MAV_CMD_NAV_LAND)
-        assert info.value.result == d.MAV_RESULT_UNSUPPORTED
-        assert vehicle.n_steps == 0
+        with pytest.raises(CommandRejected, match="MAV_RESULT_TEMPORARILY_REJECTED") as info:
+            link.disarm(force=False)  # in the air: PX4 wants the force code
+        assert info.value.result == d.MAV_RESULT_TEMPORARILY_REJECTED
+        with pytest.raises(CommandRejected, match="MAV_RESULT_UNSUPPORTED"):
+            link.command(d.MAV_CMD_DO_ORBIT)
+        link.disarm()
+        assert vehicle.n_steps == 0 and not vehicle.armed
 
 
 def test_hold_mode_stops_accepting_setpoints(make_vehicle, key) -> None:
@@ -146,7 +150,7 @@ def test_hold_mode_stops_accepting_setpoints(make_vehicle, key) -> None:
         assert link.sim_time_ms == trace[-1].time_boot_ms == 300
         link.set_hold()
         assert vehicle.mode == ml.CUSTOM_MODE_HOLD
-        with pytest.raises(SetpointRefused, match="not in GUIDED mode"):
+        with pytest.raises(SetpointRefused, match="setpoint not flown: mode LOITER"):
             link.step(*TARGETS[3])
         assert vehicle.n_steps == 3
 
@@ -208,6 +212,18 @@ def test_injected_latency_delays_each_step(make_vehicle, key) -> None:
         for _ in range(5):
             link.step(1.0, 0.0, -10.0)
         assert time.monotonic() - started >= 5 * 0.02
+
+
+def test_set_guided_streams_before_switching_and_retries_a_lost_setpoint(make_vehicle, key) -> None:
+    vehicle = make_vehicle(key)
+    with Link.in_process(vehicle, key, loss=0.3, seed=3, timeout_s=0.01, retries=30) as link:
+        link.connect()
+        link.reset()
+        link.arm()
+        link.set_guided()
+        assert vehicle.guided and vehicle.sim_ms == 0  # the switch cost no simulated time
+        assert vehicle.counters()["modes_refused"] == 0
+        assert link.step(1.0, 0.0, -10.0).time_boot_ms == 100
 
 
 def test_realtime_streaming(make_vehicle, key) -> None:

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from cosim.master import sensing_latency_s, setpoint_ned, voxel_of
-from cosim.mavlink import read_tlog
+from cosim.mavlink import dialect, read_tlog
 from cosim.run import main
 from cosim.scenario import parse
 
@@ -117,12 +117,16 @@ def test_standalone_step_is_unchanged_by_the_flown_api():
 
 
 def _setpoints_by_tick(out):
-    """The NED target streamed at each tick of the run, in order."""
-    return [
-        (m.x, m.y, m.z)
-        for m in read_tlog(out / "flight.tlog")
-        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-    ]
+    """The NED target streamed at each tick of the run, in order: the setpoints sent after
+    the switch to OFFBOARD (the one the link streams before it, as PX4 requires, is not a
+    tick)."""
+    ticks, offboard = [], False
+    for m in read_tlog(out / "flight.tlog"):
+        if m.get_type() == "COMMAND_LONG" and m.command == dialect.MAV_CMD_DO_SET_MODE:
+            offboard = True
+        elif m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and offboard:
+            ticks.append((m.x, m.y, m.z))
+    return ticks
 
 
 def test_decision_latency_delays_the_setpoint_by_whole_stream_ticks(tmp_path, checkpoint):

@@ -125,7 +125,8 @@ def test_tlog_round_trip(tmp_path, checkpoint):
     # one streamed setpoint per stream period (0.25 s by default) flown in each episode
     ticks = round(steps.groupby("episode").t_s.max().sum() / 0.25)
     assert ticks >= 4 * len(steps) - 2 * 3  # every step but a crash flies its four ticks
-    assert len(setpoints) == ticks
+    # + the setpoint each episode streams before switching to OFFBOARD (PX4's rule)
+    assert len(setpoints) == ticks + steps.episode.nunique()
     # one position per stream tick plus one at each episode reset
     assert len(positions) == ticks + 2
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import random
 import socket
@@ -18,6 +19,7 @@ from cosim.link import Link
 from cosim.vehicle import (
     EARTH_RADIUS_M,
     READY_PREFIX,
+    Battery,
     VehicleConfig,
     VehicleServer,
     spawn_vehicle,
@@ -31,14 +33,18 @@ def test_heartbeat_reflects_armed_and_mode(make_vehicle, raw_peer, key) -> None:
     peer = raw_peer(make_vehicle(key), key)
     (hb,) = peer.of_type(peer.send(peer.mav.heartbeat_encode(6, 8, 0, 0, 4)), "HEARTBEAT")
     assert (hb.type, hb.autopilot) == (d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_PX4)
-    assert hb.base_mode == ml.BASE_MODE_FLAGS
+    assert hb.base_mode == ml.base_mode_flags(ml.CUSTOM_MODE_HOLD, armed=False)
     assert (hb.custom_mode, hb.system_status) == (ml.CUSTOM_MODE_HOLD, d.MAV_STATE_STANDBY)
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
     peer.arm_guided()
     (hb,) = peer.of_type(peer.send(peer.mav.heartbeat_encode(6, 8, 0, 0, 4)), "HEARTBEAT")
-    assert hb.base_mode == ml.BASE_MODE_FLAGS | d.MAV_MODE_FLAG_SAFETY_ARMED
+    offboard_armed = ml.base_mode_flags(ml.CUSTOM_MODE_OFFBOARD, armed=True)
+    assert hb.base_mode == offboard_armed and offboard_armed & d.MAV_MODE_FLAG_SAFETY_ARMED
     assert (hb.custom_mode, hb.system_status) == (ml.CUSTOM_MODE_GUIDED, d.MAV_STATE_ACTIVE)
-    assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 0)) == 0
+    # in the air a disarm needs PX4's force code
+    disarm = d.MAV_CMD_COMPONENT_ARM_DISARM
+    assert peer.ack_result(peer.command(disarm, 0)) == d.MAV_RESULT_TEMPORARILY_REJECTED
+    assert peer.ack_result(peer.command(disarm, 0, ml.ARM_FORCE)) == d.MAV_RESULT_ACCEPTED
     (hb,) = peer.of_type(peer.send(peer.mav.heartbeat_encode(6, 8, 0, 0, 4)), "HEARTBEAT")
     assert not hb.base_mode & d.MAV_MODE_FLAG_SAFETY_ARMED
 
@@ -54,10 +60,10 @@ def test_signed_setpoints_only(make_vehicle, raw_peer, key) -> None:
     counters = vehicle.counters()
     assert counters["rejected_unsigned"] == 1
     assert counters["rejected_bad_signature"] == 1
-    assert vehicle.n_steps == 0 and counters["setpoints_accepted"] == 0
+    assert vehicle.n_steps == 0 and counters["setpoints_accepted"] == 1  # arm_guided's
     reply = good.setpoint(0, 5, 0, -10)
     assert [m.time_boot_ms for m in good.of_type(reply, "LOCAL_POSITION_NED")] == [100]
-    assert vehicle.n_steps == 1 and vehicle.counters()["setpoints_accepted"] == 1
+    assert vehicle.n_steps == 1 and vehicle.counters()["setpoints_accepted"] == 2
     # every message the vehicle sends is signed
     assert vehicle.take_outbox() == []
     for msg in reply:
@@ -140,16 +146,20 @@ def test_the_peer_table_keeps_the_gcs_that_armed(make_vehicle, raw_peer, key) ->
     assert gcs.of_type(reply, "LOCAL_POSITION_NED")
 
 
-def test_setpoints_before_arming_or_guided_are_refused(make_vehicle, raw_peer, key) -> None:
+def test_setpoints_before_arming_or_offboard_are_kept_not_flown(
+    make_vehicle, raw_peer, key
+) -> None:
     vehicle = make_vehicle(key)
     peer = raw_peer(vehicle, key)
-    (text,) = peer.of_type(peer.setpoint(0, 5, 0, -10), "STATUSTEXT")
-    assert text.text == "setpoint refused: not armed"
+    reply = peer.setpoint(0, 5, 0, -10)
+    assert [m.text for m in peer.of_type(reply, "STATUSTEXT")] == ["setpoint not flown: not armed"]
     assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == 0
     (text,) = peer.of_type(peer.setpoint(0, 5, 0, -10), "STATUSTEXT")
-    assert text.text == "setpoint refused: not in GUIDED mode"
-    assert vehicle.counters()["setpoints_refused"] == 2 and vehicle.n_steps == 0
-    assert vehicle.sim_ms == 0
+    assert text.text == "setpoint not flown: mode LOITER"
+    counters = vehicle.counters()
+    assert counters["setpoints_refused"] == 0 and counters["setpoints_accepted"] == 2
+    assert vehicle.n_steps == 0 and vehicle.sim_ms == 0  # lockstep time did not move
+    assert vehicle.setpoint[:3] == (5.0, 0.0, -10.0)  # kept: the switch may fly it at once
 
 
 @pytest.mark.parametrize(
@@ -177,25 +187,137 @@ def test_px4_modes_round_trip_through_pymavlinks_mode_map(make_vehicle, raw_peer
     vehicle = make_vehicle(key)
     peer = raw_peer(vehicle, key)
 
-    def shown() -> str:
+    def shown() -> tuple[str, int]:
         (hb,) = peer.of_type(peer.send(peer.mav.heartbeat_encode(6, 8, 0, 0, 4)), "HEARTBEAT")
-        return mavutil.mode_string_v10(hb)
+        return mavutil.mode_string_v10(hb), hb.base_mode
 
-    assert shown() == "LOITER"
-    for name, guided in (("OFFBOARD", True), ("LOITER", False), ("OFFBOARD", True)):
+    assert shown()[0] == "LOITER"
+    assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == 0
+    for name in ("POSCTL", "LOITER", "OFFBOARD", "TAKEOFF", "POSCTL", "LAND", "LOITER"):
+        if name == "OFFBOARD":  # PX4 enters OFFBOARD only with setpoints arriving
+            peer.setpoint(vehicle.sim_ms, 0.0, 0.0, -10.0)
         base, main, sub = mavutil.px4_map[name]  # what pymavlink's set_mode_px4 sends
         ack = peer.ack_result(peer.command(d.MAV_CMD_DO_SET_MODE, base, main, sub))
-        assert ack == d.MAV_RESULT_ACCEPTED and vehicle.guided is guided
-        assert shown() == name
-    for name in ("POSCTL", "MISSION", "MANUAL"):  # PX4 modes this vehicle does not fly
-        assert (
-            peer.ack_result(peer.command(d.MAV_CMD_DO_SET_MODE, *mavutil.px4_map[name]))
-            == d.MAV_RESULT_DENIED
-        ), name
-    assert shown() == "OFFBOARD"
+        assert ack == d.MAV_RESULT_ACCEPTED, name
+        # the name round-trips, and base_mode carries pymavlink's flags for it plus ARMED
+        assert shown() == (name, base | d.MAV_MODE_FLAG_SAFETY_ARMED), name
+        assert vehicle.guided is (name == "OFFBOARD")
+    for name in ("MISSION", "MANUAL", "RTL", "ALTCTL"):  # PX4 modes this vehicle does not fly
+        ack = peer.ack_result(peer.command(d.MAV_CMD_DO_SET_MODE, *mavutil.px4_map[name]))
+        assert ack == d.MAV_RESULT_DENIED, name
+    assert shown()[0] == "LOITER"
     # SET_MODE carries PX4's encoded custom_mode
-    peer.send(peer.mav.set_mode_encode(1, 1, ml.px4_custom_mode(4, 3)))
-    assert shown() == "LOITER"
+    peer.send(peer.mav.set_mode_encode(1, 1, ml.px4_custom_mode(3)))
+    assert shown()[0] == "POSCTL"
+
+
+def test_offboard_switch_refused_without_a_setpoint_stream(make_vehicle, raw_peer, key) -> None:
+    clock = FakeClock()
+    vehicle = make_vehicle(key, lockstep=False, clock=clock)
+    peer = raw_peer(vehicle, key)
+    offboard = (d.MAV_CMD_DO_SET_MODE, *ml.mavutil.px4_map["OFFBOARD"])
+    assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == 0
+    reply = peer.command(*offboard)  # no setpoint ever
+    assert peer.ack_result(reply) == d.MAV_RESULT_TEMPORARILY_REJECTED
+    assert [m.text for m in peer.of_type(reply, "STATUSTEXT")] == [
+        "offboard refused: no setpoint stream"
+    ]
+    peer.setpoint(0, 1.0, 0.0, -10.0)
+    clock.now += 0.5  # the stream has stopped: 1 / 2 Hz old is too old
+    assert peer.ack_result(peer.command(*offboard)) == d.MAV_RESULT_TEMPORARILY_REJECTED
+    assert not vehicle.guided and vehicle.counters()["modes_refused"] == 2
+    peer.setpoint(0, 1.0, 0.0, -10.0)
+    clock.now += 0.49
+    assert peer.ack_result(peer.command(*offboard)) == d.MAV_RESULT_ACCEPTED
+    assert vehicle.guided and vehicle.setpoint[:3] == (1.0, 0.0, -10.0)
+    # arming in OFFBOARD needs the stream too
+    assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 0, ml.ARM_FORCE)) == 0
+    clock.now += 1.0
+    arm = peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert peer.ack_result(arm) == d.MAV_RESULT_TEMPORARILY_REJECTED and not vehicle.armed
+
+
+def test_takeoff_then_land_and_auto_disarm(make_vehicle, raw_peer, key) -> None:
+    clock = FakeClock()
+    vehicle = make_vehicle(key, lockstep=False, start=(0.0, 0.0, 0.0, 0.0), clock=clock)
+    peer = raw_peer(vehicle, key)
+
+    def run(seconds: float) -> list:
+        out = []
+        for _ in range(round(seconds / 0.1)):
+            clock.now += 0.1
+            vehicle.tick()
+            out += [m for dg in vehicle.take_outbox() for m in peer.codec.parse(dg)]
+        return out
+
+    def landed_states(out: list) -> list[int]:
+        return [m.landed_state for m in peer.of_type(out, "EXTENDED_SYS_STATE")]
+
+    assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == 0
+    assert vehicle.landed_state == d.MAV_LANDED_STATE_ON_GROUND  # armed on the ground
+    takeoff = peer.command(d.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    assert peer.ack_result(takeoff) == d.MAV_RESULT_ACCEPTED
+    assert vehicle.mode == ml.CUSTOM_MODE_TAKEOFF
+    assert vehicle.landed_state == d.MAV_LANDED_STATE_TAKEOFF
+    out = run(6.0)
+    # MIS_TAKEOFF_ALT 2.5 m; complete within NAV_MC_ALT_RAD 0.8 m, then HOLD there
+    assert vehicle.mode == ml.CUSTOM_MODE_HOLD and "Takeoff complete: HOLD" in [
+        m.text for m in peer.of_type(out, "STATUSTEXT")
+    ]
+    assert -vehicle.state.z == pytest.approx(2.5, abs=0.05)
+    assert landed_states(out)[-1] == d.MAV_LANDED_STATE_IN_AIR
+    # PX4 refuses a disarm in the air
+    disarm = peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    assert peer.ack_result(disarm) == d.MAV_RESULT_TEMPORARILY_REJECTED and vehicle.armed
+    assert peer.ack_result(peer.command(d.MAV_CMD_NAV_LAND)) == d.MAV_RESULT_ACCEPTED
+    assert vehicle.landed_state == d.MAV_LANDED_STATE_LANDING
+    out = run(8.0)
+    texts = [m.text for m in peer.of_type(out, "STATUSTEXT")]
+    assert texts == ["Landing detected", "Disarmed by landing"]  # COM_DISARM_LAND later
+    assert not vehicle.armed and -vehicle.state.z < 0.1
+    assert landed_states(out)[-1] == d.MAV_LANDED_STATE_ON_GROUND
+    # disarmed: takeoff and land are refused as PX4 refuses a mode it cannot run
+    land = peer.command(d.MAV_CMD_NAV_LAND)
+    assert peer.ack_result(land) == d.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_battery_home_and_landed_state_telemetry(make_vehicle, raw_peer, key) -> None:
+    vehicle = make_vehicle(key, period_s=0.25)
+    peer = raw_peer(vehicle, key)
+    peer.arm_guided()
+    out = []
+    for k in range(8):  # 2 s of hover in lockstep: the 1 Hz status twice
+        out += peer.setpoint(250 * k, 0.0, 0.0, -10.0)
+    battery = Battery()
+    statuses = peer.of_type(out, "SYS_STATUS")
+    batteries = peer.of_type(out, "BATTERY_STATUS")
+    assert len(statuses) == len(batteries) == 2
+    energy = vehicle.state.energy
+    assert energy > 0
+    # the closed form of Battery's docstring, from the FMU's propulsion energy
+    soc = 1 - energy / (4 * 3.7 * 5.0 * 3600)
+    volts = 4 * (3.6 + soc * (4.05 - 3.6))
+    b = batteries[-1]
+    assert b.energy_consumed == round(energy / 100)
+    assert b.current_consumed == round(energy / (4 * 3.7) / 3.6)
+    assert sum(b.voltages[:4]) == pytest.approx(volts * 1000, abs=4)
+    assert b.voltages[4:] == [65535] * 6 and b.battery_remaining == round(100 * soc)
+    assert statuses[-1].voltage_battery == round(volts * 1000)
+    assert statuses[-1].current_battery == round(vehicle.state.power / volts * 100)
+    assert battery.energy_j == pytest.approx(266_400.0)
+    (home,) = peer.of_type(out, "HOME_POSITION")[-1:]
+    lat, lon, alt = vehicle.config.home
+    assert (home.latitude, home.longitude, home.altitude) == (
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1000),
+    )
+    assert (home.x, home.y, home.z) == (0.0, 0.0, 0.0)
+    (ext,) = peer.of_type(out, "EXTENDED_SYS_STATE")[-1:]
+    assert ext.landed_state == d.MAV_LANDED_STATE_IN_AIR
+    for message_id in (242, 245, 147):  # HOME_POSITION, EXTENDED_SYS_STATE, BATTERY_STATUS
+        reply = peer.command(d.MAV_CMD_REQUEST_MESSAGE, message_id)
+        assert peer.ack_result(reply) == 0 and len(reply) == 2
 
 
 def test_commands(make_vehicle, raw_peer, key) -> None:
@@ -203,24 +325,26 @@ def test_commands(make_vehicle, raw_peer, key) -> None:
     peer = raw_peer(vehicle, key)
     assert peer.ack_result(peer.command(12345)) == d.MAV_RESULT_UNSUPPORTED
     assert peer.ack_result(peer.command(d.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10)) == (
-        d.MAV_RESULT_UNSUPPORTED
+        d.MAV_RESULT_TEMPORARILY_REJECTED  # PX4's answer while it cannot take off: disarmed
     )
     reply = peer.send(
         peer.mav.command_int_encode(1, 1, 0, d.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     )
     assert peer.ack_result(reply) == d.MAV_RESULT_UNSUPPORTED
-    assert vehicle.counters()["commands_unsupported"] == 3
+    assert vehicle.counters()["commands_unsupported"] == 2
     (ack,) = peer.of_type(peer.command(12345), "COMMAND_ACK")
     assert (ack.command, ack.target_system, ack.target_component) == (12345, 255, 190)
     # a command for another system is not ours to answer
     assert peer.send(peer.mav.command_long_encode(7, 1, 12345, 0, 0, 0, 0, 0, 0, 0, 0)) == []
-    assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 3)) == d.MAV_RESULT_DENIED
+    arm3 = peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 3)
+    assert peer.ack_result(arm3) == d.MAV_RESULT_UNSUPPORTED  # as PX4: neither 0 nor 1
     assert peer.ack_result(peer.command(d.MAV_CMD_DO_SET_MODE, 1, 9)) == d.MAV_RESULT_DENIED
-    # the GUIDED flag alone selects guided; SET_MODE works too
-    assert peer.ack_result(peer.command(d.MAV_CMD_DO_SET_MODE, 8)) == d.MAV_RESULT_ACCEPTED
-    assert vehicle.guided
+    # PX4's base-mode reading: MANUAL_INPUT + GUIDED is POSCTL; GUIDED alone selects nothing
+    assert peer.ack_result(peer.command(d.MAV_CMD_DO_SET_MODE, 8)) == d.MAV_RESULT_DENIED
+    assert peer.ack_result(peer.command(d.MAV_CMD_DO_SET_MODE, 64 | 8)) == d.MAV_RESULT_ACCEPTED
+    assert vehicle.mode == ml.CUSTOM_MODE_POSCTL
     peer.send(peer.mav.set_mode_encode(1, 1, ml.CUSTOM_MODE_HOLD))
-    assert not vehicle.guided
+    assert vehicle.mode == ml.CUSTOM_MODE_HOLD
     reply = peer.command(d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     (version,) = peer.of_type(reply, "AUTOPILOT_VERSION")
     assert version.capabilities & d.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -235,7 +359,7 @@ def test_reset_requires_disarmed_and_restarts_time(make_vehicle, raw_peer, key) 
     reply = peer.command(ml.MAV_CMD_SIM_RESET, 1, 2, -3, 0.5)
     assert peer.ack_result(reply) == d.MAV_RESULT_TEMPORARILY_REJECTED
     assert vehicle.sim_ms == 300
-    peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 0, ml.ARM_FORCE)
     reply = peer.command(ml.MAV_CMD_SIM_RESET, 1, 2, -3, 0.5)
     assert peer.ack_result(reply) == d.MAV_RESULT_ACCEPTED
     (lp,) = peer.of_type(reply, "LOCAL_POSITION_NED")
@@ -326,9 +450,10 @@ def test_parameters_and_mission_list_for_a_gcs(make_vehicle, raw_peer, key) -> N
     assert params["SIM_PERIOD_MS"] == 20 and params["VEL_MAX_XY"] == 2.0
     assert params["YAWRATE_MAX"] == pytest.approx(90.0)
     (one,) = peer.of_type(
-        peer.send(peer.mav.param_request_read_encode(1, 1, b"FS_TIMEOUT", -1)), "PARAM_VALUE"
+        peer.send(peer.mav.param_request_read_encode(1, 1, b"COM_OF_LOSS_T", -1)), "PARAM_VALUE"
     )
-    assert one.param_id == "FS_TIMEOUT" and one.param_value == 1.0
+    assert one.param_id == "COM_OF_LOSS_T" and one.param_value == 1.0
+    assert params["COM_OBL_RC_ACT"] == 5 and params["MIS_TAKEOFF_ALT"] == 2.5
     reply = peer.send(peer.mav.param_set_encode(1, 1, b"VEL_MAX_XY", 9.0, 9))
     (value,) = peer.of_type(reply, "PARAM_VALUE")
     assert value.param_value == 2.0 and "read-only" in peer.of_type(reply, "STATUSTEXT")[0].text
@@ -346,27 +471,34 @@ class FakeClock:
         return self.now
 
 
-def test_realtime_ticks_and_failsafe(make_vehicle, raw_peer, key) -> None:
+def test_realtime_offboard_loss_switches_to_hold_counted_and_logged(
+    make_vehicle, raw_peer, key, caplog
+) -> None:
     clock = FakeClock()
     vehicle = make_vehicle(key, lockstep=False, failsafe_timeout_s=0.5, clock=clock)
     peer = raw_peer(vehicle, key)
     peer.arm_guided()
     assert peer.setpoint(12345, 20.0, 0.0, -10.0) == []  # realtime: no reply per setpoint
     out = []
-    for _ in range(4):  # 0.4 s of wall time in 0.1 s ticks: 4 control periods
+    for _ in range(4):  # 0.4 s of wall time in 0.1 s ticks: 4 control periods, no loss yet
         clock.now += 0.1
         vehicle.tick()
         out += [m for dg in vehicle.take_outbox() for m in peer.codec.parse(dg)]
-    assert [m.time_boot_ms for m in peer.of_type(out, "LOCAL_POSITION_NED")] == [100, 200, 300, 400]
-    assert vehicle.state.vx > 0 and not vehicle.failsafe
-    clock.now += 0.2  # 0.6 s since the setpoint
-    vehicle.tick()
+    times = [m.time_boot_ms for m in peer.of_type(out, "LOCAL_POSITION_NED")]
+    assert times == [100, 200, 300, 400]
+    assert vehicle.state.vx > 0 and not vehicle.failsafe and vehicle.guided
+    clock.now += 0.2  # 0.6 s since the setpoint: more than COM_OF_LOSS_T
+    with caplog.at_level(logging.WARNING, logger="cosim.vehicle"):
+        vehicle.tick()
     out = [m for dg in vehicle.take_outbox() for m in peer.codec.parse(dg)]
     assert vehicle.failsafe and vehicle.counters()["failsafe_events"] == 1
+    assert vehicle.mode == ml.CUSTOM_MODE_HOLD  # COM_OBL_RC_ACT = 5: Hold
     texts = [m.text for m in peer.of_type(out, "STATUSTEXT")]
-    assert texts == ["failsafe: no setpoint for 0.5 s, holding"]
+    assert texts == ["offboard lost: no setpoint for 0.5 s, HOLD"]
+    assert [r.getMessage() for r in caplog.records] == ["failsafe 1: " + texts[0]]
     (hb,) = peer.of_type(out, "HEARTBEAT")
     assert hb.system_status == d.MAV_STATE_CRITICAL
+    assert ml.mavutil.mode_string_v10(hb) == "LOITER"
     (status,) = peer.of_type(out, "SYS_STATUS")
     assert status.errors_count4 == 1 and status.errors_count1 == 1
     held = vehicle.hold
@@ -376,8 +508,13 @@ def test_realtime_ticks_and_failsafe(make_vehicle, raw_peer, key) -> None:
     vehicle.take_outbox()
     assert vehicle.state.x == pytest.approx(held[0], abs=0.3)  # braked near where it was
     assert abs(vehicle.state.vx) < 1e-3
+    # setpoints again do not re-enter OFFBOARD (as on PX4): the companion switches back
     peer.setpoint(0, 20.0, 0.0, -10.0)
-    assert not vehicle.failsafe
+    assert vehicle.failsafe and not vehicle.guided
+    assert (
+        peer.ack_result(peer.command(d.MAV_CMD_DO_SET_MODE, *ml.mavutil.px4_map["OFFBOARD"])) == 0
+    )
+    assert vehicle.guided and not vehicle.failsafe
     # falling far behind the wall clock slips the simulation instead of bursting
     clock.now += 100.0
     before = vehicle.n_steps
@@ -455,7 +592,7 @@ def test_random_datagrams_do_not_stop_the_vehicle(make_vehicle, key) -> None:
             link.close()
         counters = vehicle.counters()
         assert counters["malformed"] > 100 and counters["rejected_unsigned"] > 100
-        assert counters["steps"] == 1 and counters["setpoints_accepted"] == 1
+        assert counters["steps"] == 1 and counters["setpoints_accepted"] == 2  # + set_guided's
     finally:
         sender.close()
         server.stop()
