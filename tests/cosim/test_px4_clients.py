@@ -1,21 +1,31 @@
 """Real PX4 clients against the standalone vehicle: MAVSDK-Python and MAVProxy (optional).
 
-Each test skips with one line when its client is not installed (``pip install
-"memcosim[px4]"``). Loopback only, and every wait is bounded.
+Each test skips with one line when its client is not installed (MAVSDK: ``pip install
+"memcosim[px4]"``, i.e. ``mavsdk<4``; MAVProxy: ``pip install MAVProxy``). The vehicle and
+every message are on 127.0.0.1 and every wait is bounded; mavsdk_server itself binds its
+gRPC port and its UDP socket on all interfaces (it has no option to restrict them), for the
+few seconds of its test. MAVSDK does not sign, so its vehicle runs ``--unsigned``; MAVProxy
+signs with the SHA-256 of a passphrase (``signing key``).
 """
 
 from __future__ import annotations
 
 import asyncio
 import importlib.util
+import re
 import shutil
 import socket
+import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
+from cosim import mavlink as ml
+from cosim.link import Link
+from cosim.signing import key_from_passphrase
 from cosim.vehicle import VehicleConfig, spawn_vehicle
 
 HAVE_MAVSDK = importlib.util.find_spec("mavsdk") is not None
@@ -99,3 +109,102 @@ def test_mavsdk_flies_offboard_lands_and_disarms() -> None:
     assert seen["after_stop"] == FlightMode.HOLD  # MAVSDK's offboard.stop() asks for HOLD
     assert seen["armed_at_end"] is False
     assert "signing is off" in log
+
+
+class Console:
+    """A headless MAVProxy: commands on its stdin, its output collected by a thread."""
+
+    def __init__(self, args: list[str], cwd: Path) -> None:
+        self.proc = subprocess.Popen(
+            args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, cwd=cwd,
+        )  # fmt: skip
+        self.text = ""
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.text += line
+
+    def send(self, command: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def wait_for(self, pattern: str, after: int = 0, timeout_s: float = 15.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if re.search(pattern, self.text[after:]):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        """SIGTERM, then SIGKILL after 1 s (MAVProxy lets a SIGTERM wait for its threads)."""
+        self.proc.terminate()
+        try:
+            self.proc.wait(1)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+        self._reader.join(5)
+
+
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install MAVProxy)")
+def test_mavproxy_shows_and_sets_px4_modes_by_name(tmp_path: Path) -> None:
+    passphrase = "memcosim-test"
+    key = key_from_passphrase(passphrase)  # MAVProxy's key for the passphrase
+    config = VehicleConfig(period_s=0.05, lockstep=False)
+    with spawn_vehicle(config, None, key=key, idle_exit_s=30.0) as proc:
+        link = Link.udp(proc.address, key, timeout_s=0.3)  # a companion streaming setpoints
+        stop = threading.Event()
+
+        def stream() -> None:
+            deadline = time.monotonic() + 60.0
+            while not stop.is_set() and time.monotonic() < deadline:
+                link.send_setpoint(0.0, 0.0, -10.0)
+                link.poll(0.1)
+
+        link.connect()
+        streamer = threading.Thread(target=stream, daemon=True)
+        streamer.start()
+        console = Console(
+            [sys.executable, MAVPROXY, "--master", proc.address, "--nowait",
+             "--default-modules", "link,signing,mode,cmdlong", "--state-basedir", str(tmp_path),
+             "--cmd", f"signing key {passphrase}"],
+            tmp_path,
+        )  # fmt: skip
+        try:
+            assert console.wait_for(r"Mode LOITER"), console.text  # signed, PX4's table
+            console.send("mode")
+            assert console.wait_for(r"Available modes: .*OFFBOARD"), console.text
+            shown = {}
+            for name in ("OFFBOARD", "POSCTL", "LOITER"):
+                mark = len(console.text)
+                console.send(f"mode {name}")
+                console.wait_for(rf"Mode {name}\b|ERROR in command", mark, timeout_s=3.0)
+                if not re.search(rf"Mode {name}\b", console.text[mark:]):
+                    # MAVProxy 1.8.75's `mode NAME` hands pymavlink px4_map's (base, main,
+                    # sub) tuple as one float and sends nothing; send those numbers apart
+                    base, main, sub = ml.mavutil.px4_map[name]
+                    console.send(f"long DO_SET_MODE {base} {main} {sub}")
+                    assert console.wait_for(rf"Mode {name}\b", mark), console.text[mark:]
+                    shown[name] = "long"
+                else:
+                    shown[name] = "mode"
+                deadline = time.monotonic() + 5.0
+                while time.monotonic() < deadline:
+                    status = link.vehicle_status
+                    if status is not None and status.mode_name == name:
+                        break
+                    time.sleep(0.05)
+                assert link.vehicle_status.mode_name == name
+        finally:
+            console.close()
+            stop.set()
+            streamer.join(5)
+            link.close()
+    assert "DO_SET_MODE: ACCEPTED" in console.text
+    assert set(shown) == {"OFFBOARD", "POSCTL", "LOITER"}
