@@ -14,10 +14,10 @@ Lockstep use (what the co-simulation master does each episode)::
     link.connect()                         # HEARTBEAT exchange
     link.reset((0.0, 0.0, -10.0, 0.0))     # new episode: start pose, simulated time 0
     link.arm()
-    link.set_guided()
+    link.set_guided()                      # a setpoint first, then OFFBOARD (PX4's rule)
     for _ in range(steps):
         telemetry = link.step(x, y, z)     # one control period; returns the new state
-    link.disarm()
+    link.disarm()                          # in the air: with PX4's force code
     print(link.stats.as_dict())
     link.close(); proc.close()
 
@@ -34,9 +34,17 @@ exhausted raise :class:`LinkTimeout`.
 (send; wait, resending on loss), for a caller with work of its own to do while the vehicle
 steps; the resend timeout counts from each send, and one step is in flight at a time.
 
+The link is a PX4-style offboard client (the vehicle follows PX4's conventions, see
+:mod:`cosim.vehicle`): :meth:`Link.set_guided` streams a setpoint at the vehicle's position
+before asking for OFFBOARD, because PX4 enters OFFBOARD only while setpoints arrive;
+:meth:`Link.disarm` adds PX4's force code by default, because an episode ends in the air;
+:meth:`Link.takeoff` and :meth:`Link.land` send MAV_CMD_NAV_TAKEOFF / MAV_CMD_NAV_LAND.
+
 Free-running use (a vehicle in ``--realtime`` mode): :meth:`Link.send_setpoint` streams
 setpoints and :meth:`Link.poll` processes what arrives, updating :attr:`Link.telemetry` and
-:attr:`Link.vehicle_status`, and sends the companion's 1 Hz HEARTBEAT.
+:attr:`Link.vehicle_status`, and sends the companion's 1 Hz HEARTBEAT. Keep the stream above
+2 Hz in OFFBOARD: after the vehicle's offboard-loss timeout (PX4's COM_OF_LOSS_T) it switches
+to HOLD, and :meth:`Link.set_guided` must be called again.
 
 Counts (:attr:`Link.stats`, a :class:`LinkStats`): ``sent`` messages (resends included),
 ``received`` valid messages, ``acknowledged`` requests answered (completed steps, accepted

@@ -9,8 +9,11 @@ A GCS needs the same key. MAVProxy derives keys from passphrases (SHA-256), so f
 the vehicle with ``--passphrase TEXT`` instead of ``--key-file`` and run
 ``mavproxy.py --master udpout:127.0.0.1:14560``, then ``signing key TEXT`` at its prompt;
 QGroundControl connects with a UDP link to 127.0.0.1:14560 (and its signing passphrase, or a
-vehicle started with ``--unsigned`` for a quick look). The vehicle answers whoever has sent it
-a valid message, so the GCS must speak first (both do: they send HEARTBEATs).
+vehicle started with ``--unsigned`` for a quick look). MAVSDK (``pip install "mavsdk<4"``)
+has no MAVLink signing: start the vehicle with ``--unsigned`` and connect
+``System().connect(system_address="udpout://127.0.0.1:14560")``. The vehicle answers whoever
+has sent it a valid message, so the client must speak first (all three do: they send
+HEARTBEATs).
 
 The first line it prints on stdout is ``memcosim-vehicle listening on udpin:HOST:PORT``
 (with the real port when asked for port 0); everything else goes to stderr. It stops on
@@ -1337,7 +1340,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--failsafe",
         type=positive_float,
         default=1.0,
-        help="hold position after this long without a setpoint (s)",
+        help="offboard loss (PX4's COM_OF_LOSS_T): HOLD after this long without a setpoint (s)",
     )
     p.add_argument("--vel-max-xy", type=positive_float, default=2.0, help="m/s")
     p.add_argument("--vel-max-z", type=positive_float, default=1.0, help="m/s")

@@ -692,3 +692,41 @@ def test_a_standard_pymavlink_gcs_connects_with_signing(make_vehicle) -> None:
         server.stop()
         thread.join(10)
         server.close()
+
+
+def test_offboard_rules_hold_for_any_setpoint_age(make_vehicle, raw_peer, key) -> None:
+    """Property: the switch into OFFBOARD is accepted iff the latest setpoint is younger than
+    1 / 2 Hz, and an armed OFFBOARD vehicle falls back to HOLD iff the gap exceeds
+    COM_OF_LOSS_T (checked at the next tick)."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    clock = FakeClock()
+    vehicle = make_vehicle(key, lockstep=False, failsafe_timeout_s=1.0, clock=clock)
+    peer = raw_peer(vehicle, key)
+    offboard = (d.MAV_CMD_DO_SET_MODE, *ml.mavutil.px4_map["OFFBOARD"])
+    hold = (d.MAV_CMD_DO_SET_MODE, *ml.mavutil.px4_map["LOITER"])
+    assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == 0
+    ages = st.floats(0.0, 3.0, allow_nan=False).filter(lambda a: abs(a - 0.5) > 1e-6)
+
+    @settings(max_examples=60, deadline=None)
+    @given(switch_age=ages, gap=st.floats(0.0, 3.0).filter(lambda g: abs(g - 1.0) > 0.15))
+    def check(switch_age: float, gap: float) -> None:
+        peer.command(*hold)
+        peer.setpoint(0, 0.0, 0.0, -10.0)
+        clock.now += switch_age
+        result = peer.ack_result(peer.command(*offboard))
+        expected = d.MAV_RESULT_ACCEPTED if switch_age < 0.5 else d.MAV_RESULT_TEMPORARILY_REJECTED
+        assert result == expected
+        if result != d.MAV_RESULT_ACCEPTED:
+            return
+        peer.setpoint(0, 0.0, 0.0, -10.0)
+        losses = vehicle.stats.failsafe_events
+        clock.now += gap
+        vehicle.tick()
+        vehicle.take_outbox()
+        lost = gap > 1.0  # the tick checks the gap before it advances
+        assert vehicle.guided is not lost
+        assert vehicle.stats.failsafe_events == losses + lost
+
+    check()
