@@ -241,6 +241,29 @@ def test_realtime_streaming(make_vehicle, key) -> None:
         assert telemetry.x > 0.3 and telemetry.vx > 0.3
 
 
+def test_realtime_offboard_loss_and_switching_back(make_vehicle, key) -> None:
+    vehicle = make_vehicle(key, lockstep=False, period_s=0.02, failsafe_timeout_s=0.6)
+    with Link.in_process(vehicle, key) as link:
+        link.connect()
+        link.arm()
+        link.set_guided()
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            link.send_setpoint(5.0, 0.0, -10.0)
+            link.poll(0.02)
+        assert vehicle.guided and vehicle.counters()["failsafe_events"] == 0
+        end = time.monotonic() + 2.0  # the companion stops streaming
+        while time.monotonic() < end and not vehicle.failsafe:
+            link.poll(0.05)
+        link.poll(1.1)  # the next 1 Hz HEARTBEAT
+        status = link.vehicle_status
+        assert status.failsafe and status.mode_name == "LOITER" and status.armed
+        assert any(t.startswith("offboard lost: no setpoint for 0.6 s") for t in link.statustexts)
+        assert vehicle.counters()["failsafe_events"] == 1
+        link.set_guided()  # stream again, switch again: as a PX4 client recovers
+        assert vehicle.guided and not vehicle.failsafe
+
+
 def test_option_validation(make_vehicle, key) -> None:
     vehicle = make_vehicle(key)
     for bad in ({"loss": 1.0}, {"loss": -0.1}, {"timeout_s": 0}, {"retries": -1},
