@@ -636,6 +636,7 @@ class Vehicle:
                 and self.sim_ms - self._touchdown_ms >= COM_DISARM_LAND_S * 1000
             ):
                 self._disarm("Disarmed by landing")
+                self._heartbeat()
 
     # -- input ------------------------------------------------------------------------------
 
@@ -824,7 +825,6 @@ class Vehicle:
         self._touchdown_ms = None
         _LOG.debug(text)
         self._statustext(d.MAV_SEVERITY_INFO, text)
-        self._heartbeat()
         self._extended_sys_state()
 
     def _arm_disarm(self, p: Sequence[float], now: float) -> int:

@@ -264,6 +264,23 @@ def test_realtime_offboard_loss_and_switching_back(make_vehicle, key) -> None:
         assert vehicle.guided and not vehicle.failsafe
 
 
+def test_takeoff_and_land_commands(make_vehicle, key) -> None:
+    vehicle = make_vehicle(key, lockstep=False, period_s=0.02, start=(0.0, 0.0, 0.0, 0.0))
+    with Link.in_process(vehicle, key) as link:
+        link.connect()
+        with pytest.raises(CommandRejected, match="TEMPORARILY_REJECTED"):
+            link.takeoff()  # disarmed
+        link.arm()
+        link.takeoff(vehicle.config.home[2] + 4.0)  # param7: 4 m above home, AMSL
+        assert vehicle.mode == ml.CUSTOM_MODE_TAKEOFF and vehicle.hold[2] == -4.0
+        link.land()
+        assert vehicle.mode == ml.CUSTOM_MODE_LAND and vehicle.hold[2] == 0.0
+        link.poll(0.1)  # a few periods: LAND detects the touchdown (it never left the ground)
+        assert vehicle.landed_state == ml.dialect.MAV_LANDED_STATE_ON_GROUND
+        link.disarm(force=False)  # on the ground: no force needed
+        assert not vehicle.armed
+
+
 def test_option_validation(make_vehicle, key) -> None:
     vehicle = make_vehicle(key)
     for bad in ({"loss": 1.0}, {"loss": -0.1}, {"timeout_s": 0}, {"retries": -1},
