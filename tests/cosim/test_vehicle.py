@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import math
 import random
+import re
 import socket
 import subprocess
 import sys
@@ -730,3 +731,50 @@ def test_offboard_rules_hold_for_any_setpoint_age(make_vehicle, raw_peer, key) -
         assert vehicle.stats.failsafe_events == losses + lost
 
     check()
+
+
+def _docs_table(header: str) -> list[list[str]]:
+    """The rows of the table in docs/cosim.md whose header line starts with ``header``."""
+    lines = (ROOT / "docs" / "cosim.md").read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header))
+    rows = []
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip("|").split("|")])
+    return rows
+
+
+def test_the_documented_px4_mode_table_is_the_code() -> None:
+    flag = {
+        "custom": d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        "stabilize": d.MAV_MODE_FLAG_STABILIZE_ENABLED,
+        "manual input": d.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+        "guided": d.MAV_MODE_FLAG_GUIDED_ENABLED,
+        "auto": d.MAV_MODE_FLAG_AUTO_ENABLED,
+    }
+    documented = set()
+    for name_cell, numbers, flags, _flies in _docs_table("| mode (pymavlink / MAVSDK name)"):
+        name = name_cell.split(" / ")[0]
+        main, sub = (int(v) for v in numbers.split(" / "))
+        mode = ml.px4_custom_mode(main, sub)
+        assert ml.MODE_NAMES[mode] == name
+        assert ml.mavutil.px4_map[name][1:] == (main, sub)
+        expected = 0
+        for word in flags.split(", "):
+            expected |= flag[word]
+        assert ml.base_mode_flags(mode, armed=False) == expected, name
+        documented.add(mode)
+    assert documented == set(ml.MODE_NAMES)
+
+
+def test_the_documented_px4_parameters_are_the_vehicles(make_vehicle, key) -> None:
+    params = make_vehicle(key).params
+    checked = 0
+    for behaviour, parameter, here in _docs_table("| PX4 behaviour"):
+        match = re.fullmatch(r"`(\w+)` \(([\d.]+) (m|s)\)", parameter)
+        if match and here.startswith("same"):
+            assert params[match[1]] == float(match[2]), behaviour
+            checked += 1
+    assert checked == 3  # MIS_TAKEOFF_ALT, NAV_MC_ALT_RAD, COM_DISARM_LAND
+    assert params["COM_OF_LOSS_T"] == 1.0 and params["COM_OBL_RC_ACT"] == 5
