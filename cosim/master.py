@@ -156,6 +156,7 @@ def make_env(scenario: Scenario, reward: str) -> Any:
     return UAVGridEnv(
         height_map=None if scenario.world.map == "default" else scenario.world.map,
         dynamic=scenario.world.dynamic == "table7",
+        movers=scenario.world.movers(),
         sensing=scenario.world.sensing,
         reward=reward,
         max_episode_steps=scenario.max_steps,

@@ -1,7 +1,8 @@
 """The policy a scenario flies: a bundled trained checkpoint or a checkpoint file.
 
 ``[policy] name = "auto"`` picks the bundled policy trained for the scenario's world
-(``static`` without moving obstacles, ``dynamic`` with Table 7's); another name picks that
+(``static`` without moving obstacles, ``dynamic`` with Table 7's, ``crossing`` with
+crossing movers); another name picks that
 bundled policy; ``checkpoint = "PATH"`` loads a checkpoint written by ``python -m nav.train``
 (``PATH`` with its ``.json`` sidecar). There is no fallback: a missing policy is an error
 that says how to make one, never an untrained network.
@@ -23,7 +24,7 @@ def policy_name(scenario: Scenario) -> str:
     if scenario.policy.checkpoint:
         return ""
     if scenario.policy.name == "auto":
-        return "dynamic" if scenario.world.dynamic == "table7" else "static"
+        return {"table7": "dynamic", "crossing": "crossing"}.get(scenario.world.dynamic, "static")
     return scenario.policy.name
 
 

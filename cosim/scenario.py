@@ -10,7 +10,7 @@ place, and :func:`validate` walks them.
 Validation collects every problem, one line each with the field's path and what is allowed
 (``world.sensing: must be one of 'dual', 'multi', 'single'; got 'tri'``), and raises
 :class:`ScenarioError` holding the lines. Bundled scenarios (``static``, ``dynamic``,
-``ideal``, ``degraded``, ``faults``, ``faults-naive``) live in ``cosim/scenarios/*.toml``;
+``crossing``, ``ideal``, ``degraded``, ``faults``, ``faults-naive``) live in ``cosim/scenarios/*.toml``;
 :func:`load_scenario` takes a bundled name or a path.
 
 Examples
@@ -43,6 +43,7 @@ from typing import Any
 from accel.digital import DEFAULT_PLATFORM, PLATFORMS
 from accel.peripherals import DAC_SCHEMES
 from fmu.multirotor.reference import G0
+from nav.world import CrossingMovers
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -53,7 +54,7 @@ else:  # pragma: no cover - Python 3.10
 #: checked up to 128×128 pairs (0.26 s a tile) and grows as P·R³, about 2 s at 256×256.
 IR_DROP_MAX_TILE = 256
 #: Bundled scenario names (``cosim/scenarios/NAME.toml``).
-BUNDLED = ("static", "dynamic", "ideal", "degraded", "faults", "faults-naive")
+BUNDLED = ("static", "dynamic", "crossing", "ideal", "degraded", "faults", "faults-naive")
 
 
 class ScenarioError(ValueError):
@@ -91,8 +92,38 @@ class WorldSection:
     """``[world]``: the map, the moving obstacles and the sensing mode."""
 
     map: str = spec("default", "bundled height-map name or path to a map file")
-    dynamic: str = spec("none", "moving obstacles", choices=("none", "table7"))
+    dynamic: str = spec(
+        "none",
+        "moving obstacles: none, Table 7's, or movers crossing the static optimum",
+        choices=("none", "table7", "crossing"),
+    )
     sensing: str = spec("multi", "sensor set", choices=("single", "dual", "multi"))
+    # The crossing movers (nav.world.CrossingMovers, read with dynamic = "crossing").
+    crossing_count: int = spec(CrossingMovers.count, "crossing movers [-]", lo=1, hi=32)
+    crossing_every: int = spec(
+        CrossingMovers.every,
+        "steps per cell of a crossing mover (speed 1/every cells per decision step) [-]",
+        lo=1,
+        hi=100,
+    )
+    crossing_phase: int = spec(
+        CrossingMovers.phase,
+        "steps after the drone flying the static optimum passes that a mover is in its cell",
+        lo=-100,
+        hi=100,
+    )
+    crossing_seed: int = spec(CrossingMovers.seed, "seeds the crossing movers' draw [-]", lo=0)
+
+    def movers(self) -> CrossingMovers | None:
+        """The :class:`nav.world.CrossingMovers` of ``dynamic = "crossing"``, else ``None``."""
+        if self.dynamic != "crossing":
+            return None
+        return CrossingMovers(
+            count=self.crossing_count,
+            every=self.crossing_every,
+            phase=self.crossing_phase,
+            seed=self.crossing_seed,
+        )
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from nav.world import (
     ACTION_DELTAS,
     DEFAULT_STEP_S,
     TABLE7_OBSTACLES,
+    CrossingMovers,
     Action,
     DynamicObstacle,
     StepEvents,
@@ -299,6 +300,9 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
       :class:`~nav.mapfile.HeightMap` (default: the bundled default map).
     - ``dynamic``: ``False``, ``True`` (Table 7's obstacles) or a sequence of
       :class:`~nav.world.DynamicObstacle`.
+    - ``movers``: a :class:`~nav.world.CrossingMovers` or a dict of its keyword arguments
+      (instead of ``dynamic``): movers that cross the static optimum, drawn once from its
+      seed, or at every ``reset`` from ``self.np_random`` if it redraws.
     - ``sensing``: one of :data:`SENSING_MODES` (default ``"multi"``).
     - ``fusion``: ``"adaptive"`` (residual-based weights) or ``"fixed"`` (noise-model weights).
     - ``reward``: a :class:`RewardFunction` or a ``nav.rewards`` design name (default
@@ -341,6 +345,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         terminate_on_boundary: bool = False,
         step_s: float = DEFAULT_STEP_S,
         modality_states: bool = False,
+        movers: CrossingMovers | dict[str, Any] | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -371,6 +376,13 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self.terminate_on_boundary = bool(terminate_on_boundary)
         self.info_modality_states = bool(modality_states)
         self.world = World(height_map, obstacles, step_s=step_s)
+        if isinstance(movers, dict):
+            movers = CrossingMovers(**movers)
+        if movers is not None:
+            if obstacles:
+                raise ValueError("movers: give dynamic or movers, not both")
+            self.world.set_dynamic(movers.draw(self.world))
+        self.movers = movers
         config = sensors or SensorConfig()
         if degradations is not None:
             config = SensorConfig(config.lidar, config.vision, config.imu, config.gps, degradations)
@@ -428,11 +440,13 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode; ``seed`` seeds the sensor noise (``self.np_random``). No options
-        are defined yet: a non-empty ``options`` raises ``ValueError``."""
+        """Start an episode; ``seed`` seeds the sensor noise (``self.np_random``) and redrawn
+        movers. No options are defined yet: a non-empty ``options`` raises ``ValueError``."""
         super().reset(seed=seed)
         if options:
             raise ValueError(f"reset options: none are supported, got {sorted(options)}")
+        if self.movers is not None and self.movers.redraw:
+            self.world.set_dynamic(self.movers.draw(self.world, self.np_random))
         self._state = self.world.initial_state()
         self._events = StepEvents()
         start_m = (np.array(self.world.start, dtype=float) + 0.5) * self.world.cell_size_m

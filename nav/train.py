@@ -1,7 +1,8 @@
 """``python -m nav.train``: train a DQN / Double DQN / M-DQN navigation policy.
 
 One run = one scenario (``static`` → ``nav/UAVGrid-v0``, ``dynamic`` →
-``nav/UAVGridDynamic-v0``), one reward design of :mod:`nav.rewards`, one algorithm, one seed.
+``nav/UAVGridDynamic-v0``, ``crossing`` → ``nav/UAVGridCrossing-v0``, ``crossing-random`` →
+``nav/UAVGridCrossingRandom-v0``: movers redrawn each episode), one reward design of :mod:`nav.rewards`, one algorithm, one seed.
 It writes to ``--out DIR``:
 
 - ``episodes.csv`` — one row per training episode (columns :data:`EPISODE_COLUMNS`), with the
@@ -104,7 +105,12 @@ from nav.agents import DQNAgent, DQNConfig, EpisodeStats, EpsilonSchedule, run_e
 from nav.rewards import REWARDS
 
 #: Scenario name -> registered env id.
-SCENARIOS = {"static": "nav/UAVGrid-v0", "dynamic": "nav/UAVGridDynamic-v0"}
+SCENARIOS = {
+    "static": "nav/UAVGrid-v0",
+    "dynamic": "nav/UAVGridDynamic-v0",
+    "crossing": "nav/UAVGridCrossing-v0",
+    "crossing-random": "nav/UAVGridCrossingRandom-v0",
+}
 #: Algorithms: DQN, Double DQN, M-DQN (Double DQN with hardware-aware noise injection,
 #: evaluated ex situ on the memristive accelerator, :mod:`nav.mdqn`).
 ALGOS = ("dqn", "ddqn", "mdqn")
@@ -142,7 +148,7 @@ class TrainSpec:
     Attributes
     ----------
     scenario : str
-        ``"static"`` or ``"dynamic"`` (:data:`SCENARIOS`).
+        A name of :data:`SCENARIOS`.
     reward : str
         A design of :data:`REWARD_DESIGNS` (default ``"geodesic"``, see the module doc).
     algo : str

@@ -15,12 +15,22 @@ The truth
 
 Dynamic obstacles
     Each occupies a whole column (every level of its plan cell: the drone cannot overfly a moving
-    vehicle) and moves one cell per step along its direction. **Reversal rule**: the move is
+    vehicle) and moves one cell every ``every`` steps along its direction (during the step from
+    ``t`` to ``t + 1`` when ``(t + 1) % every == 0``; ``every = 1``: one cell per step).
+    **Reversal rule**: the move is
     decided from the obstacle's cell and direction at the start of the step; if the cell ahead is
     outside the plan or holds a static obstacle of any height, the direction is reversed and the
     obstacle moves one cell the other way in the same step; if that cell is blocked too it stays
     put (with the reversed direction). Dynamic obstacles ignore one another (they may overlap) and
     ignore the drone. The defaults are the paper's Table 7 (:data:`TABLE7_OBSTACLES`).
+
+Crossing movers
+    :class:`CrossingMovers` places movers that cross the static optimum (A*) at the times a
+    drone flying it passes: each picks a step ``k`` of the path (one per equal share of it,
+    seeded), a line across the path's direction there, and a start on that line whose motion
+    under the reversal rule puts it in the path's plan cell at step ``k + phase``. Drawn once
+    from its seed (the ``crossing`` scenario), or afresh each episode from the env's generator
+    with ``redraw`` (random movers for training, phases jittered).
 
 Collisions (all end the episode)
     - static: the drone's new voxel is a static obstacle voxel;
@@ -54,6 +64,7 @@ True
 
 from __future__ import annotations
 
+import copy
 import itertools
 import json
 import os
@@ -105,11 +116,14 @@ class DynamicObstacle:
         Plan cell at ``t = 0``.
     direction : tuple of int (dx, dy)
         Unit step along one axis, or ``(0, 0)`` for a parked obstacle.
+    every : int
+        Steps per cell moved (>= 1): speed ``1 / every`` cells per step [-].
     """
 
     name: str
     start: tuple[int, int]
     direction: tuple[int, int]
+    every: int = 1
 
 
 #: The four dynamic obstacles of the paper's Table 7: initial cell, direction, 1 cell/step.
@@ -246,11 +260,11 @@ class World:
         self.goal: Cell = self._free_cell(default_goal if goal is None else goal, "goal")
         if self.start == self.goal:
             raise ValueError(f"start and goal are the same voxel {self.start}")
-        self.dynamic_obstacles = tuple(self._check_obstacle(ob) for ob in dynamic)
-        self._dyn_cells: list[tuple[PlanCell, ...]] = [
-            tuple(o.start for o in self.dynamic_obstacles)
-        ]
-        self._dyn_dirs: tuple[PlanCell, ...] = tuple(o.direction for o in self.dynamic_obstacles)
+        self.dynamic_obstacles: tuple[DynamicObstacle, ...] = ()
+        self._dyn_cells: list[tuple[PlanCell, ...]] = []
+        self._dyn_dirs: tuple[PlanCell, ...] = ()
+        self._dyn_every: tuple[int, ...] = ()
+        self.set_dynamic(dynamic)
 
     # ----------------------------------------------------------------- validation
     def in_bounds(self, cell: Sequence[int]) -> bool:
@@ -284,20 +298,45 @@ class World:
             )
         if start == self.start[:2]:
             raise ValueError(f"dynamic obstacle {ob.name} starts in the drone's start column")
-        return DynamicObstacle(ob.name, start, direction)  # type: ignore[arg-type]
+        if isinstance(ob.every, bool) or not isinstance(ob.every, int) or ob.every < 1:
+            raise ValueError(f"dynamic obstacle {ob.name} every must be an integer >= 1")
+        return DynamicObstacle(ob.name, start, direction, ob.every)  # type: ignore[arg-type]
+
+    def set_dynamic(self, dynamic: Sequence[DynamicObstacle]) -> None:
+        """Replace the moving obstacles (validated as in the constructor), e.g. movers drawn
+        afresh for an episode; states made before refer to the old ones."""
+        self.dynamic_obstacles = tuple(self._check_obstacle(ob) for ob in dynamic)
+        self._dyn_cells = [tuple(o.start for o in self.dynamic_obstacles)]
+        self._dyn_dirs = tuple(o.direction for o in self.dynamic_obstacles)
+        self._dyn_every = tuple(o.every for o in self.dynamic_obstacles)
+
+    def with_dynamic(self, dynamic: Sequence[DynamicObstacle]) -> World:
+        """A copy of this world (sharing its read-only static arrays) with other movers."""
+        other = copy.copy(self)
+        other.set_dynamic(dynamic)
+        return other
 
     # ----------------------------------------------------------- dynamic obstacles
-    def _advance(self, cells: tuple[PlanCell, ...]) -> tuple[PlanCell, ...]:
-        moved, dirs = [], []
-        for (x, y), (dx, dy) in zip(cells, self._dyn_dirs, strict=True):
+    def _move(self, cell: PlanCell, direction: PlanCell) -> tuple[PlanCell, PlanCell]:
+        """One cell's move under the reversal rule: ``(new cell, new direction)``."""
+        (x, y), (dx, dy) = cell, direction
+        if self._plan_blocked(x + dx, y + dy):
+            dx, dy = -dx, -dy
             if self._plan_blocked(x + dx, y + dy):
-                dx, dy = -dx, -dy
-                if self._plan_blocked(x + dx, y + dy):
-                    dirs.append((dx, dy))
-                    moved.append((x, y))
-                    continue
-            dirs.append((dx, dy))
-            moved.append((x + dx, y + dy))
+                return (x, y), (dx, dy)
+        return (x + dx, y + dy), (dx, dy)
+
+    def _advance(self, cells: tuple[PlanCell, ...], t: int) -> tuple[PlanCell, ...]:
+        """The cells at step ``t + 1`` from those at step ``t``."""
+        moved, dirs = [], []
+        for cell, direction, every in zip(cells, self._dyn_dirs, self._dyn_every, strict=True):
+            if (t + 1) % every:
+                moved.append(cell)
+                dirs.append(direction)
+                continue
+            new, direction = self._move(cell, direction)
+            moved.append(new)
+            dirs.append(direction)
         self._dyn_dirs = tuple(dirs)
         return tuple(moved)
 
@@ -306,7 +345,7 @@ class World:
             raise ValueError(f"step t must be >= 0, got {t}")
         cache = self._dyn_cells
         while len(cache) <= t:
-            cache.append(self._advance(cache[-1]))
+            cache.append(self._advance(cache[-1], len(cache) - 1))
         return cache[t]
 
     def dynamic_positions(self, t: int) -> np.ndarray:
@@ -373,6 +412,109 @@ class World:
         goal = new == self.goal and not (collision_static or collision_dynamic)
         events = StepEvents(collision_static, collision_dynamic, swap, boundary, goal)
         return WorldState(state.t + 1, new, after), events  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------------------ crossing movers
+@dataclass(frozen=True)
+class CrossingMovers:
+    """Movers that cross the static optimum when a drone flying it passes (module docstring).
+
+    Step ``k`` of mover ``i`` is drawn uniformly from the ``i``-th of ``count`` equal shares
+    of the path's steps ``1 .. n - 1`` (``n`` = the A* path's length, :func:`nav.planners.astar`);
+    its line runs through the path's plan cell there, along x if the path moves along y at
+    ``k`` and along y otherwise; its start and direction are drawn among those on that line
+    (free plan cells outside the start column, either direction) whose motion under the
+    reversal rule, one cell every ``every`` steps, is in that cell at step ``k + phase_i``.
+    A share with no such mover at any of its steps is an error (``ValueError``).
+
+    Attributes
+    ----------
+    count : int
+        Movers [-], ``>= 1``.
+    every : int
+        Steps per cell moved (speed ``1 / every`` cells per step) [-], ``>= 1``.
+    phase : int
+        Steps after the drone's passage at which each mover is in the path's cell [steps];
+        negative: before. ``0`` makes flying the static optimum collide at the first ``k``.
+    phase_jitter : int
+        Each mover's phase is ``phase + j``, ``j`` uniform in ``[-phase_jitter, phase_jitter]``
+        [steps], ``>= 0``.
+    seed : int
+        Seeds the draw when it is not redrawn [-].
+    redraw : bool
+        Draw afresh each episode from the env's generator (random movers for training)
+        instead of once from ``seed``.
+    """
+
+    count: int = 3
+    every: int = 1
+    phase: int = 0
+    phase_jitter: int = 0
+    seed: int = 0
+    redraw: bool = False
+
+    def __post_init__(self) -> None:
+        for name, lo in (("count", 1), ("every", 1), ("phase_jitter", 0), ("seed", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+                raise ValueError(f"movers.{name}: must be an integer >= {lo}; got {value!r}")
+        if isinstance(self.phase, bool) or not isinstance(self.phase, int):
+            raise ValueError(f"movers.phase: must be an integer; got {self.phase!r}")
+
+    def draw(
+        self, world: World, rng: np.random.Generator | None = None
+    ) -> tuple[DynamicObstacle, ...]:
+        """The movers for ``world``: drawn from ``rng`` if given, else from :attr:`seed`."""
+        from nav.planners import astar
+
+        rng = np.random.default_rng(self.seed) if rng is None else rng
+        path = astar(world.occupancy, world.start, world.goal)
+        if path is None or len(path) < 3:
+            raise ValueError("movers: the static optimum is too short to cross (< 2 steps)")
+        n = len(path) - 1
+        bounds = np.linspace(1, n, self.count + 1)
+        movers = []
+        for i in range(self.count):
+            lo, hi = int(np.ceil(bounds[i])), max(int(np.ceil(bounds[i + 1])), int(bounds[i]) + 1)
+            steps = np.arange(lo, hi)
+            phase = self.phase + int(rng.integers(-self.phase_jitter, self.phase_jitter + 1))
+            for k in rng.permutation(steps):
+                found = self._candidates(world, path, int(k), phase)
+                if found:
+                    start, direction = found[int(rng.integers(len(found)))]
+                    movers.append(DynamicObstacle(f"c{i + 1}", start, direction, self.every))
+                    break
+            else:
+                raise ValueError(
+                    f"movers: no mover of speed 1/{self.every} can cross the static optimum "
+                    f"at steps {lo}..{hi - 1} with phase {phase}"
+                )
+        return tuple(movers)
+
+    def _candidates(
+        self, world: World, path: Sequence[Cell], k: int, phase: int
+    ) -> list[tuple[PlanCell, PlanCell]]:
+        """(start, direction) of every mover on the line across ``path[k]`` that is in its
+        plan cell at step ``k + phase``."""
+        t_meet = k + phase
+        if t_meet < 1:
+            return []
+        (x, y, _), (px, py, _) = path[k], path[k - 1]
+        along_x = px == x and py != y  # the path moves along y here: cross along x
+        nx, ny = world.heights.shape
+        line = [(c, y) for c in range(nx)] if along_x else [(x, c) for c in range(ny)]
+        axis = ((1, 0), (-1, 0)) if along_x else ((0, 1), (0, -1))
+        options = [
+            (cell, d)
+            for cell in line
+            if not world._plan_blocked(*cell) and cell != world.start[:2]
+            for d in axis
+        ]
+        if not options:
+            return []
+        probe = world.with_dynamic([DynamicObstacle("p", c, d, self.every) for c, d in options])
+        at = probe._dynamic_at(t_meet)
+        return [opt for opt, cell in zip(options, at, strict=True) if cell == (x, y)]
 
 
 # ---------------------------------------------------------------------- search
@@ -532,13 +674,23 @@ def _scenario_world(name_or_path: str) -> World:
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ValueError(f"scenario: cannot read {name_or_path!r}: {exc}") from None
     dynamic = table.get("dynamic", "none")
-    if dynamic not in ("none", "table7"):
-        raise ValueError(f"scenario: world.dynamic must be 'none' or 'table7'; got {dynamic!r}")
+    if dynamic not in ("none", "table7", "crossing"):
+        raise ValueError(
+            f"scenario: world.dynamic must be 'none', 'table7' or 'crossing'; got {dynamic!r}"
+        )
     map_name = table.get("map", "default")
-    return World(
+    world = World(
         None if map_name == "default" else map_name,
         TABLE7_OBSTACLES if dynamic == "table7" else (),
     )
+    if dynamic == "crossing":
+        prefix = "crossing_"
+        options = {k.removeprefix(prefix): v for k, v in table.items() if k.startswith(prefix)}
+        try:
+            world.set_dynamic(CrossingMovers(**options).draw(world))
+        except TypeError as exc:
+            raise ValueError(f"scenario: world: {exc}") from None
+    return world
 
 
 def plan_text(world: World, path: Sequence[Sequence[int]] | None = None) -> str:

@@ -35,9 +35,10 @@ def test_check_env_passes_without_warnings(env_id):
 
 
 def test_ids_are_registered_on_import_with_and_without_dynamic_obstacles():
-    static, dynamic = (gym.make(i).unwrapped for i in nav.ENV_IDS)
+    static, dynamic, crossing, _ = (gym.make(i).unwrapped for i in nav.ENV_IDS)
     assert static.world.dynamic_obstacles == ()
     assert [o.name for o in dynamic.world.dynamic_obstacles] == ["m1", "m2", "m3", "m4"]
+    assert [o.name for o in crossing.world.dynamic_obstacles] == ["c1", "c2", "c3"]
     assert gym.spec("nav/UAVGridDynamic-v0").entry_point == "nav.env:UAVGridEnv"
 
 
