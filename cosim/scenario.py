@@ -10,7 +10,8 @@ place, and :func:`validate` walks them.
 Validation collects every problem, one line each with the field's path and what is allowed
 (``world.sensing: must be one of 'dual', 'multi', 'single'; got 'tri'``), and raises
 :class:`ScenarioError` holding the lines. Bundled scenarios (``static``, ``dynamic``,
-``crossing``, ``ideal``, ``degraded``, ``faults``, ``faults-naive``) live in ``cosim/scenarios/*.toml``;
+``crossing``, ``ideal``, ``degraded``, ``faults``, ``faults-naive``) live in
+``cosim/scenarios/*.toml``;
 :func:`load_scenario` takes a bundled name or a path.
 
 Examples
@@ -448,7 +449,17 @@ def _cross_checks(scenario: Scenario) -> list[str]:
             f"name: must be a plain file name (it names the output folder runs/<name>-<time>: "
             f"no '/', '\\', '.' or '..'); got {name!r}"
         )
-    problems.extend(_map_problems(scenario.world.map))
+    map_problems = _map_problems(scenario.world.map)
+    problems.extend(map_problems)
+    movers = scenario.world.movers()
+    if movers is not None and not map_problems:
+        from nav.world import World
+
+        world_map = scenario.world.map
+        try:
+            movers.draw(World(None if world_map == "default" else world_map))
+        except ValueError as exc:
+            problems.append(f"world.crossing_phase: {str(exc).removeprefix('movers: ')}")
     address = scenario.link.address
     try:
         ipaddress.IPv4Address(address)

@@ -2,7 +2,8 @@
 
 One run = one scenario (``static`` → ``nav/UAVGrid-v0``, ``dynamic`` →
 ``nav/UAVGridDynamic-v0``, ``crossing`` → ``nav/UAVGridCrossing-v0``, ``crossing-random`` →
-``nav/UAVGridCrossingRandom-v0``: movers redrawn each episode), one reward design of :mod:`nav.rewards`, one algorithm, one seed.
+``nav/UAVGridCrossingRandom-v0``: movers redrawn each episode), one reward design of
+:mod:`nav.rewards`, one algorithm, one seed.
 It writes to ``--out DIR``:
 
 - ``episodes.csv`` — one row per training episode (columns :data:`EPISODE_COLUMNS`), with the

@@ -420,7 +420,8 @@ class CrossingMovers:
     """Movers that cross the static optimum when a drone flying it passes (module docstring).
 
     Step ``k`` of mover ``i`` is drawn uniformly from the ``i``-th of ``count`` equal shares
-    of the path's steps ``1 .. n - 1`` (``n`` = the A* path's length, :func:`nav.planners.astar`);
+    of the path's steps ``margin .. n - margin`` (``n`` = the A* path's length,
+    :func:`nav.planners.astar`);
     its line runs through the path's plan cell there, along x if the path moves along y at
     ``k`` and along y otherwise; its start and direction are drawn among those on that line
     (free plan cells outside the start column, either direction) whose motion under the
@@ -439,6 +440,10 @@ class CrossingMovers:
     phase_jitter : int
         Each mover's phase is ``phase + j``, ``j`` uniform in ``[-phase_jitter, phase_jitter]``
         [steps], ``>= 0``.
+    margin : int
+        Steps at each end of the path that no mover crosses [steps], ``>= 1``. Ours: 4, the
+        half-width of the env's observation patch, so that a drone is never met before it has
+        had a mover in view.
     seed : int
         Seeds the draw when it is not redrawn [-].
     redraw : bool
@@ -450,11 +455,13 @@ class CrossingMovers:
     every: int = 1
     phase: int = 0
     phase_jitter: int = 0
+    margin: int = 4
     seed: int = 0
     redraw: bool = False
 
     def __post_init__(self) -> None:
-        for name, lo in (("count", 1), ("every", 1), ("phase_jitter", 0), ("seed", 0)):
+        lows = {"count": 1, "every": 1, "phase_jitter": 0, "margin": 1, "seed": 0}
+        for name, lo in lows.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise ValueError(f"movers.{name}: must be an integer >= {lo}; got {value!r}")
@@ -469,10 +476,13 @@ class CrossingMovers:
 
         rng = np.random.default_rng(self.seed) if rng is None else rng
         path = astar(world.occupancy, world.start, world.goal)
-        if path is None or len(path) < 3:
-            raise ValueError("movers: the static optimum is too short to cross (< 2 steps)")
-        n = len(path) - 1
-        bounds = np.linspace(1, n, self.count + 1)
+        n = 0 if path is None else len(path) - 1
+        if n - self.margin < self.margin + self.count - 1:
+            raise ValueError(
+                f"movers: the static optimum ({n} steps) is too short for {self.count} movers "
+                f"{self.margin} steps from its ends"
+            )
+        bounds = np.linspace(self.margin, n - self.margin + 1, self.count + 1)
         movers = []
         for i in range(self.count):
             lo, hi = int(np.ceil(bounds[i])), max(int(np.ceil(bounds[i + 1])), int(bounds[i]) + 1)

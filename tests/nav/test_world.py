@@ -5,15 +5,21 @@ from __future__ import annotations
 import collections
 import itertools
 import json
+import re
 
+import gymnasium as gym
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+import nav  # noqa: F401  (registers the env ids)
 from nav.mapfile import load_map, parse_map
 from nav.world import (
     ACTION_DELTAS,
     TABLE7_OBSTACLES,
     Action,
+    CrossingMovers,
     DynamicObstacle,
     World,
     WorldState,
@@ -22,6 +28,7 @@ from nav.world import (
     bfs_path_length,
     main,
     map_summary,
+    static_optimum_meets,
 )
 
 
@@ -295,3 +302,62 @@ def test_arrive_applies_the_step_rules_to_any_voxel():
     assert events.boundary and not events.collision
     with pytest.raises(ValueError, match="outside the grid"):
         world.arrive(state, (32, 0, 0))
+
+
+def test_a_slow_mover_moves_one_cell_every_few_steps():
+    world = World(dynamic=(DynamicObstacle("s", (10, 10), (1, 0), every=3),))
+    xs = [int(world.dynamic_positions(t)[0, 0]) for t in range(10)]
+    assert xs == [10 + t // 3 for t in range(10)]
+    with pytest.raises(ValueError, match="every must be an integer >= 1"):
+        World(dynamic=(DynamicObstacle("s", (10, 10), (1, 0), every=0),))
+
+
+def test_crossing_scenario_s_static_optimum_collides_and_dynamic_s_does_not(capsys):
+    assert main(["--scenario", "crossing"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert re.fullmatch(
+        r"static optimum: 62 steps; meets a moving obstacle: yes \(first at step \d+\)", last
+    )
+    assert main(["--scenario", "dynamic"]) == 0
+    assert capsys.readouterr().out.strip().endswith("meets a moving obstacle: no")
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    count=st.integers(1, 5),
+    every=st.integers(1, 3),
+    phase=st.integers(-4, 4),
+    seed=st.integers(0, 2**31),
+)
+def test_crossing_movers_are_in_the_optimum_s_cell_at_k_plus_phase(count, every, phase, seed):
+    from nav.planners import astar
+
+    world = World()
+    path = astar(world.occupancy, world.start, world.goal)
+    movers = CrossingMovers(count=count, every=every, phase=phase, seed=seed).draw(world)
+    assert len(movers) == count and all(m.every == every for m in movers)
+    world.set_dynamic(movers)
+    n = len(path) - 1
+    for i in range(count):
+        met = [
+            k
+            for k in range(1, n)
+            if k + phase >= 1 and tuple(world.dynamic_positions(k + phase)[i]) == path[k][:2]
+        ]
+        assert met, f"mover {i} never in the optimum's cell at k + {phase}"
+    if phase == 0:  # the drone flying the optimum meets the first of them, or earlier
+        assert static_optimum_meets(world)[1] is not None
+
+
+def test_random_crossing_movers_follow_the_reset_seed():
+    env = gym.make("nav/UAVGridCrossingRandom-v0").unwrapped
+    drawn = {}
+    for seed in (0, 1, 0):
+        env.reset(seed=seed)
+        drawn.setdefault(seed, []).append(env.world.dynamic_obstacles)
+    assert drawn[0][0] == drawn[0][1]
+    assert drawn[0][0] != drawn[1][0]
+    fixed = gym.make("nav/UAVGridCrossing-v0").unwrapped
+    before = fixed.world.dynamic_obstacles
+    fixed.reset(seed=5)
+    assert fixed.world.dynamic_obstacles == before == CrossingMovers().draw(World())
