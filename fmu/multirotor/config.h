@@ -8,7 +8,7 @@
 #define MEMCOSIM_MULTIROTOR_CONFIG_H
 
 #define MODEL_IDENTIFIER multirotor
-#define MODEL_GUID "{6f1c2d8e-3b4a-4c5d-9e7f-8a1b2c3d4e5f}"
+#define MODEL_GUID "{6966c066-3ee3-5c7d-af43-98c2d14b3c65}"
 
 /* Value references of the Real variables (dense, 0..N_REALS-1). */
 enum {
@@ -60,6 +60,23 @@ enum {
     VR_FUSELAGE_DRAG_RATIO, /* 42 */
     /* calculated parameter */
     VR_HOVER_POWER, /* 43 */
+    /* outputs: the air's velocity at the vehicle (NED, last internal sub-step) */
+    VR_W_N, /* 44 */
+    VR_W_E,
+    VR_W_D,
+    /* fixed parameters: disturbances (readme.md, "Disturbances") */
+    VR_WIND_N, /* 47 */
+    VR_WIND_E,
+    VR_WIND_D,
+    VR_GUST_N,
+    VR_GUST_E,
+    VR_GUST_D,
+    VR_GUST_START,
+    VR_GUST_LENGTH,
+    VR_GUST_REPEAT,
+    VR_DRAG_COEFF,
+    VR_THRUST_LOSS,
+    VR_THRUST_LOSS_START, /* 58 */
     N_REALS
 };
 
@@ -72,6 +89,8 @@ typedef struct {
     double induced_velocity; /* v0, mean rotor induced velocity in hover (m/s) */
     double tip_speed;        /* U_tip = Omega R (m/s) */
     double flat_plate_area;  /* S_FP = d0 s A (m^2) */
+    /* last commanded acceleration (NED, m/s^2): the thrust direction, for the attitude */
+    double acx, acy, acz;
     /* time: start + n_substeps * h */
     double start_time;
     long long n_substeps;

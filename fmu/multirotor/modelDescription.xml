@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName="memcosim.multirotor" guid="{6f1c2d8e-3b4a-4c5d-9e7f-8a1b2c3d4e5f}" description="Point-mass multirotor with a cascaded position/velocity controller, dynamic limits and a propulsion power model (memcosim)" author="memcosim" version="1.0" generationTool="memcosim fmu.build" variableNamingConvention="flat" numberOfEventIndicators="0">
+<fmiModelDescription fmiVersion="2.0" modelName="memcosim.multirotor" guid="{6966c066-3ee3-5c7d-af43-98c2d14b3c65}" description="Point-mass multirotor with a cascaded position/velocity controller, dynamic limits and a propulsion power model (memcosim)" author="memcosim" version="1.0" generationTool="memcosim fmu.build" variableNamingConvention="flat" numberOfEventIndicators="0">
   <CoSimulation modelIdentifier="multirotor" canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true" providesDirectionalDerivative="false">
     <SourceFiles>
       <File name="fmi2_glue.c"/>
@@ -201,6 +201,66 @@
     <ScalarVariable name="hover_power" valueReference="43" description="Hover power P0 + Pi" causality="calculatedParameter" variability="fixed" initial="calculated">
       <Real unit="W"/>
     </ScalarVariable>
+    <!-- 45 -->
+    <ScalarVariable name="w_n" valueReference="44" description="Air velocity north at the vehicle (steady wind plus gust; last internal sub-step)" causality="output" variability="continuous" initial="calculated">
+      <Real unit="m/s"/>
+    </ScalarVariable>
+    <!-- 46 -->
+    <ScalarVariable name="w_e" valueReference="45" description="Air velocity east at the vehicle (last internal sub-step)" causality="output" variability="continuous" initial="calculated">
+      <Real unit="m/s"/>
+    </ScalarVariable>
+    <!-- 47 -->
+    <ScalarVariable name="w_d" valueReference="46" description="Air velocity down at the vehicle (last internal sub-step)" causality="output" variability="continuous" initial="calculated">
+      <Real unit="m/s"/>
+    </ScalarVariable>
+    <!-- 48 -->
+    <ScalarVariable name="wind_n" valueReference="47" description="Steady wind north: the air's velocity, not where it blows from" causality="parameter" variability="fixed">
+      <Real unit="m/s" start="0"/>
+    </ScalarVariable>
+    <!-- 49 -->
+    <ScalarVariable name="wind_e" valueReference="48" description="Steady wind east" causality="parameter" variability="fixed">
+      <Real unit="m/s" start="0"/>
+    </ScalarVariable>
+    <!-- 50 -->
+    <ScalarVariable name="wind_d" valueReference="49" description="Steady wind down" causality="parameter" variability="fixed">
+      <Real unit="m/s" start="0"/>
+    </ScalarVariable>
+    <!-- 51 -->
+    <ScalarVariable name="gust_n" valueReference="50" description="Discrete 1-cosine gust amplitude north (peak added to the wind)" causality="parameter" variability="fixed">
+      <Real unit="m/s" start="0"/>
+    </ScalarVariable>
+    <!-- 52 -->
+    <ScalarVariable name="gust_e" valueReference="51" description="Discrete 1-cosine gust amplitude east" causality="parameter" variability="fixed">
+      <Real unit="m/s" start="0"/>
+    </ScalarVariable>
+    <!-- 53 -->
+    <ScalarVariable name="gust_d" valueReference="52" description="Discrete 1-cosine gust amplitude down" causality="parameter" variability="fixed">
+      <Real unit="m/s" start="0"/>
+    </ScalarVariable>
+    <!-- 54 -->
+    <ScalarVariable name="gust_start" valueReference="53" description="Time the (first) gust starts" causality="parameter" variability="fixed">
+      <Real unit="s" start="0" min="0"/>
+    </ScalarVariable>
+    <!-- 55 -->
+    <ScalarVariable name="gust_length" valueReference="54" description="Gust gradient time: rise to the peak in gust_length, back to zero in 2 gust_length" causality="parameter" variability="fixed">
+      <Real unit="s" start="1" min="0"/>
+    </ScalarVariable>
+    <!-- 56 -->
+    <ScalarVariable name="gust_repeat" valueReference="55" description="Period of repeated gusts (0: one gust)" causality="parameter" variability="fixed">
+      <Real unit="s" start="0" min="0"/>
+    </ScalarVariable>
+    <!-- 57 -->
+    <ScalarVariable name="drag_coeff" valueReference="56" description="Linear drag per unit mass on the wind (rotor drag)" causality="parameter" variability="fixed">
+      <Real unit="1/s" start="0.4" min="0"/>
+    </ScalarVariable>
+    <!-- 58 -->
+    <ScalarVariable name="thrust_loss" valueReference="57" description="Fraction of the commanded thrust lost by a motor fault, in [0, 1)" causality="parameter" variability="fixed">
+      <Real unit="1" start="0" min="0" max="1"/>
+    </ScalarVariable>
+    <!-- 59 -->
+    <ScalarVariable name="thrust_loss_start" valueReference="58" description="Time the thrust loss starts" causality="parameter" variability="fixed">
+      <Real unit="s" start="0" min="0"/>
+    </ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs>
@@ -222,6 +282,9 @@
       <Unknown index="20" dependencies=""/>
       <Unknown index="21" dependencies=""/>
       <Unknown index="22" dependencies=""/>
+      <Unknown index="45" dependencies=""/>
+      <Unknown index="46" dependencies=""/>
+      <Unknown index="47" dependencies=""/>
     </Outputs>
     <InitialUnknowns>
       <Unknown index="5"/>
@@ -243,6 +306,9 @@
       <Unknown index="21"/>
       <Unknown index="22"/>
       <Unknown index="44"/>
+      <Unknown index="45"/>
+      <Unknown index="46"/>
+      <Unknown index="47"/>
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>

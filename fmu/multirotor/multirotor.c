@@ -27,7 +27,12 @@ static const VarKind KINDS[N_REALS] = {
     VAR_PARAMETER,                                                  /* h */
     VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,  /* power model */
     VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,
-    VAR_CALCULATED                                                  /* hover power */
+    VAR_CALCULATED,                                                 /* hover power */
+    VAR_OUTPUT,     VAR_OUTPUT,     VAR_OUTPUT,                     /* air velocity */
+    VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,                  /* steady wind */
+    VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,                  /* gust amplitude */
+    VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,                  /* gust timing */
+    VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER                   /* drag, thrust loss */
 };
 
 static const char *const NAMES[N_REALS] = {
@@ -40,7 +45,10 @@ static const char *const NAMES[N_REALS] = {
     "k_pos", "k_vel", "k_yaw", "h_internal",
     "mass", "air_density", "rotor_radius", "rotor_solidity", "rotor_speed",
     "profile_drag_coeff", "induced_power_factor", "fuselage_drag_ratio",
-    "hover_power"
+    "hover_power",
+    "w_n", "w_e", "w_d",
+    "wind_n", "wind_e", "wind_d", "gust_n", "gust_e", "gust_d",
+    "gust_start", "gust_length", "gust_repeat", "drag_coeff", "thrust_loss", "thrust_loss_start"
 };
 
 VarKind model_var_kind(unsigned int vr) { return vr < N_REALS ? KINDS[vr] : VAR_UNKNOWN; }
@@ -72,6 +80,8 @@ void model_set_defaults(ModelData *m) {
     r[VR_PROFILE_DRAG_COEFF] = 0.012;
     r[VR_INDUCED_POWER_FACTOR] = 0.1;
     r[VR_FUSELAGE_DRAG_RATIO] = 0.6;
+    r[VR_GUST_LENGTH] = 1.0;
+    r[VR_DRAG_COEFF] = 0.4;
     m->start_time = 0.0;
     m->n_substeps = 0;
 }
@@ -109,6 +119,13 @@ const char *model_check_parameters(const ModelData *m) {
     if (!(r[VR_PROFILE_DRAG_COEFF] >= 0.0)) return "profile_drag_coeff must be >= 0";
     if (!(r[VR_INDUCED_POWER_FACTOR] >= 0.0)) return "induced_power_factor must be >= 0";
     if (!(r[VR_FUSELAGE_DRAG_RATIO] >= 0.0)) return "fuselage_drag_ratio must be >= 0";
+    if (!positive(r[VR_GUST_LENGTH])) return "gust_length must be > 0 s";
+    if (!(r[VR_GUST_REPEAT] == 0.0 || r[VR_GUST_REPEAT] >= 2.0 * r[VR_GUST_LENGTH]))
+        return "gust_repeat must be 0 (one gust) or >= 2 gust_length";
+    if (!(r[VR_DRAG_COEFF] >= 0.0) || r[VR_DRAG_COEFF] * r[VR_H_INTERNAL] > 1.0)
+        return "drag_coeff must be >= 0 and drag_coeff times h_internal <= 1";
+    if (!(r[VR_THRUST_LOSS] >= 0.0 && r[VR_THRUST_LOSS] < 1.0))
+        return "thrust_loss must be in [0, 1)";
     return NULL;
 }
 
@@ -166,6 +183,26 @@ static double thrust_ratio(double ax, double ay, double az) {
     return sqrt(ax * ax + ay * ay + fz * fz) / G0;
 }
 
+/* The discrete 1-cosine gust's shape factor at time tau after its start, in [0, 1]:
+ * (1 - cos(pi tau / L)) / 2 for 0 <= tau <= 2 L, else 0 (readme.md, "Disturbances"). */
+static double gust_shape(double tau, double length) {
+    if (tau < 0.0 || tau > 2.0 * length) return 0.0;
+    return 0.5 * (1.0 - cos(PI * tau / length));
+}
+
+/* Air velocity (NED) at time t: steady wind plus the (repeated) gust. */
+static void air_velocity(const ModelData *m, double t, double w[3]) {
+    const double *r = m->r;
+    double tau = t - r[VR_GUST_START], s;
+    if (r[VR_GUST_REPEAT] > 0.0 && tau > 0.0) {
+        tau = fmod(tau, r[VR_GUST_REPEAT]);
+    }
+    s = gust_shape(tau, r[VR_GUST_LENGTH]);
+    w[0] = r[VR_WIND_N] + s * r[VR_GUST_N];
+    w[1] = r[VR_WIND_E] + s * r[VR_GUST_E];
+    w[2] = r[VR_WIND_D] + s * r[VR_GUST_D];
+}
+
 void model_initialize(ModelData *m, double start_time) {
     double *r = m->r;
     double area = PI * r[VR_ROTOR_RADIUS] * r[VR_ROTOR_RADIUS];
@@ -190,6 +227,8 @@ void model_initialize(ModelData *m, double start_time) {
     r[VR_ROLL] = r[VR_PITCH] = 0.0;
     r[VR_YAW] = wrap_pi(r[VR_YAW0]);
     r[VR_ROLL_RATE] = r[VR_PITCH_RATE] = r[VR_YAW_RATE] = 0.0;
+    m->acx = m->acy = m->acz = 0.0;
+    air_velocity(m, start_time, &r[VR_W_N]);
     r[VR_THRUST_RATIO] = 1.0;
     r[VR_POWER] = propulsion_power(m, 0.0, 0.0, 1.0);
     r[VR_ENERGY] = 0.0;
@@ -201,10 +240,13 @@ double model_time(const ModelData *m) {
     return m->start_time + (double)m->n_substeps * m->r[VR_H_INTERNAL];
 }
 
-/* One internal sub-step of length h; returns the yaw change. */
-static double substep(ModelData *m, double h) {
+/* One internal sub-step of length h starting at time t; returns the yaw change. */
+static double substep(ModelData *m, double h, double t) {
     double *r = m->r;
-    double kp = r[VR_K_POS], kv = r[VR_K_VEL];
+    double kp = r[VR_K_POS], kv = r[VR_K_VEL], c = r[VR_DRAG_COEFF];
+    double loss = t >= r[VR_THRUST_LOSS_START] ? r[VR_THRUST_LOSS] : 0.0;
+    double ax, ay, az, vax, vay;
+    double *w = &r[VR_W_N];
     /* outer loop: position error -> velocity command, limited */
     double vcx = kp * (r[VR_X_SP] - r[VR_X]);
     double vcy = kp * (r[VR_Y_SP] - r[VR_Y]);
@@ -216,24 +258,33 @@ static double substep(ModelData *m, double h) {
     acy = kv * (vcy - r[VR_VY]);
     acz = clamp(kv * (vcz - r[VR_VZ]), r[VR_A_MAX_Z]);
     limit_norm(&acx, &acy, r[VR_A_MAX_XY]);
+    /* disturbances: the thrust falls short by the lost fraction, the wind drags */
+    air_velocity(m, t, w);
+    ax = acx + c * w[0] - loss * acx;
+    ay = acy + c * w[1] - loss * acy;
+    az = acz + c * w[2] - loss * (acz - G0);
     /* point mass, semi-implicit Euler */
-    r[VR_VX] += acx * h;
-    r[VR_VY] += acy * h;
-    r[VR_VZ] += acz * h;
+    r[VR_VX] += ax * h;
+    r[VR_VY] += ay * h;
+    r[VR_VZ] += az * h;
     r[VR_X] += r[VR_VX] * h;
     r[VR_Y] += r[VR_VY] * h;
     r[VR_Z] += r[VR_VZ] * h;
-    r[VR_AX] = acx;
-    r[VR_AY] = acy;
-    r[VR_AZ] = acz;
+    r[VR_AX] = ax;
+    r[VR_AY] = ay;
+    r[VR_AZ] = az;
+    m->acx = acx;
+    m->acy = acy;
+    m->acz = acz;
     /* yaw: proportional on the wrapped error, rate limited */
     yaw_rate = clamp(r[VR_K_YAW] * wrap_pi(r[VR_YAW_SP] - r[VR_YAW]), r[VR_YAW_RATE_MAX]);
     r[VR_YAW] = wrap_pi(r[VR_YAW] + yaw_rate * h);
     /* propulsion power and energy */
-    kappa = thrust_ratio(acx, acy, acz);
+    kappa = (1.0 - loss) * thrust_ratio(acx, acy, acz);
     r[VR_THRUST_RATIO] = kappa;
-    r[VR_POWER] = propulsion_power(m, sqrt(r[VR_VX] * r[VR_VX] + r[VR_VY] * r[VR_VY]), r[VR_VZ],
-                                   kappa);
+    vax = r[VR_VX] - w[0];
+    vay = r[VR_VY] - w[1];
+    r[VR_POWER] = propulsion_power(m, sqrt(vax * vax + vay * vay), r[VR_VZ], kappa);
     r[VR_ENERGY] += r[VR_POWER] * h;
     return yaw_rate * h;
 }
@@ -258,11 +309,10 @@ const char *model_do_step(ModelData *m, double step_size) {
     roll0 = r[VR_ROLL];
     pitch0 = r[VR_PITCH];
     for (i = 0; i < n; i++) {
-        dyaw += substep(m, h);
+        dyaw += substep(m, h, m->start_time + (double)(m->n_substeps + i) * h);
     }
     m->n_substeps += n;
-    attitude_from_acceleration(r[VR_AX], r[VR_AY], r[VR_AZ], r[VR_YAW], &r[VR_ROLL],
-                               &r[VR_PITCH]);
+    attitude_from_acceleration(m->acx, m->acy, m->acz, r[VR_YAW], &r[VR_ROLL], &r[VR_PITCH]);
     r[VR_ROLL_RATE] = (r[VR_ROLL] - roll0) / step_size;
     r[VR_PITCH_RATE] = (r[VR_PITCH] - pitch0) / step_size;
     r[VR_YAW_RATE] = dyaw / step_size;

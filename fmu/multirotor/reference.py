@@ -4,7 +4,9 @@ It shares no code with the C model: it is written from the readme's equations an
 them in the same order, so the FMU and this reference agree to rounding. ``reference.csv``
 beside this file is its output for the reference manoeuvre (:data:`REFERENCE_CASE`);
 regenerate it with ``python -m fmu.multirotor.reference`` after changing the model (and the
-readme) on purpose. ``tests/fmu`` compares the FMU to the CSV and the CSV to this module.
+readme) on purpose; ``reference_disturbed.csv`` is the same manoeuvre under
+:data:`DISTURBED_PARAMS` (steady wind, a repeated 1-cosine gust and a thrust loss).
+``tests/fmu`` compares the FMU to the CSVs and the CSVs to this module.
 """
 
 from __future__ import annotations
@@ -41,6 +43,33 @@ DEFAULTS: dict[str, float] = {
     "profile_drag_coeff": 0.012,
     "induced_power_factor": 0.1,
     "fuselage_drag_ratio": 0.6,
+    "wind_n": 0.0,
+    "wind_e": 0.0,
+    "wind_d": 0.0,
+    "gust_n": 0.0,
+    "gust_e": 0.0,
+    "gust_d": 0.0,
+    "gust_start": 0.0,
+    "gust_length": 1.0,
+    "gust_repeat": 0.0,
+    "drag_coeff": 0.4,
+    "thrust_loss": 0.0,
+    "thrust_loss_start": 0.0,
+}
+
+#: Disturbances of the second reference run (``reference_disturbed.csv``): every term on.
+DISTURBED_PARAMS: dict[str, float] = {
+    "wind_n": -3.0,
+    "wind_e": 2.0,
+    "wind_d": 0.2,
+    "gust_n": 2.0,
+    "gust_e": -4.0,
+    "gust_d": 0.5,
+    "gust_start": 2.05,
+    "gust_length": 1.5,
+    "gust_repeat": 5.0,
+    "thrust_loss": 0.1,
+    "thrust_loss_start": 7.0,
 }
 
 #: The reference manoeuvre: from (0, 0, -10) m, yaw 0, to this setpoint, sampled every 0.1 s.
@@ -56,10 +85,11 @@ REFERENCE_CASE: dict[str, float] = {
 COLUMNS = (
     "time", "x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az",
     "roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate",
-    "power", "energy", "thrust_ratio",
+    "power", "energy", "thrust_ratio", "w_n", "w_e", "w_d",
 )  # fmt: skip
 
 CSV_PATH = Path(__file__).with_name("reference.csv")
+DISTURBED_CSV_PATH = Path(__file__).with_name("reference_disturbed.csv")
 
 
 def wrap_pi(angle: float) -> float:
@@ -80,6 +110,14 @@ def _limit_norm(x: float, y: float, limit: float) -> tuple[float, float]:
 
 def _clamp(v: float, limit: float) -> float:
     return max(-limit, min(limit, v))
+
+
+def one_minus_cosine(tau: float, length: float) -> float:
+    """Shape of the discrete gust, in [0, 1]: ``(1 - cos(pi tau / L)) / 2`` for
+    ``0 <= tau <= 2 L``, else 0 (readme.md, "Disturbances")."""
+    if tau < 0.0 or tau > 2.0 * length:
+        return 0.0
+    return 0.5 * (1.0 - math.cos(math.pi * tau / length))
 
 
 class ReferenceMultirotor:
@@ -114,7 +152,18 @@ class ReferenceMultirotor:
             "roll_rate": 0.0, "pitch_rate": 0.0, "yaw_rate": 0.0,
             "power": self.power(0.0, 0.0, 1.0), "energy": 0.0, "thrust_ratio": 1.0,
         }  # fmt: skip
+        self.s.update(zip(("w_n", "w_e", "w_d"), self.air(0.0), strict=True))
+        self.command = (0.0, 0.0, 0.0)
         self.n = 0
+
+    def air(self, t: float) -> tuple[float, float, float]:
+        """Air velocity (NED) [m/s] at time ``t`` [s]: steady wind plus the gust."""
+        p = self.p
+        tau = t - p["gust_start"]
+        if p["gust_repeat"] > 0.0 and tau > 0.0:
+            tau = math.fmod(tau, p["gust_repeat"])
+        shape = one_minus_cosine(tau, p["gust_length"])
+        return tuple(p[f"wind_{a}"] + shape * p[f"gust_{a}"] for a in "ned")  # type: ignore[return-value]
 
     def power(self, vh: float, vz: float, kappa: float) -> float:
         """Propulsion power (W) at horizontal speed vh, vertical velocity vz, thrust ratio kappa."""
@@ -135,33 +184,45 @@ class ReferenceMultirotor:
             raise ValueError("dt must be a whole multiple of h_internal")
         x_sp, y_sp, z_sp, yaw_sp = setpoint
         roll0, pitch0, dyaw = s["roll"], s["pitch"], 0.0
-        kp, kv = p["k_pos"], p["k_vel"]
-        for _ in range(n):
+        kp, kv, c = p["k_pos"], p["k_vel"], p["drag_coeff"]
+        for i in range(n):
+            t = (self.n + i) * h
+            loss = p["thrust_loss"] if t >= p["thrust_loss_start"] else 0.0
             vcx, vcy = _limit_norm(kp * (x_sp - s["x"]), kp * (y_sp - s["y"]), p["v_max_xy"])
             vcz = _clamp(kp * (z_sp - s["z"]), p["v_max_z"])
             acx, acy = _limit_norm(kv * (vcx - s["vx"]), kv * (vcy - s["vy"]), p["a_max_xy"])
             acz = _clamp(kv * (vcz - s["vz"]), p["a_max_z"])
-            s["vx"] += acx * h
-            s["vy"] += acy * h
-            s["vz"] += acz * h
+            wn, we, wd = self.air(t)
+            # a = a_c + c w - f (a_c - g): the wind's drag, the thrust's lost fraction
+            ax = acx + c * wn - loss * acx
+            ay = acy + c * we - loss * acy
+            az = acz + c * wd - loss * (acz - G0)
+            s["vx"] += ax * h
+            s["vy"] += ay * h
+            s["vz"] += az * h
             s["x"] += s["vx"] * h
             s["y"] += s["vy"] * h
             s["z"] += s["vz"] * h
-            s["ax"], s["ay"], s["az"] = acx, acy, acz
+            s["ax"], s["ay"], s["az"] = ax, ay, az
+            s["w_n"], s["w_e"], s["w_d"] = wn, we, wd
             rate = _clamp(p["k_yaw"] * wrap_pi(yaw_sp - s["yaw"]), p["yaw_rate_max"])
             s["yaw"] = wrap_pi(s["yaw"] + rate * h)
             dyaw += rate * h
             fz = acz - G0
-            kappa = math.sqrt(acx * acx + acy * acy + fz * fz) / G0
+            kappa = (1.0 - loss) * math.sqrt(acx * acx + acy * acy + fz * fz) / G0
             s["thrust_ratio"] = kappa
-            vh = math.sqrt(s["vx"] * s["vx"] + s["vy"] * s["vy"])
+            vax, vay = s["vx"] - wn, s["vy"] - we  # airspeed
+            vh = math.sqrt(vax * vax + vay * vay)
             s["power"] = self.power(vh, s["vz"], kappa)
             s["energy"] += s["power"] * h
+            self.command = (acx, acy, acz)
         self.n += n
+        # attitude: the thrust's direction, that of the commanded acceleration
+        acx, acy, acz = self.command
         c, sn = math.cos(s["yaw"]), math.sin(s["yaw"])
-        a_forward = c * s["ax"] + sn * s["ay"]
-        a_right = -sn * s["ax"] + c * s["ay"]
-        lift = G0 - s["az"]
+        a_forward = c * acx + sn * acy
+        a_right = -sn * acx + c * acy
+        lift = G0 - acz
         s["pitch"] = math.atan2(-a_forward, lift)
         s["roll"] = math.atan2(a_right, math.sqrt(a_forward * a_forward + lift * lift))
         s["roll_rate"] = (s["roll"] - roll0) / dt
@@ -170,9 +231,11 @@ class ReferenceMultirotor:
         return dict(s)
 
 
-def reference_rows(case: Mapping[str, float] = REFERENCE_CASE) -> Iterator[dict[str, float]]:
+def reference_rows(
+    case: Mapping[str, float] = REFERENCE_CASE, params: Mapping[str, float] | None = None
+) -> Iterator[dict[str, float]]:
     """The rows of the reference manoeuvre, one per output interval, starting at t = 0."""
-    model = ReferenceMultirotor()
+    model = ReferenceMultirotor(params)
     dt = case["output_interval"]
     steps = round(case["stop_time"] / dt)
     setpoint = (case["x_sp"], case["y_sp"], case["z_sp"], case["yaw_sp"])
@@ -182,13 +245,16 @@ def reference_rows(case: Mapping[str, float] = REFERENCE_CASE) -> Iterator[dict[
         yield {"time": k * dt, **state}
 
 
-def write_csv(path: str | os.PathLike[str] = CSV_PATH) -> Path:
-    """Write the reference manoeuvre to ``path`` (``%.17g``, so it round-trips exactly)."""
+def write_csv(
+    path: str | os.PathLike[str] = CSV_PATH, params: Mapping[str, float] | None = None
+) -> Path:
+    """Write the reference manoeuvre (under ``params``) to ``path`` (``%.17g``, so it
+    round-trips exactly)."""
     path = Path(path)
     with path.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle, lineterminator="\n")
         writer.writerow(COLUMNS)
-        for row in reference_rows():
+        for row in reference_rows(params=params):
             writer.writerow([f"{row[c]:.17g}" for c in COLUMNS])
     return path
 
@@ -201,4 +267,8 @@ def read_csv(path: str | os.PathLike[str] = CSV_PATH) -> dict[str, list[float]]:
 
 
 if __name__ == "__main__":
-    print(write_csv(sys.argv[1] if len(sys.argv) > 1 else CSV_PATH))
+    if len(sys.argv) > 1:
+        print(write_csv(sys.argv[1]))
+    else:
+        print(write_csv(CSV_PATH))
+        print(write_csv(DISTURBED_CSV_PATH, DISTURBED_PARAMS))

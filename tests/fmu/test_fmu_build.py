@@ -110,8 +110,8 @@ def test_variables_in_the_xml_match_the_c_model(fmu_file: Path, tmp_path: Path) 
                 assert value == pytest.approx(float(v.start), rel=1e-15, abs=0), v.name
         assert {k: len(vs) for k, vs in by_kind.items()} == {
             "input": 4,
-            "output": 18,
-            "parameter": 21,
+            "output": 21,
+            "parameter": 33,
             "calculatedParameter": 1,
         }
         for v in by_kind["output"] + by_kind["calculatedParameter"]:

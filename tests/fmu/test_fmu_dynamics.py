@@ -15,6 +15,8 @@ from fmu.multirotor import FMUError, Multirotor
 from fmu.multirotor.reference import (
     COLUMNS,
     CSV_PATH,
+    DISTURBED_CSV_PATH,
+    DISTURBED_PARAMS,
     REFERENCE_CASE,
     ReferenceMultirotor,
     read_csv,
@@ -88,12 +90,16 @@ def test_configured_limits_govern_the_motion(fmu_file: Path, limits, setpoint) -
         assert r[name[:-3]][-1] == pytest.approx(target, abs=1e-3)
 
 
-def test_matches_the_reference_csv(fmu_file: Path) -> None:
-    ref = read_csv()
+REFERENCES = [(CSV_PATH, {}), (DISTURBED_CSV_PATH, DISTURBED_PARAMS)]
+
+
+@pytest.mark.parametrize(("csv_path", "params"), REFERENCES, ids=["calm", "disturbed"])
+def test_matches_the_reference_csv(fmu_file: Path, csv_path: Path, params) -> None:
+    ref = read_csv(csv_path)
     case = REFERENCE_CASE
     r = fmpy.simulate_fmu(
         str(fmu_file),
-        start_values={k: case[k] for k in ("x_sp", "y_sp", "z_sp", "yaw_sp")},
+        start_values={**{k: case[k] for k in ("x_sp", "y_sp", "z_sp", "yaw_sp")}, **params},
         stop_time=case["stop_time"],
         output_interval=case["output_interval"],
     )
@@ -102,9 +108,10 @@ def test_matches_the_reference_csv(fmu_file: Path) -> None:
         np.testing.assert_allclose(r[column], ref[column], rtol=1e-9, atol=1e-9, err_msg=column)
 
 
-def test_reference_csv_is_what_the_reference_model_computes() -> None:
-    committed = read_csv(CSV_PATH)
-    fresh = list(reference_rows())
+@pytest.mark.parametrize(("csv_path", "params"), REFERENCES, ids=["calm", "disturbed"])
+def test_reference_csv_is_what_the_reference_model_computes(csv_path: Path, params) -> None:
+    committed = read_csv(csv_path)
+    fresh = list(reference_rows(params=params))
     for column in COLUMNS:
         assert [row[column] for row in fresh] == committed[column], column
 
@@ -175,7 +182,51 @@ def test_steps_must_be_whole_sub_steps_and_time_does_not_drift(fmu_file: Path) -
             vehicle.step((math.nan, 0.0, -10.0, 0.0), 0.1)
 
 
+def test_gust_is_the_one_minus_cosine_of_its_closed_form(fmu_file: Path) -> None:
+    """w(t) = wind + A (1 - cos(pi tau / L)) / 2 for 0 <= tau <= 2 L (tau = t - start, per
+    period), else the wind; an output is its last sub-step's, which starts h before it."""
+    amp, start, length, repeat, h = (3.0, -1.5, 0.5), 1.0, 0.5, 2.5, 0.001
+    r = fmpy.simulate_fmu(
+        str(fmu_file),
+        start_values={"gust_n": amp[0], "gust_e": amp[1], "gust_d": amp[2], "wind_e": 1.0,
+                      "gust_start": start, "gust_length": length, "gust_repeat": repeat},
+        stop_time=7.0,
+        output_interval=0.01,
+    )  # fmt: skip
+    tau = np.mod(r["time"][1:] - h - start, repeat)
+    tau[r["time"][1:] - h < start] = -1.0
+    shape = np.where((tau >= 0) & (tau <= 2 * length), (1 - np.cos(np.pi * tau / length)) / 2, 0)
+    for column, a, wind in zip(("w_n", "w_e", "w_d"), amp, (0.0, 1.0, 0.0), strict=True):
+        np.testing.assert_allclose(r[column][1:], wind + a * shape, rtol=0, atol=1e-12)
+    assert r["w_n"].max() == pytest.approx(amp[0], rel=1e-4)  # the peak, at tau = L
+    assert np.count_nonzero(np.diff(np.sign(r["w_n"] - 1e-9)) > 0) == 3  # gusts at 1, 3.5, 6 s
+
+
+def test_steady_wind_and_thrust_loss_offsets_match_the_closed_form(fmu_file: Path) -> None:
+    """Hovering under the P cascade: steady state a_c (1 - f) + c w = 0 horizontally, so
+    p - p_sp = c w / ((1 - f) k_pos k_vel); vertically (1 - f) a_c,z + f g = 0, so
+    z - z_sp = f g / ((1 - f) k_pos k_vel) (below the setpoint)."""
+    c, kp, kv, wind, loss = 0.4, 1.0, 4.0, (1.5, -2.0), 0.1
+    r = simulate(fmu_file, stop=40.0, interval=1.0, wind_n=wind[0], wind_e=wind[1],
+                 thrust_loss=loss, thrust_loss_start=5.0)  # fmt: skip
+    final = r[-1]
+    assert final["x"] == pytest.approx(c * wind[0] / ((1 - loss) * kp * kv), rel=1e-6)
+    assert final["y"] == pytest.approx(c * wind[1] / ((1 - loss) * kp * kv), rel=1e-6)
+    assert final["z"] - -10.0 == pytest.approx(loss * G0 / ((1 - loss) * kp * kv), rel=1e-6)
+    assert final["thrust_ratio"] == pytest.approx(
+        math.hypot(c * wind[0], c * wind[1], G0) / G0, rel=1e-6
+    )
+    before = r[r["time"] == 4.0][0]  # the loss has not started: only the wind's offset
+    assert before["z"] == pytest.approx(-10.0, abs=1e-9)
+
+
 def test_invalid_parameters_are_refused_with_their_name(fmu_file: Path) -> None:
+    with pytest.raises(FMUError, match=r"thrust_loss must be in \[0, 1\)"):
+        Multirotor({"thrust_loss": 1.0}, fmu=fmu_file)
+    with pytest.raises(FMUError, match="gust_repeat must be 0"):
+        Multirotor({"gust_repeat": 1.0, "gust_length": 1.0}, fmu=fmu_file)
+    with pytest.raises(FMUError, match="gust_length must be > 0"):
+        Multirotor({"gust_length": 0.0}, fmu=fmu_file)
     with pytest.raises(FMUError, match="a_max_z must be > 0 and below standard gravity"):
         Multirotor({"a_max_z": 10.0}, fmu=fmu_file)
     with pytest.raises(FMUError, match="times h_internal must each be <= 1"):
@@ -229,3 +280,12 @@ def test_limits_hold_for_any_setpoint_sequence(fmu_file: Path, v_max, a_max, set
                 assert abs(s.yaw_rate) <= math.pi / 2 * (1 + EPS)
                 assert -math.pi <= s.yaw < math.pi
                 previous = s
+
+
+def test_a_thrust_loss_beyond_the_vertical_acceleration_limit_is_a_fall(fmu_file: Path) -> None:
+    """(1 - f) a_c,z + f g = 0 needs |a_c,z| = f g / (1 - f): above a_max_z (2 m/s², so
+    f > 0.169) the vehicle cannot hold its height: it sinks, ever faster."""
+    held = simulate(fmu_file, stop=30.0, interval=1.0, thrust_loss=0.16)[-1]
+    fell = simulate(fmu_file, stop=30.0, interval=1.0, thrust_loss=0.18)[-1]
+    assert held["z"] + 10.0 < 1.0 and held["vz"] == pytest.approx(0.0, abs=1e-6)
+    assert fell["z"] + 10.0 > 5.0 and fell["vz"] > 0.1
