@@ -180,7 +180,7 @@ def vehicle_config(scenario: Scenario, start: tuple[float, float, float]) -> Any
         a_max_xy=v.a_max_xy_mps2,
         a_max_z=v.a_max_z_mps2,
         yaw_rate_max=v.yaw_rate_max_rps,
-        fmu_params={"k_pos": v.k_pos, "k_vel": v.k_vel},
+        fmu_params={"k_pos": v.k_pos, "k_vel": v.k_vel, **v.disturbance_parameters()},
     )
 
 

@@ -272,6 +272,44 @@ class VehicleSection:
     failsafe_s: float = spec(
         1.0, "hold position after this long without a setpoint [s]", lo=0, lo_open=True
     )
+    # Disturbances (the FMU's parameters, fmu/multirotor/readme.md "Disturbances"), NED: the
+    # air's velocity, not where the wind blows from. Speeds up to 50 m/s (hurricane force,
+    # Beaufort 12, is 32.7 m/s and above).
+    wind_north_mps: float = spec(0.0, "steady wind, north component [m/s]", lo=-50, hi=50)
+    wind_east_mps: float = spec(0.0, "steady wind, east component [m/s]", lo=-50, hi=50)
+    wind_down_mps: float = spec(0.0, "steady wind, down component [m/s]", lo=-50, hi=50)
+    gust_north_mps: float = spec(0.0, "1-cosine gust amplitude, north [m/s]", lo=-50, hi=50)
+    gust_east_mps: float = spec(0.0, "1-cosine gust amplitude, east [m/s]", lo=-50, hi=50)
+    gust_down_mps: float = spec(0.0, "1-cosine gust amplitude, down [m/s]", lo=-50, hi=50)
+    gust_start_s: float = spec(0.0, "time the first gust starts [s]", lo=0)
+    gust_length_s: float = spec(
+        1.0, "gust gradient time: peak after it, over after twice it [s]", lo=0, lo_open=True
+    )
+    gust_repeat_s: float = spec(0.0, "gust period [s]; 0 = one gust, else >= 2 gust_length_s", lo=0)
+    drag_coeff_per_s: float = spec(
+        0.4, "linear (rotor) drag per unit mass on the wind [1/s]", lo=0, hi=1000
+    )
+    thrust_loss: float = spec(
+        0.0, "fraction of the commanded thrust a motor fault loses [-]", lo=0, hi=1, hi_open=True
+    )
+    thrust_loss_start_s: float = spec(0.0, "time the thrust loss starts [s]", lo=0)
+
+    def disturbance_parameters(self) -> dict[str, float]:
+        """The FMU parameters of the disturbances, by the FMU's names."""
+        return {
+            "wind_n": self.wind_north_mps,
+            "wind_e": self.wind_east_mps,
+            "wind_d": self.wind_down_mps,
+            "gust_n": self.gust_north_mps,
+            "gust_e": self.gust_east_mps,
+            "gust_d": self.gust_down_mps,
+            "gust_start": self.gust_start_s,
+            "gust_length": self.gust_length_s,
+            "gust_repeat": self.gust_repeat_s,
+            "drag_coeff": self.drag_coeff_per_s,
+            "thrust_loss": self.thrust_loss,
+            "thrust_loss_start": self.thrust_loss_start_s,
+        }
 
 
 @dataclass(frozen=True)
@@ -435,6 +473,11 @@ def _cross_checks(scenario: Scenario) -> list[str]:
         problems.append(
             f"vehicle.decision_period_s: must be a whole number of setpoint periods "
             f"({stream_ms} ms); got {period_ms} ms"
+        )
+    if vehicle.gust_repeat_s and vehicle.gust_repeat_s < 2 * vehicle.gust_length_s:
+        problems.append(
+            f"vehicle.gust_repeat_s: must be 0 (one gust) or >= 2 × gust_length_s "
+            f"({2 * vehicle.gust_length_s:g} s); got {vehicle.gust_repeat_s:g}"
         )
     shortest = vehicle.cell_size_m / min(vehicle.v_max_xy_mps, vehicle.v_max_z_mps)
     if vehicle.decision_period_s < shortest - 1e-12:

@@ -185,3 +185,26 @@ def test_period_and_stream_fields_set_the_lockstep(tmp_path, checkpoint):
     ticks = round(steps.t_s.max() / 0.1)
     assert len(_setpoints_by_tick(out)) == ticks
     assert list(steps.setpoint_delay_s) == pytest.approx([0.2] * len(steps))  # tick 2
+
+
+def test_under_wind_the_flown_voxel_leaves_the_commanded_one_and_the_world_follows(
+    tmp_path, checkpoint
+):
+    """A 6 m/s southward air flow (wind_north = -6) holds the vehicle c w / (k_pos k_vel) =
+    0.4 × 6 / (1 × 4) = 0.6 m south of a setpoint once settled: in the cell south of it (the
+    drag, 2.4 m/s², is within the 3 m/s² the controller may command)."""
+    runs = {}
+    for name, wind in (("calm", 0.0), ("windy", -6.0)):
+        vehicle = f"k_pos = 1.0\nwind_north_mps = {wind}"
+        _out, steps, _ = fly(tmp_path, checkpoint, name=name, vehicle=vehicle)
+        flown = [voxel_of((r.flown_n_m, r.flown_e_m, r.flown_d_m), 1.0) for r in steps.itertuples()]
+        commanded = [
+            voxel_of((r.setpoint_n_m, r.setpoint_e_m, r.setpoint_d_m), 1.0)
+            for r in steps.itertuples()
+        ]
+        assert [(r.x, r.y, r.z) for r in steps.itertuples()] == flown  # the world follows
+        south = [f[1] < c[1] for f, c in zip(flown, commanded, strict=True)]
+        runs[name] = (sum(south), (steps.flown_n_m - steps.setpoint_n_m).mean())
+    (calm_south, calm_offset), (windy_south, windy_offset) = runs["calm"], runs["windy"]
+    assert windy_south > calm_south
+    assert windy_offset < calm_offset - 0.3
