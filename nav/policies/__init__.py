@@ -1,21 +1,31 @@
 """Bundled trained policies for the default scenarios, loaded with :mod:`importlib.resources`.
 
-======== ========================= =================================================
-name     env                       trained by (exact command also in the sidecar)
-======== ========================= =================================================
-static   ``nav/UAVGrid-v0``        ``python -m nav.train --env static --algo mdqn
-                                   --episodes 300 --seed 1`` (hardware-aware)
-dynamic  ``nav/UAVGridDynamic-v0`` ``python -m nav.train --env dynamic --episodes 300
-                                   --seed 2 --lr 0.0005 --hidden 64,64``
-======== ========================= =================================================
+======== ================================ ============================================
+name     trained on                       trained by (exact command also in the sidecar)
+======== ================================ ============================================
+static   ``nav/UAVGrid-v0``               ``python -m nav.train --env static --algo
+                                          mdqn --episodes 300 --seed 1``
+                                          (hardware-aware)
+dynamic  ``nav/UAVGridDynamic-v0``        ``python -m nav.train --env dynamic
+                                          --episodes 300 --seed 2 --lr 0.0005
+                                          --hidden 64,64``
+crossing ``nav/UAVGridCrossingRandom-v0`` ``python -m nav.train --env crossing-random
+                                          --episodes 400 --seed 2 --lr 0.0005
+                                          --hidden 64,64 --eval-episodes 10``
+======== ================================ ============================================
 
 The other settings are :class:`nav.train.TrainSpec`'s defaults (Double DQN, ``geodesic``
 reward, multi-modal sensing); the file is the run's ``best.pt``.
 
+``crossing`` is trained on movers redrawn every episode (random crossings of the static
+optimum, phases jittered by up to 3 steps) so that it reacts to movers rather than memorise
+one schedule; the ``crossing`` scenario's fixed movers are one draw of that distribution.
+
 Further training seeds of each (:data:`TRAINING_SEEDS`: ``static_s3``, ``static_s4``,
-``dynamic_s3``, ``dynamic_s4``) were trained by the same command with ``--seed 3`` and
-``--seed 4``, whatever they learned, so that studies can show the spread over training
-seeds (``reports.build`` flies each); their sidecars hold their commands and figures.
+``dynamic_s3``, ``dynamic_s4``, ``crossing_s3``, ``crossing_s4``) were trained by the same
+command with ``--seed 3`` and ``--seed 4``, whatever they learned, so that studies can show
+the spread over training seeds (``reports.build`` flies each); their sidecars hold their
+commands and figures.
 
 Both see the env's default observation (``sensing="multi"``, patch half-size (4, 4, 1), 331
 values) and act greedily with :meth:`~nav.agents.DQNAgent.act` (``epsilon=0``). Each file
@@ -40,11 +50,13 @@ from typing import Any
 from nav.agents import DQNAgent, read_sidecar
 
 #: The bundled policy of each scenario (what ``[policy] name = "auto"`` flies).
-POLICY_NAMES = ("static", "dynamic")
-#: Per scenario, its policy and the further training seeds trained by the same command.
+POLICY_NAMES = ("static", "dynamic", "crossing")
+#: Per training env (``nav.train --env``), its policy and the further training seeds trained
+#: by the same command.
 TRAINING_SEEDS = {
     "static": ("static", "static_s3", "static_s4"),
     "dynamic": ("dynamic", "dynamic_s3", "dynamic_s4"),
+    "crossing-random": ("crossing", "crossing_s3", "crossing_s4"),
 }
 #: Every bundled policy name.
 ALL_POLICIES = tuple(name for names in TRAINING_SEEDS.values() for name in names)

@@ -30,7 +30,13 @@ from nav.train import (
 
 torch.set_num_threads(1)
 
-ENV_IDS = {"static": "nav/UAVGrid-v0", "dynamic": "nav/UAVGridDynamic-v0"}
+#: Training env of each scenario, and (for POLICY_NAMES) the env each policy is flown in.
+ENV_IDS = {
+    "static": "nav/UAVGrid-v0",
+    "dynamic": "nav/UAVGridDynamic-v0",
+    "crossing-random": "nav/UAVGridCrossingRandom-v0",
+    "crossing": "nav/UAVGridCrossing-v0",
+}
 
 
 def _fly(agent: DQNAgent, env_id: str, seed: int) -> tuple[bool, int]:
@@ -81,7 +87,7 @@ def test_bundled_policy_files_are_small(name):
     assert (folder / f"{name}.pt").stat().st_size < 300_000  # type: ignore[attr-defined]
 
 
-@pytest.mark.parametrize("name", POLICY_NAMES)
+@pytest.mark.parametrize("name", [n for n in POLICY_NAMES if n != "crossing"])
 def test_bundled_policy_reaches_the_goal_near_the_optimum(name):
     agent = load_bundled_policy(name)
     env = gym.make(ENV_IDS[name])
@@ -89,6 +95,17 @@ def test_bundled_policy_reaches_the_goal_near_the_optimum(name):
     results = [_fly(agent, ENV_IDS[name], seed) for seed in range(3)]
     assert all(goal for goal, _ in results)
     assert all(optimum <= steps <= 1.1 * optimum for _, steps in results)
+
+
+def test_crossing_policy_avoids_the_movers_that_the_static_optimum_meets():
+    """The crossing env's static optimum collides; the policy reaches the goal anyway (by
+    detours: 64 to 72 steps against the space-time optimum's 62 on sensor seeds 0..5)."""
+    from nav.world import static_optimum_meets
+
+    env = gym.make(ENV_IDS["crossing"])
+    assert static_optimum_meets(env.unwrapped.world)[1] is not None
+    agent = load_bundled_policy("crossing")
+    assert all(goal for goal, _ in (_fly(agent, ENV_IDS["crossing"], seed) for seed in range(3)))
 
 
 def test_unknown_policy_name_is_a_clear_error():
