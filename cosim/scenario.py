@@ -10,7 +10,7 @@ place, and :func:`validate` walks them.
 Validation collects every problem, one line each with the field's path and what is allowed
 (``world.sensing: must be one of 'dual', 'multi', 'single'; got 'tri'``), and raises
 :class:`ScenarioError` holding the lines. Bundled scenarios (``static``, ``dynamic``,
-``crossing``, ``ideal``, ``degraded``, ``faults``, ``faults-naive``) live in
+``crossing``, ``gusty``, ``ideal``, ``degraded``, ``faults``, ``faults-naive``) live in
 ``cosim/scenarios/*.toml``;
 :func:`load_scenario` takes a bundled name or a path.
 
@@ -55,7 +55,9 @@ else:  # pragma: no cover - Python 3.10
 #: checked up to 128×128 pairs (0.26 s a tile) and grows as P·R³, about 2 s at 256×256.
 IR_DROP_MAX_TILE = 256
 #: Bundled scenario names (``cosim/scenarios/NAME.toml``).
-BUNDLED = ("static", "dynamic", "crossing", "ideal", "degraded", "faults", "faults-naive")
+BUNDLED = (
+    "static", "dynamic", "crossing", "gusty", "ideal", "degraded", "faults", "faults-naive",
+)
 
 
 class ScenarioError(ValueError):
