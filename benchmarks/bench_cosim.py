@@ -2,20 +2,22 @@
 
 End to end = the vehicle in its own process over signed MAVLink 2 on loopback, its dynamics
 in the FMU, the Q-network on the circuit-level accelerator model, the environment's sensors
-and fusion. The vehicle's step overlaps the master's next decision (see ``cosim.master``), so
-the step time is not the sum of the stages: on an idle 2-core machine it approaches the
-master's own work (accelerator + environment + link send + telemetry decode + record); on a
-loaded one the two processes share a core and it approaches the sum.
+and fusion. One step is one decision: the master decides, then streams the setpoint for
+the decision period's stream ticks (``vehicle.decision_period_s / setpoint_period_s``, 4 in
+the dynamic scenario), each tick one lockstep round trip (setpoint out, FMU step, telemetry
+bundle back), and the environment follows the flown state (``cosim.master``). The loop
+strictly alternates: nothing of the vehicle's turn overlaps the master's, so the step time
+is the sum of the stages.
 
 Stages timed in the master process (separate-process run):
 
 * sensors — LiDAR, vision, IMU and GPS models;
 * fusion — pose fusion and the occupancy update;
-* environment — the whole ``env.step`` (world, sensors, fusion, reward, observation);
+* environment — the whole ``env.step_flown`` (world, sensors, fusion, reward, observation);
 * accelerator — the memristive forward pass (DAC → tiles → TIA → ADC, ledger);
 * link send — encode, sign and send the setpoint (``Link.begin_step``);
-* link wait — wait for the telemetry, the part of the vehicle's turn the overlap did not hide,
-  plus its decode and signature checks (``Link.end_step``); of it, telemetry decode alone
+* link wait — wait for the telemetry (the vehicle's turn, in its process) plus its decode
+  and signature checks (``Link.end_step``); of it, telemetry decode alone
   (``Link._receive``: parse, signature check, tlog);
 * record — the ``steps.csv`` row.
 
@@ -30,8 +32,9 @@ with it included.
 
 Each configuration runs ``--repeats`` times; the best run is reported (the least disturbed
 by other load) with the median beside it, and the breakdown is the best run's. Baseline
-measured in the same run: the environment alone (same sensing, random actions).
-Goal: at least 1,000 steps/s end to end.
+measured in the same run: the environment alone (same sensing, random actions). Goals: at
+least 1,000 steps/s end to end, and a closed loop no slower than
+:data:`FLOOR_RATIO_VS_ENV` × the environment alone.
 
 The policy is an untrained network of the bundled policies' shape: speed does not depend on
 the weights' values, and the run is long enough that episodes end by truncation.
@@ -56,6 +59,8 @@ from typing import Any
 import numpy as np
 
 TARGET_STEPS_PER_S = 1000.0
+#: The closed loop's floor: end-to-end steps/s at least this fraction of the environment's.
+FLOOR_RATIO_VS_ENV = 0.2
 
 
 def timed(store: dict[str, float], key: str, fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -80,7 +85,7 @@ def instrument(sim: Any, store: dict[str, float]) -> None:
         model.measure = timed(store, "sensors", model.measure)
     env.pose_fusion.update = timed(store, "fusion", env.pose_fusion.update)
     env.occupancy.update = timed(store, "fusion", env.occupancy.update)
-    env.step = timed(store, "environment", env.step)
+    env.step_flown = timed(store, "environment", env.step_flown)
     sim.engine.infer = timed(store, "accelerator", sim.engine.infer)
     sim._row = timed(store, "record", sim._row)
 
@@ -165,6 +170,20 @@ def bench_scenario(checkpoint: Path, total: int) -> Any:
     )
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; the platform's processor string elsewhere)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def per_step_us(stages: dict[str, float], steps: int) -> dict[str, float]:
     return {k: v / steps * 1e6 for k, v in stages.items()}
 
@@ -209,6 +228,12 @@ def main() -> None:
         "steps_per_s_in_process_median": statistics.median(rates_in),
         "steps_per_s_env_only_baseline": baseline,
         "ratio_end_to_end_vs_env_only": rate / baseline,
+        "floor_ratio_vs_env_only": FLOOR_RATIO_VS_ENV,
+        "floor_met": rate / baseline >= FLOOR_RATIO_VS_ENV,
+        "ticks_per_step": round(
+            scenario.vehicle.decision_period_s / scenario.vehicle.setpoint_period_s
+        ),
+        "cpu_model": cpu_model(),
         "target_steps_per_s": TARGET_STEPS_PER_S,
         "goal_met": rate >= TARGET_STEPS_PER_S,
         **{f"us_per_step_{k}": v for k, v in master.items()},
@@ -219,8 +244,9 @@ def main() -> None:
         "steps_per_s_including_setup": steps / (steps / rate + stages["setup"]),
     }
     print(
-        f"lockstep co-simulation, dynamic scenario, {steps} steps, best of {args.repeats} "
-        f"(load average {figures['load_average_1min']:.2f} on {os.cpu_count()} cores)"
+        f"lockstep co-simulation, dynamic scenario, {steps} steps of {figures['ticks_per_step']} "
+        f"stream ticks, best of {args.repeats} (load average "
+        f"{figures['load_average_1min']:.2f} on {os.cpu_count()} cores, {figures['cpu_model']})"
     )
     print(
         "  end to end (vehicle process, signed MAVLink, FMU, memristive accelerator): "
@@ -237,7 +263,8 @@ def main() -> None:
     )
     print(
         f"  environment alone (baseline, same run):  {baseline:6.0f} steps/s  "
-        f"→ end to end runs at {rate / baseline:.2f}× the environment's rate"
+        f"→ end to end runs at {rate / baseline:.2f}× the environment's rate "
+        f"(floor {FLOOR_RATIO_VS_ENV:g}×: {'met' if figures['floor_met'] else 'not met'})"
     )
     master.pop("setup")
     order = ("accelerator", "environment", "sensors", "fusion", "link_send", "link_wait")
