@@ -253,7 +253,8 @@ def _check_values(
 def train_defaults(base: Scenario, seed: int, options: dict[str, Any]) -> dict[str, Any]:
     """TrainSpec options of a point: the env, sensing mode and seed follow the scenario and
     the point unless ``options`` set them."""
-    scenario = "dynamic" if base.world.dynamic == "table7" else "static"
+    envs = {"table7": "dynamic", "crossing": "crossing-random"}
+    scenario = envs.get(base.world.dynamic, "static")
     return {"scenario": scenario, "sensing": base.world.sensing, "seed": seed, **options}
 
 
