@@ -56,7 +56,14 @@ else:  # pragma: no cover - Python 3.10
 IR_DROP_MAX_TILE = 256
 #: Bundled scenario names (``cosim/scenarios/NAME.toml``).
 BUNDLED = (
-    "static", "dynamic", "crossing", "gusty", "ideal", "degraded", "faults", "faults-naive",
+    "static",
+    "dynamic",
+    "crossing",
+    "gusty",
+    "ideal",
+    "degraded",
+    "faults",
+    "faults-naive",
 )
 
 
