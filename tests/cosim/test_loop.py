@@ -208,3 +208,37 @@ def test_under_wind_the_flown_voxel_leaves_the_commanded_one_and_the_world_follo
     (calm_south, calm_offset), (windy_south, windy_offset) = runs["calm"], runs["windy"]
     assert windy_south > calm_south
     assert windy_offset < calm_offset - 0.3
+
+
+def _fly_bundled(tmp_path, name, **vehicle):
+    import dataclasses
+
+    from cosim.master import CoSimulation
+    from cosim.scenario import load_scenario
+
+    scenario = load_scenario(name)
+    scenario = dataclasses.replace(
+        scenario,
+        episodes=1,
+        max_steps=8,
+        link=dataclasses.replace(scenario.link, vehicle="in_process"),
+        vehicle=dataclasses.replace(scenario.vehicle, **vehicle),
+    )
+    sim = CoSimulation(scenario, tmp_path / f"{name}-{len(vehicle)}.tlog", in_process=True)
+    result = sim.run()
+    assert result.error is None and len(result.steps) >= 1
+    return sim, pd.DataFrame(result.steps)
+
+
+def test_the_bundled_crossing_scenario_flies_its_movers(tmp_path):
+    sim, _ = _fly_bundled(tmp_path, "crossing")
+    assert [o.name for o in sim.env.world.dynamic_obstacles] == ["c1", "c2", "c3"]
+
+
+def test_the_bundled_gusty_scenario_flies_in_its_breeze(tmp_path):
+    """Its 4 m/s air towards the east holds the vehicle c w / (k_pos k_vel) = 0.4 × 4 / 8 =
+    0.2 m east of its setpoints once settled; in calm air it lags them (moving east)."""
+    _, windy = _fly_bundled(tmp_path, "gusty")
+    _, calm = _fly_bundled(tmp_path, "gusty", wind_east_mps=0.0, gust_east_mps=0.0)
+    offset = {k: (s.flown_e_m - s.setpoint_e_m).mean() for k, s in (("w", windy), ("c", calm))}
+    assert offset["w"] > offset["c"] + 0.1
