@@ -43,10 +43,10 @@ Command line
     static voxels (:func:`bfs_path_length`).
     ``python -m nav.world --scenario NAME_OR_PATH`` takes the map and the moving obstacles of a
     co-simulation scenario (a bundled name of ``cosim/scenarios`` or a TOML file; only its
-    ``[world]`` ``map`` and ``dynamic`` are read), prints the plan at the flight level with the
-    static optimum (A*, :func:`nav.planners.astar`) and a line ``static optimum: N steps; meets
-    a moving obstacle: yes (first at step k)`` or ``...: no``, the path flown move by move
-    through :meth:`World.step` (:func:`static_optimum_meets`).
+    ``[world]`` ``map``, ``dynamic`` and ``crossing_*`` are read), prints the plan at the flight
+    level with the static optimum (A*, :func:`nav.planners.astar`) and a line ``static
+    optimum: N steps; meets a moving obstacle: yes (first at step k)`` or ``...: no``, the path
+    flown move by move through :meth:`World.step` (:func:`static_optimum_meets`).
 
 Examples
 --------
@@ -660,7 +660,8 @@ def static_optimum_meets(world: World) -> tuple[list[Cell] | None, int | None]:
 
 
 def _scenario_world(name_or_path: str) -> World:
-    """The world of a co-simulation scenario: its ``[world]`` ``map`` and ``dynamic`` only.
+    """The world of a co-simulation scenario: its ``[world]`` ``map``, ``dynamic`` and
+    ``crossing_*`` only.
 
     Read here as data (the TOML file) so that ``nav`` does not import ``cosim``; the schema
     and its validation are :mod:`cosim.scenario`'s."""
