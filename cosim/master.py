@@ -156,6 +156,7 @@ def make_env(scenario: Scenario, reward: str) -> Any:
     return UAVGridEnv(
         height_map=None if scenario.world.map == "default" else scenario.world.map,
         dynamic=scenario.world.dynamic == "table7",
+        movers=scenario.world.movers(),
         sensing=scenario.world.sensing,
         reward=reward,
         max_episode_steps=scenario.max_steps,
@@ -179,7 +180,7 @@ def vehicle_config(scenario: Scenario, start: tuple[float, float, float]) -> Any
         a_max_xy=v.a_max_xy_mps2,
         a_max_z=v.a_max_z_mps2,
         yaw_rate_max=v.yaw_rate_max_rps,
-        fmu_params={"k_pos": v.k_pos, "k_vel": v.k_vel},
+        fmu_params={"k_pos": v.k_pos, "k_vel": v.k_vel, **v.disturbance_parameters()},
     )
 
 

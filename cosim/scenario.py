@@ -10,7 +10,8 @@ place, and :func:`validate` walks them.
 Validation collects every problem, one line each with the field's path and what is allowed
 (``world.sensing: must be one of 'dual', 'multi', 'single'; got 'tri'``), and raises
 :class:`ScenarioError` holding the lines. Bundled scenarios (``static``, ``dynamic``,
-``ideal``, ``degraded``, ``faults``, ``faults-naive``) live in ``cosim/scenarios/*.toml``;
+``crossing``, ``gusty``, ``ideal``, ``degraded``, ``faults``, ``faults-naive``) live in
+``cosim/scenarios/*.toml``;
 :func:`load_scenario` takes a bundled name or a path.
 
 Examples
@@ -44,6 +45,7 @@ from typing import Any
 from accel.digital import DEFAULT_PLATFORM, PLATFORMS
 from accel.peripherals import DAC_SCHEMES
 from fmu.multirotor.reference import G0
+from nav.world import CrossingMovers
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -54,7 +56,16 @@ else:  # pragma: no cover - Python 3.10
 #: checked up to 128×128 pairs (0.26 s a tile) and grows as P·R³, about 2 s at 256×256.
 IR_DROP_MAX_TILE = 256
 #: Bundled scenario names (``cosim/scenarios/NAME.toml``).
-BUNDLED = ("static", "dynamic", "ideal", "degraded", "faults", "faults-naive")
+BUNDLED = (
+    "static",
+    "dynamic",
+    "crossing",
+    "gusty",
+    "ideal",
+    "degraded",
+    "faults",
+    "faults-naive",
+)
 
 
 class ScenarioError(ValueError):
@@ -92,8 +103,38 @@ class WorldSection:
     """``[world]``: the map, the moving obstacles and the sensing mode."""
 
     map: str = spec("default", "bundled height-map name or path to a map file")
-    dynamic: str = spec("none", "moving obstacles", choices=("none", "table7"))
+    dynamic: str = spec(
+        "none",
+        "moving obstacles: none, Table 7's, or movers crossing the static optimum",
+        choices=("none", "table7", "crossing"),
+    )
     sensing: str = spec("multi", "sensor set", choices=("single", "dual", "multi"))
+    # The crossing movers (nav.world.CrossingMovers, read with dynamic = "crossing").
+    crossing_count: int = spec(CrossingMovers.count, "crossing movers [-]", lo=1, hi=32)
+    crossing_every: int = spec(
+        CrossingMovers.every,
+        "steps per cell of a crossing mover (speed 1/every cells per decision step) [-]",
+        lo=1,
+        hi=100,
+    )
+    crossing_phase: int = spec(
+        CrossingMovers.phase,
+        "steps after the drone flying the static optimum passes that a mover is in its cell",
+        lo=-100,
+        hi=100,
+    )
+    crossing_seed: int = spec(CrossingMovers.seed, "seeds the crossing movers' draw [-]", lo=0)
+
+    def movers(self) -> CrossingMovers | None:
+        """The :class:`nav.world.CrossingMovers` of ``dynamic = "crossing"``, else ``None``."""
+        if self.dynamic != "crossing":
+            return None
+        return CrossingMovers(
+            count=self.crossing_count,
+            every=self.crossing_every,
+            phase=self.crossing_phase,
+            seed=self.crossing_seed,
+        )
 
 
 @dataclass(frozen=True)
@@ -241,6 +282,44 @@ class VehicleSection:
     failsafe_s: float = spec(
         1.0, "hold position after this long without a setpoint [s]", lo=0, lo_open=True
     )
+    # Disturbances (the FMU's parameters, fmu/multirotor/readme.md "Disturbances"), NED: the
+    # air's velocity, not where the wind blows from. Speeds up to 50 m/s (hurricane force,
+    # Beaufort 12, is 32.7 m/s and above).
+    wind_north_mps: float = spec(0.0, "steady wind, north component [m/s]", lo=-50, hi=50)
+    wind_east_mps: float = spec(0.0, "steady wind, east component [m/s]", lo=-50, hi=50)
+    wind_down_mps: float = spec(0.0, "steady wind, down component [m/s]", lo=-50, hi=50)
+    gust_north_mps: float = spec(0.0, "1-cosine gust amplitude, north [m/s]", lo=-50, hi=50)
+    gust_east_mps: float = spec(0.0, "1-cosine gust amplitude, east [m/s]", lo=-50, hi=50)
+    gust_down_mps: float = spec(0.0, "1-cosine gust amplitude, down [m/s]", lo=-50, hi=50)
+    gust_start_s: float = spec(0.0, "time the first gust starts [s]", lo=0)
+    gust_length_s: float = spec(
+        1.0, "gust gradient time: peak after it, over after twice it [s]", lo=0, lo_open=True
+    )
+    gust_repeat_s: float = spec(0.0, "gust period [s]; 0 = one gust, else >= 2 gust_length_s", lo=0)
+    drag_coeff_per_s: float = spec(
+        0.4, "linear (rotor) drag per unit mass on the wind [1/s]", lo=0, hi=1000
+    )
+    thrust_loss: float = spec(
+        0.0, "fraction of the commanded thrust a motor fault loses [-]", lo=0, hi=1, hi_open=True
+    )
+    thrust_loss_start_s: float = spec(0.0, "time the thrust loss starts [s]", lo=0)
+
+    def disturbance_parameters(self) -> dict[str, float]:
+        """The FMU parameters of the disturbances, by the FMU's names."""
+        return {
+            "wind_n": self.wind_north_mps,
+            "wind_e": self.wind_east_mps,
+            "wind_d": self.wind_down_mps,
+            "gust_n": self.gust_north_mps,
+            "gust_e": self.gust_east_mps,
+            "gust_d": self.gust_down_mps,
+            "gust_start": self.gust_start_s,
+            "gust_length": self.gust_length_s,
+            "gust_repeat": self.gust_repeat_s,
+            "drag_coeff": self.drag_coeff_per_s,
+            "thrust_loss": self.thrust_loss,
+            "thrust_loss_start": self.thrust_loss_start_s,
+        }
 
 
 @dataclass(frozen=True)
@@ -405,6 +484,11 @@ def _cross_checks(scenario: Scenario) -> list[str]:
             f"vehicle.decision_period_s: must be a whole number of setpoint periods "
             f"({stream_ms} ms); got {period_ms} ms"
         )
+    if vehicle.gust_repeat_s and vehicle.gust_repeat_s < 2 * vehicle.gust_length_s:
+        problems.append(
+            f"vehicle.gust_repeat_s: must be 0 (one gust) or >= 2 × gust_length_s "
+            f"({2 * vehicle.gust_length_s:g} s); got {vehicle.gust_repeat_s:g}"
+        )
     shortest = vehicle.cell_size_m / min(vehicle.v_max_xy_mps, vehicle.v_max_z_mps)
     if vehicle.decision_period_s < shortest - 1e-12:
         problems.append(
@@ -418,7 +502,17 @@ def _cross_checks(scenario: Scenario) -> list[str]:
             f"name: must be a plain file name (it names the output folder runs/<name>-<time>: "
             f"no '/', '\\', '.' or '..'); got {name!r}"
         )
-    problems.extend(_map_problems(scenario.world.map))
+    map_problems = _map_problems(scenario.world.map)
+    problems.extend(map_problems)
+    movers = scenario.world.movers()
+    if movers is not None and not map_problems:
+        from nav.world import World
+
+        world_map = scenario.world.map
+        try:
+            movers.draw(World(None if world_map == "default" else world_map))
+        except ValueError as exc:
+            problems.append(f"world.crossing_phase: {str(exc).removeprefix('movers: ')}")
     address = scenario.link.address
     try:
         ipaddress.IPv4Address(address)
