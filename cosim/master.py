@@ -319,9 +319,6 @@ class CoSimulation:
         on_step: Callable[[], object] | None = None,
         on_episode: Callable[[RunResult], object] | None = None,
     ) -> None:
-        import torch
-
-        torch.set_num_threads(1)
         self.scenario = scenario
         self.tlog = tlog
         self.in_process = in_process

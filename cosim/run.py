@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import torch  # noqa: F401  (loaded before run_cli, which then holds its pool to one thread)
 
 from cosim.scenario import ScenarioError, load_scenario
 from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli

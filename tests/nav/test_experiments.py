@@ -6,13 +6,10 @@ import json
 
 import pandas as pd
 import pytest
-import torch
 
 from memcosim.cli import run_cli
 from nav import experiments
 from nav.experiments import aggregate, main
-
-torch.set_num_threads(1)
 
 TINY = {"episodes": 2, "eval_every": 2, "eval_episodes": 1, "train_max_steps": 8}
 

@@ -12,8 +12,6 @@ from nav.agents import DQNConfig, run_episode
 from nav.env import observation_layout
 from nav.multimodal import DecisionFusionQ, FeatureGate, MultiModalAgent, modality_act_input
 
-torch.set_num_threads(1)
-
 
 def test_gate_reads_the_level_plane_and_the_flags():
     layout = observation_layout((4, 4, 1))

@@ -7,7 +7,6 @@ import shlex
 
 import gymnasium as gym
 import pytest
-import torch
 
 import nav  # noqa: F401  (registers the env ids)
 from nav.agents import DQNAgent
@@ -27,8 +26,6 @@ from nav.train import (
     run_training,
     spec_from_args,
 )
-
-torch.set_num_threads(1)
 
 #: Training env of each scenario, and (for POLICY_NAMES) the env each policy is flown in.
 ENV_IDS = {
