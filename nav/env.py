@@ -10,6 +10,7 @@ named.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Sequence
@@ -23,13 +24,26 @@ from gymnasium import spaces
 from nav import DEFAULT_MAX_EPISODE_STEPS
 from nav.fusion import (
     FUSION_METHODS,
+    ErrorStateEkf,
+    EvidenceFusion,
     OccupancyFusion,
     OccupancyParams,
     PoseFusion,
     inverse_variance_weights,
 )
 from nav.mapfile import HeightMap
-from nav.sensors import DYNAMIC, FREE, OUTSIDE, Degradations, SensorConfig, SensorSuite
+from nav.sensors import (
+    DYNAMIC,
+    FREE,
+    HEADINGS,
+    OUTSIDE,
+    SENSOR_PRESETS,
+    Degradations,
+    RealisticSensorConfig,
+    RealisticSuite,
+    SensorConfig,
+    SensorSuite,
+)
 from nav.world import (
     ACTION_DELTAS,
     DEFAULT_STEP_S,
@@ -307,13 +321,31 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
       ``None``: the env never truncates, a wrapper does. The registered ids are made that way:
       ``gym.make(id, max_episode_steps=N)`` takes ``N`` for its own ``TimeLimit`` and does not
       pass it on, so an env cap beside it would silently win whenever it is shorter.
-    - ``sensors``: a :class:`~nav.sensors.SensorConfig`; ``degradations``: a
+    - ``sensor_preset``: ``"table1"`` (default: the paper's Table 1 noise, every sensor
+      seeing the whole neighbourhood; the bundled policies' sensors) or ``"realistic"``
+      (:mod:`nav.sensors.realistic`; see "Realistic preset" below).
+    - ``sensors``: a :class:`~nav.sensors.SensorConfig` (or, with ``sensor_preset=
+      "realistic"``, a :class:`~nav.sensors.RealisticSensorConfig`); ``degradations``: a
       :class:`~nav.sensors.Degradations` (overrides the config's).
     - ``occupancy``: :class:`~nav.fusion.OccupancyParams`.
     - ``patch_half``: half-size (rx, ry, rz) of the observation patch (default (4, 4, 1)).
     - ``terminate_on_boundary``: end the episode on a boundary violation (default False).
     - ``step_s``: control period [s] (default 0.2).
     - ``modality_states``: add the per-modality states to ``info`` (default False).
+
+    ## Realistic preset
+    With ``sensor_preset="realistic"`` the observation keeps its layout, but: the occupancy
+    patch is read from :class:`~nav.fusion.EvidenceFusion` (each sensor's range-dependent
+    inverse sensor model summed in log-odds); the dynamic flags are its semantic layer's
+    (camera labels filtered over time and checked against the occupancy map); ``single`` and
+    ``dual`` take the raw GNSS fix as their pose, ``multi`` an :class:`~nav.fusion.ErrorStateEkf`
+    of IMU and GNSS. The camera looks along the heading: the direction of the last horizontal
+    command (at reset, the plan axis along which the goal is farthest). ``fusion_weights``
+    holds each sensor's share of the step's absolute map evidence (lidar, vision) and, for
+    ``multi``, the EKF's mean position gain on the fix (gps) and ``1 - gain`` (imu); ``single``
+    and ``dual`` report gps 1 while they have a fix. ``decision_weights`` are the (lidar,
+    vision) evidence shares and 0 for imu_gps; ``modality_states=True`` is refused (decision-
+    level fusion is defined for the ``table1`` preset only). ``fusion`` has no effect.
 
     ## Version History
     - v0: Initial version.
@@ -341,6 +373,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         terminate_on_boundary: bool = False,
         step_s: float = DEFAULT_STEP_S,
         modality_states: bool = False,
+        sensor_preset: str = "table1",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -354,6 +387,22 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         if fusion not in FUSION_METHODS:
             raise ValueError(
                 f"fusion: unknown method {fusion!r}; expected one of {', '.join(FUSION_METHODS)}"
+            )
+        if sensor_preset not in SENSOR_PRESETS:
+            raise ValueError(
+                f"sensor_preset: unknown {sensor_preset!r}; expected one of "
+                f"{', '.join(SENSOR_PRESETS)}"
+            )
+        realistic = sensor_preset == "realistic"
+        if realistic and modality_states:
+            raise ValueError(
+                "modality_states: decision-level states exist for sensor_preset='table1' only"
+            )
+        expected = RealisticSensorConfig if realistic else SensorConfig
+        if sensors is not None and not isinstance(sensors, expected):
+            raise ValueError(
+                f"sensors: sensor_preset={sensor_preset!r} takes a {expected.__name__}, got "
+                f"{type(sensors).__name__}"
             )
         if max_episode_steps is not None and int(max_episode_steps) < 1:
             raise ValueError(f"max_episode_steps: must be >= 1 or None, got {max_episode_steps}")
@@ -371,6 +420,10 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self.terminate_on_boundary = bool(terminate_on_boundary)
         self.info_modality_states = bool(modality_states)
         self.world = World(height_map, obstacles, step_s=step_s)
+        self.sensor_preset = sensor_preset
+        if realistic:
+            self._init_realistic(sensors, degradations, half)
+            return
         config = sensors or SensorConfig()
         if degradations is not None:
             config = SensorConfig(config.lidar, config.vision, config.imu, config.gps, degradations)
@@ -378,21 +431,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             self.world.occupancy, self.world.cell_size_m, self.world.step_s, config
         )
         window = self.suite.window
-        if any(h > w for h, w in zip(half, window.half, strict=True)):
-            raise ValueError(f"patch_half: {half} exceeds the sensors' window {window.half}")
-        self.patch_half = half
-        self.layout = observation_layout(half)
-        self._fields = {f.name: f for f in self.layout}
-        self.obs_dim = self.layout[-1].stop
-        low = np.concatenate([np.full(f.stop - f.start, f.low) for f in self.layout]).astype(
-            np.float32
-        )
-        high = np.concatenate([np.full(f.stop - f.start, f.high) for f in self.layout]).astype(
-            np.float32
-        )
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Discrete(len(Action))
-
+        self._init_observation(half, window)
         shape = self.world.shape
         vision_index = self.suite.vision.window_index if sensing in ("dual", "multi") else None
         self.occupancy = OccupancyFusion(shape, window, occupancy, fusion, vision_index)
@@ -410,6 +449,59 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         sel = (off[:, 2] == 0) & (np.abs(off[:, 0]) <= rx) & (np.abs(off[:, 1]) <= ry)
         self._flag_targets = sel
         self._flag_index = (off[sel, 0] + rx) * (2 * ry + 1) + (off[sel, 1] + ry)
+        self._finish_init(half, window)
+
+    def _init_realistic(
+        self,
+        sensors: RealisticSensorConfig | None,
+        degradations: Degradations | None,
+        half: tuple[int, ...],
+    ) -> None:
+        """Sensors, evidence fusion and pose filter of the ``realistic`` preset."""
+        config = sensors or RealisticSensorConfig()
+        if degradations is not None:
+            config = dataclasses.replace(config, degradations=degradations)
+        w = self.world
+        self.suite = RealisticSuite(w.occupancy, w.cell_size_m, w.step_s, config)
+        window = self.suite.window
+        self._init_observation(half, window)
+        used = ("lidar",) if self.sensing in ("truth", "single") else ("lidar", "vision")
+        self.occupancy = EvidenceFusion(w.shape, window, used)
+        imu, gps = config.imu, config.gps
+        self.pose_fusion = ErrorStateEkf(
+            w.step_s,
+            self.suite.imu.model_step_variance,
+            imu.accel_noise_m_s2,
+            imu.accel_bias_walk_m_s2,
+            imu.accel_bias_init_m_s2,
+            gps.white_noise_m,
+            gps.bias_sigma_m,
+            gps.bias_tau_s,
+        )
+        self._heading = 0
+        self._gps_used = False
+        self._finish_init(half, window)
+
+    def _init_observation(self, half: tuple[int, ...], window: Any) -> None:
+        """Observation layout and spaces for patch half-size ``half``."""
+        if any(h > w for h, w in zip(half, window.half, strict=True)):
+            raise ValueError(f"patch_half: {half} exceeds the sensors' window {window.half}")
+        self.patch_half = half
+        self.layout = observation_layout(half)
+        self._fields = {f.name: f for f in self.layout}
+        self.obs_dim = self.layout[-1].stop
+        low = np.concatenate([np.full(f.stop - f.start, f.low) for f in self.layout]).astype(
+            np.float32
+        )
+        high = np.concatenate([np.full(f.stop - f.start, f.high) for f in self.layout]).astype(
+            np.float32
+        )
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Discrete(len(Action))
+
+    def _finish_init(self, half: tuple[int, ...], window: Any) -> None:
+        """Index tables shared by both presets."""
+        shape = self.world.shape
         self._grid_view = self.suite.grid.flat.reshape(self.suite.grid.padded_shape)
         patch = np.stack(
             np.meshgrid(*[np.arange(-h, h + 1) for h in half], indexing="ij"), axis=-1
@@ -419,6 +511,9 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._pose_slice = slice(self._fields["position"].start, self._fields["height"].stop)
         self._patch_grid_offsets = patch @ self.suite.grid.strides
         self._patch_map_offsets = self.occupancy.fused.offsets(half)
+        self._window_offsets3 = np.stack(
+            np.meshgrid(*[np.arange(-h, h + 1) for h in window.half], indexing="ij"), axis=-1
+        ).reshape(-1, 3)
         self._state = self.world.initial_state()
         self._sense_state = _Sensing()
         self._events = StepEvents()
@@ -436,7 +531,15 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._state = self.world.initial_state()
         self._events = StepEvents()
         start_m = (np.array(self.world.start, dtype=float) + 0.5) * self.world.cell_size_m
-        self.suite.reset(start_m)
+        if self.sensor_preset == "realistic":
+            self.suite.reset(start_m, self.np_random)
+            to_goal = np.subtract(self.world.goal[:2], self.world.start[:2])
+            axis = int(np.argmax(np.abs(to_goal)))
+            plan = [0, 0]
+            plan[axis] = 1 if to_goal[axis] >= 0 else -1
+            self._heading = HEADINGS.index(tuple(plan))
+        else:
+            self.suite.reset(start_m)
         self.pose_fusion.reset(start_m)
         self.occupancy.reset()
         self._sense_state = _Sensing(cell=self.world.start, position_m=start_m)
@@ -530,6 +633,9 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             s.cell = state.pos
             s.position_m = np.array(true_m, dtype=float)
             return
+        if self.sensor_preset == "realistic":
+            self._sense_realistic(command_m, moved_m, np.asarray(true_m, dtype=float))
+            return
         scan = suite.lidar.measure(suite.grid, state.pos, rng)
         s.frame = None
         s.occluded = False
@@ -549,6 +655,84 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         elif self.sensing != "multi":
             s.position_m, s.cell = np.array(true_m), state.pos
         self.occupancy.update(s.cell, scan, s.frame)
+
+    def _sense_realistic(
+        self, command_m: Sequence[float], moved_m: Sequence[float], true_m: np.ndarray
+    ) -> None:
+        """:meth:`_sense` for the ``realistic`` preset (the class doc's "Realistic preset")."""
+        state, s, rng, suite = self._state, self._sense_state, self.np_random, self.suite
+        t = state.t
+        cx, cy = float(command_m[0]), float(command_m[1])
+        if cx or cy:
+            self._heading = HEADINGS.index((int(np.sign(cx)), int(np.sign(cy))))
+        fix = suite.gps.measure(true_m, suite.gps_drift(t), suite.gps_outage(t), rng)
+        if self.sensing == "multi":
+            if t > 0:
+                imu = suite.imu.measure(moved_m, suite.imu_bias(t), rng)
+                move = abs(cx) + abs(cy) + abs(float(command_m[2]))
+                self.pose_fusion.predict(imu.delta_m, t, move)
+            self.pose_fusion.update(fix.position_m)
+            s.position_m = self.pose_fusion.position_m
+        else:
+            self._gps_used = not np.isnan(fix.position_m).any()
+            if self._gps_used:
+                s.position_m = fix.position_m.copy()
+        c = self.world.cell_size_m
+        s.cell = tuple(
+            min(max(math.floor(v / c), 0), n - 1)
+            for v, n in zip(s.position_m.tolist(), self.world.shape, strict=True)
+        )
+        evidence = [
+            suite.lidar.measure(suite.grid, suite.materials, state.pos, suite.foggy(t), rng)
+        ]
+        s.occluded = False
+        if self.sensing in ("dual", "multi"):
+            s.occluded = suite.camera_failed(t)
+            evidence.append(
+                suite.camera.measure(
+                    suite.grid, suite.materials, state.pos, self._heading, s.occluded, rng
+                )
+            )
+        self.occupancy.update(s.cell, evidence)
+
+    def visible_voxels(self) -> dict[str, np.ndarray]:
+        """World voxels each sensor of the full suite (lidar, vision) would observe from the
+        drone's true voxel now, noise-free and undegraded: bool (nx, ny, nz) per sensor.
+
+        ``table1``: LiDAR's beams up to their stop (return or range) and their hit voxel,
+        vision's line-of-sight targets; ``realistic``: voxels on the way to and at an echo
+        (:meth:`nav.sensors.SpinningLidar.visible`, :meth:`nav.sensors.StereoCamera.visible`,
+        the camera along the current heading). Used to score every sensing mode on the same
+        voxels (``nav.perception``).
+        """
+        suite, pos = self.suite, self._state.pos
+        size = suite.window.size
+        if self.sensor_preset == "realistic":
+            masks = {
+                "lidar": suite.lidar.visible(suite.grid, suite.materials, pos),
+                "vision": suite.camera.visible(suite.grid, suite.materials, pos, self._heading),
+            }
+        else:
+            lidar = suite.lidar
+            first, returned, _ = lidar._geometry(suite.grid, pos)
+            slot, stop = lidar._slot_flat, first[:, None]
+            valid = lidar.valid_flat.reshape(slot.shape)
+            reached = valid & ((slot < stop) | ((slot == stop) & returned[:, None]))
+            lid = np.zeros(size, dtype=bool)
+            lid[lidar.window_index[reached]] = True
+            seen, _ = suite.vision._geometry(suite.grid, pos)
+            vis = np.zeros(size, dtype=bool)
+            vis[suite.vision.window_index[seen]] = True
+            masks = {"lidar": lid, "vision": vis}
+        cells = self._window_offsets3 + np.asarray(pos)
+        inside = np.all((cells >= 0) & (cells < np.array(self.world.shape)), axis=1)
+        out = {}
+        for name, mask in masks.items():
+            grid = np.zeros(self.world.shape, dtype=bool)
+            keep = cells[mask & inside]
+            grid[keep[:, 0], keep[:, 1], keep[:, 2]] = True
+            out[name] = grid
+        return out
 
     def _truth_labels(self) -> np.ndarray:
         """True labels of the patch around the true voxel (flat, patch order)."""
@@ -581,6 +765,10 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
                 x + m[0] - rx : x + m[0] + rx + 1, y + m[1] - ry : y + m[1] + ry + 1, z + m[2]
             ]
             return (plane == DYNAMIC).ravel().astype(float)
+        if self.sensor_preset == "realistic":
+            if self.sensing == "single":
+                return flags
+            return self.occupancy.dynamic_flags(self._sense_state.cell, self.patch_half)
         frame = self._sense_state.frame
         if frame is not None:
             dyn = frame.labels[self._flag_targets] == DYNAMIC
@@ -611,6 +799,9 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         """
         if self.sensing in ("truth", "single"):
             return np.array([1.0, 0.0, 0.0])
+        if self.sensor_preset == "realistic":
+            w = self.occupancy.weights
+            return np.array([w[0], w[1], 0.0]) if w.sum() > 0 else np.array([1.0, 0.0, 0.0])
         var_l, var_v = self.occupancy.variances().tolist()
         if self.sensing == "dual":
             return inverse_variance_weights([var_l, var_v, math.inf])
@@ -628,6 +819,8 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         modalities the sensing mode lacks are 0 (``single`` and ``truth``: only lidar, which is
         then the observation). A new array each call.
         """
+        if self.sensor_preset == "realistic":
+            raise ValueError("modality_states: defined for sensor_preset='table1' only")
         states = np.zeros((len(MODALITIES), self.obs_dim), dtype=np.float32)
         if self.sensing in ("truth", "single"):
             states[0] = self._obs
@@ -649,7 +842,13 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             weights["lidar"] = float(w[0])
             if len(w) > 1:
                 weights["vision"] = float(w[1])
-        if self.sensing == "multi":
+        if self.sensor_preset == "realistic" and self.sensing != "truth":
+            if self.sensing == "multi":
+                gain = self.pose_fusion.gain
+                weights["gps"], weights["imu"] = gain, 1.0 - gain
+            else:
+                weights["gps"] = 1.0 if self._gps_used else 0.0
+        elif self.sensing == "multi":
             weights["gps"], weights["imu"] = (float(v) for v in self.pose_fusion.weights)
         info = {
             "t": self._state.t,
@@ -678,6 +877,16 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             keep &= m.log_odds_flat.take(idx) != 0.0
         truth = (labels != FREE) & keep
         estimate = (self._obs[self._fields["occupancy"].slice] > 0.5) & keep
+        return int(np.count_nonzero(estimate & truth)), int(np.count_nonzero(estimate | truth))
+
+    def dynamic_overlap(self) -> tuple[int, int]:
+        """Intersection and union counts of the last observation's dynamic flags (> 0.5)
+        against the true dynamic plan cells around the drone's *true* voxel at its level (the
+        flags' order; cells outside the grid left out). Sum over steps for a pooled IoU."""
+        rz = self.patch_half[2]
+        labels = self._truth_labels().reshape(-1, 2 * rz + 1)[:, rz]
+        truth = labels == DYNAMIC
+        estimate = (self._obs[self._fields["dynamic_flags"].slice] > 0.5) & (labels != OUTSIDE)
         return int(np.count_nonzero(estimate & truth)), int(np.count_nonzero(estimate | truth))
 
     def observation_iou(self, known_only: bool = False) -> float:

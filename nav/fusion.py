@@ -687,3 +687,261 @@ def iou(estimate: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None)
         e, t = e[m], t[m]
     union = int(np.count_nonzero(e | t))
     return 1.0 if union == 0 else int(np.count_nonzero(e & t)) / union
+
+
+# ============================================================================ evidence fusion
+@dataclass(frozen=True)
+class EvidenceParams:
+    """Clamping of the evidence map and of its semantic layer (``realistic`` sensor preset).
+
+    Attributes
+    ----------
+    p_min, p_max : float
+        Clamping of the occupancy probability (OctoMap defaults 0.1192 / 0.971, [1]_).
+    semantic_clamp : float
+        Bound of the semantic log-odds ``|s| <= semantic_clamp`` (assumption: 6, so that a
+        voxel labelled static in two frames needs two dynamic labels to turn dynamic: one
+        static label is -2.3, one dynamic label +3.4 with the default confusion matrix).
+    """
+
+    p_min: float = 0.1192
+    p_max: float = 0.971
+    semantic_clamp: float = 6.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.p_min < 0.5 < self.p_max < 1:
+            raise ValueError(
+                f"evidence p_min, p_max must satisfy 0 < p_min < 0.5 < p_max < 1, got "
+                f"{self.p_min}, {self.p_max}"
+            )
+        if not self.semantic_clamp > 0:
+            raise ValueError(f"evidence semantic_clamp must be > 0, got {self.semantic_clamp}")
+
+
+class EvidenceFusion:
+    """Occupancy evidence of independent sensors summed in log-odds, plus a semantic layer.
+
+    Each sensor's scan (:class:`nav.sensors.Evidence`, already passed through that sensor's
+    range-dependent inverse sensor model) is added to the map at the window centred on the
+    *estimated* voxel, and the map is clamped after each sensor, as OctoMap does [1]_:
+
+    ``L(v) <- clamp(L(v) + l_s(v), logit(p_min), logit(p_max))`` for each sensor s.
+
+    The semantic layer ``S(v)`` (log-odds of "dynamic" against "static" for an occupied voxel)
+    sums the camera's per-voxel label log-likelihood ratios, clamped to ``+-semantic_clamp``:
+    the temporal filter (a voxel long seen static does not turn dynamic on one wrong label). A
+    plan cell is flagged dynamic when, at the drone's level, ``S > 0`` *and* a range sensor
+    (LiDAR or camera depth) found the voxel occupied in this step (positive evidence): labels
+    are checked against current geometry, so the trail a moving obstacle leaves in the clamped
+    map is not flagged.
+
+    :attr:`weights` gives each sensor's share of the last step's absolute evidence (what each
+    sensor contributed, not a weighting: evidence is summed).
+
+    Parameters
+    ----------
+    shape : tuple of int (nx, ny, nz)
+    window : LocalWindow
+    sensors : tuple of str
+        Names of the sensors whose evidence is summed, in :attr:`weights` order.
+    params : EvidenceParams
+    """
+
+    def __init__(
+        self,
+        shape: Sequence[int],
+        window: LocalWindow,
+        sensors: Sequence[str],
+        params: EvidenceParams | None = None,
+    ) -> None:
+        self.params = params or EvidenceParams()
+        self.sensors = tuple(sensors)
+        occ = OccupancyParams(p_min=self.params.p_min, p_max=self.params.p_max)
+        self.fused = OccupancyMap(shape, window, occ)
+        self.semantic = np.zeros_like(self.fused.log_odds)
+        self.window = window
+        self.weights = np.zeros(len(self.sensors))
+        self._hit = np.zeros(window.shape, dtype=bool)  # positive evidence this step
+
+    def reset(self) -> None:
+        """Forget everything."""
+        self.fused.reset()
+        self.semantic.fill(0.0)
+        self.weights = np.zeros(len(self.sensors))
+        self._hit.fill(False)
+
+    def update(self, cell: Sequence[int], evidence: Sequence[Any]) -> np.ndarray:
+        """Add one step's evidence (one :class:`nav.sensors.Evidence` per sensor, in
+        :attr:`sensors` order) at the estimated voxel ``cell``; returns :attr:`weights`."""
+        if len(evidence) != len(self.sensors):
+            raise ValueError(f"expected evidence of {self.sensors}, got {len(evidence)} scans")
+        total = []
+        self._hit.fill(False)
+        for ev in evidence:
+            self.fused.add(cell, ev.delta)
+            self._hit |= (ev.delta > 0).reshape(self._hit.shape)
+            total.append(float(np.abs(ev.delta).sum()))
+            if ev.semantic is not None:
+                sl = tuple(
+                    slice(c, c + 2 * h + 1) for c, h in zip(cell, self.window.half, strict=True)
+                )
+                view = self.semantic[sl]
+                view += ev.semantic.reshape(view.shape)
+                np.clip(view, -self.params.semantic_clamp, self.params.semantic_clamp, out=view)
+        s = sum(total)
+        self.weights = np.array([v / s for v in total]) if s > 0 else np.zeros(len(total))
+        return self.weights
+
+    def dynamic_flags(self, cell: Sequence[int], half: Sequence[int]) -> np.ndarray:
+        """Dynamic flags of the plan cells ``|dx| <= rx, |dy| <= ry`` around ``cell`` at its
+        level, flat ``(dx + rx) * (2 ry + 1) + (dy + ry)`` (module doc)."""
+        hx, hy, hz = self.window.half
+        x, y, z = (int(c) + int(w) for c, w in zip(cell, (hx, hy, hz), strict=True))
+        rx, ry = int(half[0]), int(half[1])
+        sem = self.semantic[x - rx : x + rx + 1, y - ry : y + ry + 1, z]
+        hit = self._hit[hx - rx : hx + rx + 1, hy - ry : hy + ry + 1, hz]
+        return ((sem > 0) & hit).ravel().astype(float)
+
+    def observed(self) -> np.ndarray:
+        """World voxels with any evidence, bool (nx, ny, nz)."""
+        return self.fused.log_odds[self.fused._inner] != 0.0
+
+
+# ============================================================================ pose EKF
+#: Chi-square bound of a 3-axis GNSS innovation at 99.9 % (scipy.stats.chi2.ppf(0.999, 3)).
+CHI2_GATE_3DOF = 16.266236196238129
+
+
+class ErrorStateEkf:
+    """Error-state EKF of position from IMU displacements and GNSS fixes.
+
+    Nominal state ``x = [p, v, b_a, b_g]`` (3 each): position [m], the IMU's velocity error
+    [m/s], accelerometer bias [m/s^2], GNSS multipath bias [m]. Error state ``dx`` (12) with
+    covariance ``P``.
+
+    The IMU displacement of a step is ``d = d_true + v dt + (b_a + n) k``, ``k = dt^2 / 2``,
+    after which ``v <- v + (b_a + n) dt`` (:class:`nav.sensors.Imu`, without velocity reset).
+    Prediction::
+
+        p <- p + d - v dt - k b_a,   v <- v + dt b_a,   b_a <- b_a,   b_g <- phi b_g
+        F = [[I, -dt I, -k I, 0], [0, I, dt I, 0], [0, 0, I, 0], [0, 0, 0, phi I]]
+        P <- F P F^T + Q,   phi = exp(-dt / tau_g)
+
+    ``Q``: the accelerometer noise ``n`` (sigma_a) enters position and velocity together,
+    ``Q_pp = q_p``, ``Q_pv = -sigma_a^2 k dt``, ``Q_vv = sigma_a^2 dt^2``, with ``q_p`` the IMU's
+    one-step displacement variance (``imu_step_variance(t, move_m)``, which adds the yaw
+    error's share); ``Q_aa = sigma_w^2`` (bias random walk); ``Q_gg = sigma_g^2 (1 - phi^2)``.
+
+    Update (a fix ``z = p + b_g + n_z``, ``n_z ~ N(0, R)``, ``H = [I, 0, 0, I]``)::
+
+        nu = z - (p + b_g),  S = H P H^T + R,  K = P H^T S^-1
+        reject if nu^T S^-1 nu > gate (chi-square gating, 3 degrees of freedom)
+        dx = K nu,  P <- (I - K H) P (I - K H)^T + K R K^T  (Joseph form)
+        x <- x + dx (injection; the error state returns to 0)
+
+    The models are linear, so the filter is exact: a Kalman filter on the error state (J. Sola,
+    "Quaternion kinematics for the error-state Kalman filter", arXiv:1711.02508 (2017),
+    sec. 6); the yaw error of the IMU enters only through ``q_p``.
+
+    Parameters
+    ----------
+    step_s : float
+        Control period dt [s].
+    imu_step_variance : callable (t, move_m) -> float
+        IMU one-step displacement variance [m^2] (:meth:`nav.sensors.Imu.model_step_variance`).
+    accel_noise_m_s2 : float
+        Accelerometer white-noise sigma per step, sigma_a [m/s^2].
+    accel_bias_walk_m_s2 : float
+        Accelerometer bias random-walk sigma per step, sigma_w [m/s^2].
+    accel_bias_sigma_m_s2 : float
+        Prior sigma of the accelerometer bias [m/s^2].
+    gps_white_m, gps_bias_sigma_m : array_like, shape (3,)
+        GNSS white-noise and multipath-bias sigmas [m].
+    gps_bias_tau_s : float
+        Multipath correlation time tau_g [s].
+    gate : float or None
+        Chi-square bound (default :data:`CHI2_GATE_3DOF`; ``None``: no gating).
+    """
+
+    def __init__(
+        self,
+        step_s: float,
+        imu_step_variance: Any,
+        accel_noise_m_s2: float,
+        accel_bias_walk_m_s2: float,
+        accel_bias_sigma_m_s2: float,
+        gps_white_m: Sequence[float],
+        gps_bias_sigma_m: Sequence[float],
+        gps_bias_tau_s: float,
+        gate: float | None = CHI2_GATE_3DOF,
+    ) -> None:
+        dt = float(step_s)
+        self.k = 0.5 * dt**2
+        self.phi = math.exp(-dt / float(gps_bias_tau_s))
+        self._imu_var = imu_step_variance
+        sa2 = float(accel_noise_m_s2) ** 2
+        self.q_a = float(accel_bias_walk_m_s2) ** 2
+        self.p_a = float(accel_bias_sigma_m_s2) ** 2
+        self.R = np.diag(np.asarray(gps_white_m, dtype=float) ** 2)
+        self.sigma_g2 = np.asarray(gps_bias_sigma_m, dtype=float) ** 2
+        self.gate = gate
+        eye, zero = np.eye(3), np.zeros((3, 3))
+        self.F = np.block(
+            [
+                [eye, -dt * eye, -self.k * eye, zero],
+                [zero, eye, dt * eye, zero],
+                [zero, zero, eye, zero],
+                [zero, zero, zero, self.phi * eye],
+            ]
+        )
+        self.H = np.hstack([eye, zero, zero, eye])
+        self._Q = np.zeros((12, 12))
+        self._Q[0:3, 3:6] = self._Q[3:6, 0:3] = -sa2 * self.k * dt * eye
+        self._Q[3:6, 3:6] = sa2 * dt * dt * eye
+        self._Q[6:9, 6:9] = self.q_a * eye
+        self._Q[9:12, 9:12] = np.diag(self.sigma_g2 * (1.0 - self.phi**2))
+        self.reset(np.zeros(3))
+
+    def reset(self, position_m: Sequence[float]) -> None:
+        """Known position and zero velocity error (variance 0), zero bias estimates with their
+        priors."""
+        self.x = np.concatenate([np.asarray(position_m, dtype=float), np.zeros(9)])
+        self.P = np.diag(np.concatenate([np.zeros(6), np.full(3, self.p_a), self.sigma_g2]))
+        self.gain = 0.0
+        self.rejected = False
+
+    @property
+    def position_m(self) -> np.ndarray:
+        """Estimated position [m] (a copy)."""
+        return self.x[:3].copy()
+
+    def variance(self) -> float:
+        """Mean position variance per axis [m^2]."""
+        return float(np.trace(self.P[:3, :3]) / 3.0)
+
+    def predict(self, imu_delta_m: Sequence[float], t: int, move_m: float) -> None:
+        """Propagate over one step with the IMU displacement ``imu_delta_m`` [m] (``t`` and
+        ``move_m`` [m] for the IMU's noise model)."""
+        self.x = self.F @ self.x
+        self.x[:3] += np.asarray(imu_delta_m, dtype=float)
+        q = self._Q.copy()
+        q[0:3, 0:3] = float(self._imu_var(t, move_m)) * np.eye(3)
+        self.P = self.F @ self.P @ self.F.T + q
+
+    def update(self, gps_m: Sequence[float]) -> bool:
+        """Fold in a GNSS fix (``nan``: none); returns whether it was accepted."""
+        z = np.asarray(gps_m, dtype=float)
+        self.gain, self.rejected = 0.0, False
+        if np.isnan(z).any():
+            return False
+        nu = z - self.H @ self.x
+        S = self.H @ self.P @ self.H.T + self.R
+        if self.gate is not None and float(nu @ np.linalg.solve(S, nu)) > self.gate:
+            self.rejected = True
+            return False
+        K = np.linalg.solve(S, self.H @ self.P).T
+        ikh = np.eye(12) - K @ self.H
+        self.P = ikh @ self.P @ ikh.T + K @ self.R @ K.T
+        self.x += K @ nu
+        self.gain = float(np.trace(K[:3]) / 3.0)
+        return True

@@ -1,5 +1,25 @@
 """``python -m nav.perception``: the perception study of the paper's Table 3, plus degraded runs.
 
+Sensor presets (``--sensors``, :data:`nav.sensors.SENSOR_PRESETS`)
+    ``realistic`` (default): the sensors of :mod:`nav.sensors.realistic`, the runs
+    :data:`REALISTIC_RUNS` (every sensing mode clean and under each degradation: LiDAR in fog,
+    camera frames lost to glare, GNSS multipath drift) on the static and the dynamic map
+    (``--maps``). ``table1``: the environment's default sensors and the runs :data:`RUNS`
+    (adaptive against fixed data-level weights), on the static map unless ``--maps`` says.
+
+Common voxel mask
+    Every mode is also scored over the same voxels: the *common mask* of an episode is what the
+    full suite (LiDAR and vision, noise-free, undegraded; :meth:`nav.env.UAVGridEnv.visible_voxels`)
+    could observe from the flown trajectory, minus voxels a dynamic obstacle occupied during the
+    episode (their truth changes; they are scored by the dynamic-class score). The modes fly the
+    same trajectories, so the mask is the same for all of them. ``iou_common`` is the IoU of
+    the episode's final map (probability > 0.5, evidence registered at the mode's own pose
+    estimate) against the static truth over the mask; ``coverage`` the fraction of the mask the
+    map has any evidence for; ``lidar_unique`` / ``vision_unique`` the fraction of the mask's
+    occupied voxels that only that sensor could see. ``dynamic_iou`` pools, over the steps,
+    the observation's dynamic flags (at the estimated voxel) against the true dynamic plan
+    cells around the true voxel.
+
 For single (LiDAR), dual (LiDAR + vision) and multi-modal (all four sensors, three-level fusion)
 sensing, the drone flies the same trajectories and the study compares, every step, the occupancy
 patch of the observation (the fused local map the agent sees, registered at the estimated pose)
@@ -49,9 +69,10 @@ from accel.cli import (
     unit_interval,
 )
 from accel.outputs import prepare_out_dir, write_csv, write_figure, write_json
+from accel.stats import mean_ci95
 from nav.env import UAVGridEnv
 from nav.fusion import iou
-from nav.sensors import Degradations
+from nav.sensors import SENSOR_PRESETS, Degradations
 from nav.world import ACTION_DELTAS, bfs_distances
 
 #: The paper's Table 3 (average IoU and IoU variance per sensing scheme).
@@ -78,6 +99,13 @@ EPISODE_COLUMNS = (
     "w_vision",
     "w_gps",
     "w_imu",
+    "map",
+    "iou_common",
+    "coverage",
+    "mask_voxels",
+    "lidar_unique",
+    "vision_unique",
+    "dynamic_iou",
 )
 STEP_COLUMNS = (
     "run",
@@ -104,7 +132,8 @@ class Run:
     name: str
     sensing: str
     fusion: str
-    degradation: str  # "none", "vision_occluded" or "gps_drift"
+    degradation: str  # "none", "vision_occluded", "gps_drift" or "lidar_weather"
+    dynamic: bool = False  # on the dynamic map (Table 7's obstacles)
 
 
 #: Steps after a degradation window over which the recovery of the pose is averaged.
@@ -121,6 +150,39 @@ RUNS = (
     Run("gps_drift_adaptive", "multi", "adaptive", "gps_drift"),
     Run("gps_drift_fixed", "multi", "fixed", "gps_drift"),
 )
+#: Sensing modes compared, and the degradations of the realistic preset.
+MODES = ("single", "dual", "multi")
+REALISTIC_DEGRADATIONS = ("none", "lidar_weather", "vision_occluded", "gps_drift")
+#: The runs of the ``realistic`` preset on one map: every mode, clean and degraded.
+REALISTIC_RUNS = tuple(
+    Run(mode if kind == "none" else f"{mode}_{kind}", mode, "adaptive", kind)
+    for kind in REALISTIC_DEGRADATIONS
+    for mode in MODES
+)
+#: Runs per sensor preset.
+PRESET_RUNS = {"table1": RUNS, "realistic": REALISTIC_RUNS}
+
+
+def plan_runs(preset: str, maps: Sequence[str], names: Sequence[str] | None) -> list[Run]:
+    """The runs of ``preset`` on ``maps`` (``"static"``, ``"dynamic"``), restricted to the base
+    run names ``names``; a run on the dynamic map is named ``<name>_dynamic``."""
+    base = PRESET_RUNS[preset]
+    known = {r.name for r in base}
+    if names is not None:
+        unknown = sorted(set(names) - known)
+        if unknown:
+            raise ValueError(
+                f"--runs: {', '.join(unknown)} not a run of --sensors {preset} "
+                f"(its runs: {', '.join(sorted(known))})"
+            )
+    out = []
+    for m in dict.fromkeys(maps):
+        for r in base:
+            if names is None or r.name in names:
+                dyn = m == "dynamic"
+                name = f"{r.name}_dynamic" if dyn else r.name
+                out.append(Run(name, r.sensing, r.fusion, r.degradation, dyn))
+    return out
 
 
 class Pilot:
@@ -154,6 +216,8 @@ def _degradations(kind: str, args: argparse.Namespace) -> Degradations:
             gps_drift=((args.drift[0], args.drift[1]),),
             gps_drift_m_per_step=(args.drift_rate, 0.0, 0.0),
         )
+    if kind == "lidar_weather":
+        return Degradations(lidar_weather=((args.weather[0], args.weather[1]),))
     return Degradations()
 
 
@@ -165,9 +229,20 @@ def run_episode(
     rng = np.random.default_rng(seed)
     c = env.world.cell_size_m
     rows: list[dict[str, float]] = []
+    seen = {"lidar": np.zeros(env.world.shape, dtype=bool)}
+    seen["vision"] = seen["lidar"].copy()
+    dynamic_ever = np.zeros(env.world.shape[:2], dtype=bool)
+    dyn_counts = [0, 0]
 
     def record(info: dict) -> None:
         true_m = (np.array(info["pose"], dtype=float) + 0.5) * c
+        for name, mask in env.visible_voxels().items():
+            seen[name] |= mask
+        cells = info["dynamic_obstacles"]
+        dynamic_ever[cells[:, 0], cells[:, 1]] = True
+        d_inter, d_union = env.dynamic_overlap()
+        dyn_counts[0] += d_inter
+        dyn_counts[1] += d_union
         inter, union = env.observation_overlap()
         inter_k, union_k = env.observation_overlap(known_only=True)
         w = info["fusion_weights"]
@@ -202,6 +277,11 @@ def run_episode(
     )
     truth = env.world.occupancy_at(env.state.t)
     frame = pd.DataFrame(rows)
+    static = env.world.occupancy
+    mask = (seen["lidar"] | seen["vision"]) & ~dynamic_ever[:, :, None]
+    occupied_in_mask = static & mask
+    n_occ = int(occupied_in_mask.sum())
+    n_mask = int(mask.sum())
     summary = {
         "steps": int(env.state.t),
         "reached_goal": reached,
@@ -210,6 +290,17 @@ def run_episode(
         "map_iou": iou(env.occupancy.fused.occupied(), truth, observed),
         "pose_error_m": float(frame["pose_error_m"].mean()),
         **{k: float(frame[k].mean()) for k in ("w_lidar", "w_vision", "w_gps", "w_imu")},
+        "map": "dynamic" if env.world.dynamic_obstacles else "static",
+        "iou_common": iou(env.occupancy.fused.occupied(), static, mask),
+        "coverage": float((observed & mask).sum()) / n_mask if n_mask else float("nan"),
+        "mask_voxels": n_mask,
+        "lidar_unique": float((occupied_in_mask & ~seen["vision"]).sum()) / n_occ
+        if n_occ
+        else float("nan"),
+        "vision_unique": float((occupied_in_mask & ~seen["lidar"]).sum()) / n_occ
+        if n_occ
+        else float("nan"),
+        "dynamic_iou": dyn_counts[0] / dyn_counts[1] if dyn_counts[1] else float("nan"),
     }
     return summary, rows
 
@@ -223,6 +314,47 @@ def _pooled_rows(rows: pd.DataFrame) -> float:
     return _pooled(rows["intersection"], rows["union"])
 
 
+def _common_scores(e: pd.DataFrame) -> dict[str, float | int]:
+    """Mean and 95 % half-width over episodes of the common-mask scores of one run."""
+    out: dict[str, float | int] = {}
+    for key in ("iou_common", "coverage", "pose_error_m", "dynamic_iou"):
+        m = mean_ci95(e[key])
+        out[key] = m.mean
+        out[f"{key}_ci95"] = m.ci95
+    out["n_episodes"] = len(e)
+    return out
+
+
+def _contract(per_run: dict, episodes: pd.DataFrame) -> dict:
+    """``modes`` (clean runs of single, dual, multi on the first map) and ``sensors`` (the
+    unique-voxel fractions over those runs' episodes)."""
+    keys = ("iou_common", "iou_common_ci95", "coverage", "coverage_ci95", "pose_error_m")
+    keys += ("pose_error_m_ci95", "dynamic_iou", "dynamic_iou_ci95", "n_episodes")
+    out: dict = {}
+    clean = [r for r in per_run.values() if r["degradation"] == "none"]
+    first_map = clean[0]["map"] if clean else None
+    modes = {}
+    for name, r in per_run.items():
+        if r["degradation"] == "none" and r["map"] == first_map and r["fusion"] == "adaptive":
+            modes.setdefault(r["sensing"], {"run": name, **{k: r[k] for k in keys}})
+    if modes:
+        out["modes"] = modes
+        rows = episodes[episodes["run"].isin([m["run"] for m in modes.values()])]
+        out["sensors"] = {
+            s: {
+                "unique_voxel_fraction": mean_ci95(rows[f"{s}_unique"]).mean,
+                "unique_voxel_fraction_ci95": mean_ci95(rows[f"{s}_unique"]).ci95,
+            }
+            for s in ("lidar", "vision")
+        }
+        out["conditions"] = {
+            name: {"sensing": r["sensing"], "degradation": r["degradation"], "map": r["map"]}
+            | {k: r[k] for k in keys}
+            for name, r in per_run.items()
+        }
+    return out
+
+
 def _variance(values: pd.Series) -> float:
     return float(values.var(ddof=1)) if len(values) > 1 else 0.0
 
@@ -234,17 +366,27 @@ def _figure(episodes: pd.DataFrame, steps: pd.DataFrame, args: argparse.Namespac
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    names = [r.name for r in RUNS]
-    stats = episodes.groupby("run")["iou"].agg(["mean", "std"]).reindex(names)
+    names = list(dict.fromkeys(episodes["run"]))
+    cis = {n: mean_ci95(episodes[episodes["run"] == n]["iou_common"]) for n in names}
     ax = axes[0]
     ax.bar(
-        range(len(names)), stats["mean"], yerr=stats["std"].fillna(0.0), color="tab:blue", capsize=3
+        range(len(names)),
+        [cis[n].mean for n in names],
+        yerr=[0.0 if np.isnan(cis[n].ci95) else cis[n].ci95 for n in names],
+        color="tab:blue",
+        capsize=3,
+        label="common-mask IoU (final map), 95 % CI",
     )
+    obs_iou = episodes.groupby("run")["iou"].mean().reindex(names)
+    ax.plot(range(len(names)), obs_iou.values, "o", color="tab:orange", label="observation IoU")
     for name, ref in PAPER_TABLE3.items():
-        ax.plot(names.index(name), ref["iou_mean"], "k_", markersize=18, mew=2)
-    ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
-    ax.set_ylabel("observation IoU (mean over episodes)")
-    ax.set_ylim(max(0.0, float(stats["mean"].min()) - 0.15), 1.0)
+        if name in names:
+            ax.plot(names.index(name), ref["iou_mean"], "k_", markersize=18, mew=2)
+    ax.set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("IoU [-]")
+    ax.set_ylim(0.0, 1.0)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     ax.set_title("Perception accuracy (black: paper Table 3)")
 
     mean = steps.groupby(["run", "t"]).mean(numeric_only=True)
@@ -263,7 +405,8 @@ def _figure(episodes: pd.DataFrame, steps: pd.DataFrame, args: argparse.Namespac
     ax.set_xlabel("step")
     ax.set_ylabel("data-level weight")
     ax.set_ylim(0, 1)
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     ax.set_title("Weights under degradation (shaded: windows)")
 
     ax = axes[2]
@@ -271,6 +414,9 @@ def _figure(episodes: pd.DataFrame, steps: pd.DataFrame, args: argparse.Namespac
         ("gps_drift_adaptive", "tab:green"),
         ("gps_drift_fixed", "k"),
         ("multi", "tab:blue"),
+        ("multi_gps_drift", "tab:green"),
+        ("single_gps_drift", "k"),
+        ("single", "tab:gray"),
     ):
         if run in mean.index.get_level_values(0):
             series = mean.loc[run]["pose_error_m"]
@@ -278,7 +424,8 @@ def _figure(episodes: pd.DataFrame, steps: pd.DataFrame, args: argparse.Namespac
     ax.axvspan(*args.drift, color="tab:green", alpha=0.08)
     ax.set_xlabel("step")
     ax.set_ylabel("pose error [m]")
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     ax.set_title("Pose error, GPS drift")
     fig.tight_layout()
     return fig
@@ -291,7 +438,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="base seed [0]")
     parser.add_argument("--out", required=True, help="output folder (created if absent)")
     parser.add_argument("--map", default=None, help="bundled map name or height-map file [default]")
-    parser.add_argument("--dynamic", action="store_true", help="add the Table 7 dynamic obstacles")
+    parser.add_argument(
+        "--sensors", choices=SENSOR_PRESETS, default="realistic", help="sensor preset [realistic]"
+    )
+    parser.add_argument(
+        "--maps",
+        nargs="+",
+        choices=("static", "dynamic"),
+        help="maps: static, and dynamic with Table 7's obstacles [realistic: both; table1: static]",
+    )
+    parser.add_argument("--dynamic", action="store_true", help="same as --maps dynamic")
     parser.add_argument("--max-steps", type=positive_int, default=128, help="episode cap [128]")
     parser.add_argument(
         "--explore", type=unit_interval, default=0.2, help="random-move probability [0.2]"
@@ -313,10 +469,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="GPS drifting for steps [K1, K2) [10 40]",
     )
     parser.add_argument(
+        "--weather",
+        type=nonnegative_int,
+        nargs=2,
+        default=(10, 40),
+        metavar=("K1", "K2"),
+        help="realistic LiDAR in fog for steps [K1, K2) [10 40]",
+    )
+    parser.add_argument(
         "--drift-rate", type=finite_float, default=0.1, help="GPS drift [m/step] along x [0.1]"
     )
     parser.add_argument(
-        "--runs", nargs="+", choices=[r.name for r in RUNS], help="subset of runs [all]"
+        "--runs",
+        nargs="+",
+        choices=sorted({r.name for runs in PRESET_RUNS.values() for r in runs}),
+        help="subset of the preset's runs [all]",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar or final message")
     return parser
@@ -325,12 +492,23 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the study and write its outputs; returns the exit status."""
     args = build_parser().parse_args(argv)
-    for name in ("occlusion", "drift"):
+    for name in ("occlusion", "drift", "weather"):
         k1, k2 = getattr(args, name)
         if k1 > k2:
             raise ValueError(f"--{name}: K1 = {k1} must be <= K2 = {k2}")
+    if args.dynamic and args.maps is not None:
+        raise ValueError("--dynamic: give either --dynamic or --maps")
+    maps = (
+        args.maps
+        if args.maps is not None
+        else ["dynamic"]
+        if args.dynamic
+        else ["static", "dynamic"]
+        if args.sensors == "realistic"
+        else ["static"]
+    )
+    runs = plan_runs(args.sensors, maps, args.runs)
     out = prepare_out_dir(args.out)
-    runs = [r for r in RUNS if args.runs is None or r.name in args.runs]
     show = not args.quiet and sys.stderr.isatty()
     from tqdm import tqdm
 
@@ -340,7 +518,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for run in runs:
         env = UAVGridEnv(
             height_map=args.map,
-            dynamic=args.dynamic,
+            dynamic=run.dynamic,
+            sensor_preset=args.sensors,
             sensing=run.sensing,
             fusion=run.fusion,
             degradations=_degradations(run.degradation, args),
@@ -378,6 +557,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "iou_known_mean": float(e["iou_known"].mean()),
             "iou_known_var": _variance(e["iou_known"]),
             "map_iou_mean": float(e["map_iou"].mean()),
+            "map": "dynamic" if run.dynamic else "static",
+            **_common_scores(e),
             "pose_error_m": float(e["pose_error_m"].mean()),
             "goal_rate": float(e["reached_goal"].mean()),
             "weights": {k: float(e[f"w_{k}"].mean()) for k in ("lidar", "vision", "gps", "imu")},
@@ -387,7 +568,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seed": args.seed,
         "episodes": args.episodes,
         "map": env.world.name,
-        "dynamic": bool(args.dynamic),
+        "sensors": args.sensors,
+        "maps": list(maps),
+        "dynamic": maps == ["dynamic"],
+        "weather_window": list(args.weather),
         "explore": args.explore,
         "max_steps": args.max_steps,
         "occlusion_window": list(args.occlusion),
@@ -398,9 +582,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "(sum of intersections / sum of unions); iou: unknown voxels count as free; iou_known: "
         "only voxels the map has evidence for; *_mean / *_var: mean and sample variance over "
         "episodes",
+        "common_mask_definition": "voxels the full suite (LiDAR and vision, noise-free, "
+        "undegraded) could observe from the flown trajectory, minus voxels a dynamic obstacle "
+        "occupied; iou_common: final map (p > 0.5, registered at the mode's pose estimate) vs "
+        "static truth over the mask; coverage: fraction of the mask with evidence; *_ci95: 95 % "
+        "Student-t half-width over episodes",
         "runs": per_run,
         "elapsed_s": time.perf_counter() - t0,
     }
+    summary.update(_contract(per_run, episodes))
     if all(name in per_run for name in PAPER_TABLE3):
         keys = ("iou_mean", "iou_var", "iou_known_mean", "iou_known_var")
         ours = {name: {k: per_run[name][k] for k in keys} for name in PAPER_TABLE3}
@@ -452,8 +642,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_json(out / "summary.json", summary)
     if not args.quiet:
         lines = [
-            f"{name:20s} IoU {r['iou_mean']:.4f} (var {r['iou_var']:.6f})  "
-            f"known-voxel IoU {r['iou_known_mean']:.4f} (var {r['iou_known_var']:.6f})"
+            f"{name:28s} IoU {r['iou_mean']:.4f}  common-mask IoU {r['iou_common']:.4f} "
+            f"+- {r['iou_common_ci95']:.4f}  coverage {r['coverage']:.3f}  "
+            f"pose error {r['pose_error_m']:.3f} m  dynamic IoU {r['dynamic_iou']:.3f}"
             for name, r in per_run.items()
         ]
         print("\n".join(lines))

@@ -1,9 +1,16 @@
 """Sensor models: LiDAR, vision, IMU and GPS, with noise and scheduled degradations.
 
-Noise defaults are the paper's Table 1 (LiDAR 0.05, vision 0.05, IMU 0.01, GPS 0.01), read as:
-LiDAR relative range noise sigma = 0.05, vision label-flip rate 0.05, IMU accelerometer
-[m/s^2] and gyro [rad/s] white noise sigma = 0.01, GPS position noise sigma = 0.01 m. Every
-other default says where it comes from.
+Two presets (:data:`SENSOR_PRESETS`, built by :func:`sensor_config`):
+
+- ``table1`` (this module; the environment's default, the sensors the bundled policies were
+  trained with): every sensor sees the whole neighbourhood, the paper's Table 1 noise values;
+- ``realistic`` (:mod:`nav.sensors.realistic`): a 16-channel LiDAR, a forward stereo camera
+  with semantics, a consumer GNSS receiver and a MEMS IMU, with datasheet figures.
+
+Table 1 preset: noise defaults are the paper's Table 1 (LiDAR 0.05, vision 0.05, IMU 0.01,
+GPS 0.01), read as: LiDAR relative range noise sigma = 0.05, vision label-flip rate 0.05, IMU
+accelerometer [m/s^2] and gyro [rad/s] white noise sigma = 0.01, GPS position noise sigma =
+0.01 m. Every other default says where it comes from.
 
 Geometry is in cell units inside the ray caster and in metres at the sensors' outputs. All
 randomness comes from the ``numpy.random.Generator`` passed to each ``measure`` call.
@@ -297,6 +304,13 @@ class ImuParams:
         order of magnitude).
     gyro_bias_walk_rad_s : float
         Gyro bias random-walk sigma per step [rad/s] (assumption: 1e-4, consumer MEMS).
+    velocity_reset : bool
+        Whether the velocity error is reset at every voxel (the drone at rest there); the
+        ``realistic`` preset sets it False: a hovering multirotor has no zero-velocity
+        measurement, so the velocity error integrates.
+    accel_bias_init_m_s2 : float
+        Sigma of the accelerometer bias drawn at :meth:`Imu.reset` when given a generator
+        [m/s^2] (default 0: biases start at zero).
 
     Notes
     -----
@@ -311,9 +325,12 @@ class ImuParams:
     gyro_noise_rad_s: float = 0.01
     accel_bias_walk_m_s2: float = 1e-3
     gyro_bias_walk_rad_s: float = 1e-4
+    velocity_reset: bool = True
+    accel_bias_init_m_s2: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
+            "accel_bias_init_m_s2",
             "accel_noise_m_s2",
             "gyro_noise_rad_s",
             "accel_bias_walk_m_s2",
@@ -379,6 +396,9 @@ class Degradations:
         Steps during which ``imu_bias_m_s2`` is added to the accelerometer.
     imu_bias_m_s2 : tuple of float (3,)
         Extra accelerometer bias [m/s^2].
+    lidar_weather : tuple of (k1, k2)
+        Steps of fog: the ``realistic`` preset's LiDAR range falls to its ``weather_range_m``
+        (the ``table1`` LiDAR has no weather model and ignores it).
     """
 
     vision_occluded: tuple[Window, ...] = ()
@@ -387,9 +407,10 @@ class Degradations:
     gps_outage: tuple[Window, ...] = ()
     imu_bias: tuple[Window, ...] = ()
     imu_bias_m_s2: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    lidar_weather: tuple[Window, ...] = ()
 
     def __post_init__(self) -> None:
-        for name in ("vision_occluded", "gps_drift", "gps_outage", "imu_bias"):
+        for name in ("vision_occluded", "gps_drift", "gps_outage", "imu_bias", "lidar_weather"):
             object.__setattr__(self, name, _windows(getattr(self, name), name))
         for name in ("gps_drift_m_per_step", "imu_bias_m_s2"):
             vec = tuple(float(v) for v in getattr(self, name))
@@ -818,9 +839,15 @@ class Imu:
         self.step_s = float(step_s)
         self.reset(np.zeros(3))
 
-    def reset(self, position_m: Sequence[float]) -> None:
-        """Zero the biases and yaw error; dead reckoning restarts at ``position_m``."""
+    def reset(self, position_m: Sequence[float], rng: np.random.Generator | None = None) -> None:
+        """Zero the biases (or, given ``rng``, draw the accelerometer's from
+        ``accel_bias_init_m_s2``), the velocity and yaw errors; dead reckoning restarts at
+        ``position_m``."""
         self._accel_bias = [0.0, 0.0, 0.0]
+        if rng is not None and self.params.accel_bias_init_m_s2 > 0:
+            draw = rng.standard_normal(3) * self.params.accel_bias_init_m_s2
+            self._accel_bias = [float(v) for v in draw]
+        self._vel_err = [0.0, 0.0, 0.0]
         self._gyro_bias = 0.0
         self._yaw = 0.0
         self._dr = [float(v) for v in position_m]
@@ -853,7 +880,13 @@ class Imu:
         self._yaw += (self._gyro_bias + p.gyro_noise_rad_s * draws[4]) * dt
         extra = (0.0, 0.0, 0.0) if extra_bias_m_s2 is None else extra_bias_m_s2
         k = dt * dt / 2.0
-        err = [(ab[i] + p.accel_noise_m_s2 * draws[5 + i] + extra[i]) * k for i in range(3)]
+        acc = [ab[i] + p.accel_noise_m_s2 * draws[5 + i] + extra[i] for i in range(3)]
+        if p.velocity_reset:
+            err = [a * k for a in acc]
+        else:  # the velocity error carries over: v_e dt + a k, then v_e += a dt
+            ve = self._vel_err
+            err = [ve[i] * dt + acc[i] * k for i in range(3)]
+            self._vel_err = [ve[i] + acc[i] * dt for i in range(3)]
         c, s = math.cos(self._yaw), math.sin(self._yaw)
         dx, dy, dz = (float(v) for v in delta_true_m)
         delta = [c * dx - s * dy + err[0], s * dx + c * dy + err[1], dz + err[2]]
@@ -978,3 +1011,95 @@ class SensorSuite:
     def gps_outage(self, t: int) -> bool:
         """Whether a GPS outage is scheduled at step ``t``."""
         return Degradations.active(self.config.degradations.gps_outage, t)
+
+
+# ============================================================================ presets
+from nav.sensors.realistic import (  # noqa: E402  (needs the names above)
+    GLASS,
+    HEADINGS,
+    PLAIN,
+    TEXTURELESS,
+    Evidence,
+    Gnss,
+    GnssParams,
+    InverseSensorModel,
+    MaterialParams,
+    Materials,
+    RealisticSensorConfig,
+    RealisticSuite,
+    SpinningLidar,
+    SpinningLidarParams,
+    StereoCamera,
+    StereoCameraParams,
+    camera_directions,
+)
+
+#: Sensor presets, the first the default (see the module doc).
+SENSOR_PRESETS = ("table1", "realistic")
+
+
+def sensor_config(
+    preset: str = "table1", degradations: Degradations | None = None
+) -> SensorConfig | RealisticSensorConfig:
+    """The default configuration of sensor preset ``preset`` (one of :data:`SENSOR_PRESETS`),
+    with ``degradations`` if given.
+
+    >>> type(sensor_config("realistic")).__name__
+    'RealisticSensorConfig'
+    """
+    if preset not in SENSOR_PRESETS:
+        raise ValueError(
+            f"sensor preset: unknown {preset!r}; expected one of {', '.join(SENSOR_PRESETS)}"
+        )
+    cls = SensorConfig if preset == "table1" else RealisticSensorConfig
+    return cls() if degradations is None else cls(degradations=degradations)
+
+
+__all__ = [
+    "DYNAMIC",
+    "FREE",
+    "GLASS",
+    "HEADINGS",
+    "OUTSIDE",
+    "PLAIN",
+    "SENSOR_PRESETS",
+    "STATIC",
+    "TEXTURELESS",
+    "UNSEEN",
+    "Degradations",
+    "Evidence",
+    "Gnss",
+    "GnssParams",
+    "Gps",
+    "GpsFix",
+    "GpsParams",
+    "Imu",
+    "ImuParams",
+    "ImuReading",
+    "InverseSensorModel",
+    "LabelGrid",
+    "Lidar",
+    "LidarParams",
+    "LidarScan",
+    "LocalWindow",
+    "MaterialParams",
+    "Materials",
+    "RayHits",
+    "RaySegments",
+    "RealisticSensorConfig",
+    "RealisticSuite",
+    "SensorConfig",
+    "SensorSuite",
+    "SpinningLidar",
+    "SpinningLidarParams",
+    "StereoCamera",
+    "StereoCameraParams",
+    "Vision",
+    "VisionFrame",
+    "VisionParams",
+    "beam_directions",
+    "camera_directions",
+    "cast_rays",
+    "ray_segments",
+    "sensor_config",
+]
