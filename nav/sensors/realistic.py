@@ -367,12 +367,15 @@ class Evidence(NamedTuple):
         label).
     n_returns : int
         Beams with an echo.
+    ranges_m : ndarray of float, shape (N,)
+        Measured range per beam [m]; ``nan`` without an echo (or a failed frame).
     """
 
     delta: np.ndarray
     observed: np.ndarray
     semantic: np.ndarray | None
     n_returns: int
+    ranges_m: np.ndarray
 
 
 class _RayTable:
@@ -542,7 +545,8 @@ class SpinningLidar:
         delta, observed = self.table.evidence(
             returned, first, measured, self._l_hit, self._l_free, self.size
         )
-        return Evidence(delta, observed, None, int(returned.sum()))
+        ranges = np.where(returned, measured * self.cell_size_m, np.nan)
+        return Evidence(delta, observed, None, int(returned.sum()), ranges)
 
 
 def camera_directions(params: StereoCameraParams, heading: int) -> tuple[np.ndarray, np.ndarray]:
@@ -635,7 +639,11 @@ class StereoCamera:
         p = self.params
         if failed or rng.random() < p.frame_failure_prob:
             return Evidence(
-                np.zeros(self.size), np.zeros(self.size, dtype=bool), np.zeros(self.size), 0
+                np.zeros(self.size),
+                np.zeros(self.size, dtype=bool),
+                np.zeros(self.size),
+                0,
+                np.full(self.tables[heading].n, np.nan),
             )
         table = self.tables[heading]
         first, depth, dynamic, z_true = self._geometry(grid, materials, cell, heading)
@@ -658,7 +666,8 @@ class StereoCamera:
         n = np.bincount(ends[keep], minlength=self.size)
         s = np.bincount(ends[keep], weights=llr[rows][keep], minlength=self.size)
         semantic = np.where(n > 0, s / np.maximum(n, 1), 0.0)
-        return Evidence(delta, observed, semantic, int(returned.sum()))
+        ranges = np.where(returned, measured * self.cell_size_m, np.nan)
+        return Evidence(delta, observed, semantic, int(returned.sum()), ranges)
 
 
 class Gnss:

@@ -267,3 +267,183 @@ def test_the_environment_side_of_fusion_does_not_import_torch():
     code = "import sys, nav.env, nav.fusion; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+# ============================================================================ evidence fusion
+import math  # noqa: E402
+
+from nav.fusion import CHI2_GATE_3DOF, ErrorStateEkf, EvidenceFusion  # noqa: E402
+from nav.sensors import (  # noqa: E402
+    Evidence,
+    InverseSensorModel,
+    MaterialParams,
+    RealisticSensorConfig,
+    RealisticSuite,
+    SpinningLidarParams,
+    StereoCameraParams,
+)
+
+
+def _lg(p):
+    return math.log(p / (1 - p))
+
+
+def test_range_dependent_inverse_sensor_model_by_hand():
+    ism = InverseSensorModel(p_hit=0.7, p_miss=0.4)
+    hit, free = ism.log_odds(np.array([1e-9, 0.5]), 1.0)
+    assert hit[0] == pytest.approx(_lg(0.7)) and free[0] == pytest.approx(_lg(0.4))
+    # sigma = c / 2: the point lies within half a cell with probability erf(1/sqrt(2)) = 0.6827
+    p_c = math.erf(1 / math.sqrt(2))
+    assert hit[1] == pytest.approx(_lg(0.5 + 0.2 * p_c)) and free[1] == pytest.approx(
+        _lg(0.5 - 0.1 * p_c)
+    )
+
+
+def test_one_beam_log_odds_update_by_hand_summed_over_sensors_and_clamped():
+    occ = np.zeros((12, 3, 3), dtype=bool)
+    occ[6, 1, 1] = True  # 3 cells east of the drone at (3, 1, 1)
+    lidar = SpinningLidarParams(
+        elevations_deg=(0.0,), n_azimuth=1, range_noise_m=0.0, dropout_prob=0.0, max_range_m=6.0
+    )
+    config = RealisticSensorConfig(
+        lidar=lidar, materials=MaterialParams(glass_fraction=0.0, textureless_fraction=0.0)
+    )
+    suite = RealisticSuite(occ, 1.0, 0.2, config)
+    ev = suite.lidar.measure(
+        suite.grid, suite.materials, (3, 1, 1), False, np.random.default_rng(0)
+    )
+    idx = suite.window.index
+    l_free, l_hit = _lg(0.4), _lg(0.7)
+    for dx in (0, 1, 2):
+        assert ev.delta[idx(np.array([dx, 0, 0]))] == pytest.approx(l_free)
+    assert ev.delta[idx(np.array([3, 0, 0]))] == pytest.approx(l_hit)
+    assert ev.observed.sum() == 4 and ev.ranges_m[0] == pytest.approx(2.5)
+    fusion = EvidenceFusion(occ.shape, suite.window, ("lidar", "vision"))
+    w = fusion.update((3, 1, 1), [ev, ev])  # two independent sensors with the same evidence
+    lo = fusion.fused.log_odds[fusion.fused._inner]
+    assert lo[6, 1, 1] == pytest.approx(2 * l_hit) and lo[4, 1, 1] == pytest.approx(2 * l_free)
+    assert w.tolist() == [0.5, 0.5] and lo[7, 1, 1] == 0.0
+    for _ in range(4):  # 10 hits: clamped at logit(0.971); 10 misses at logit(0.1192)
+        fusion.update((3, 1, 1), [ev, ev])
+    lo = fusion.fused.log_odds[fusion.fused._inner]
+    assert lo[6, 1, 1] == pytest.approx(_lg(0.971)) and lo[4, 1, 1] == pytest.approx(_lg(0.1192))
+
+
+def _evidence(size, delta, semantic=None):
+    d = np.asarray(delta, dtype=float)
+    return Evidence(d, d != 0, semantic, 1, np.zeros(1))
+
+
+def test_dynamic_flags_need_two_labels_after_static_history_and_a_current_hit():
+    occ = np.zeros((5, 5, 3), dtype=bool)
+    from nav.sensors import LocalWindow
+
+    window = LocalWindow((1, 1, 1))
+    fusion = EvidenceFusion(occ.shape, window, ("lidar", "vision"))
+    here = window.index(np.array([1, 0, 0]))
+    hit = np.zeros(window.size)
+    hit[here] = 0.85
+    dyn, sta = np.zeros(window.size), np.zeros(window.size)
+    dyn[here], sta[here] = math.log(0.9 / 0.03), math.log(0.10 / 0.97)
+    flag = (1 + 1) * 3 + 1  # (dx + 1) * 3 + (dy + 1)
+    cell = (2, 2, 1)
+    fusion.update(cell, [_evidence(window.size, hit), _evidence(window.size, hit, sta)])
+    fusion.update(cell, [_evidence(window.size, hit), _evidence(window.size, hit, sta)])
+    fusion.update(cell, [_evidence(window.size, hit), _evidence(window.size, hit, dyn)])
+    assert fusion.dynamic_flags(cell, (1, 1))[flag] == 0.0  # -4.5 + 3.4 < 0: filtered
+    fusion.update(cell, [_evidence(window.size, hit), _evidence(window.size, hit, dyn)])
+    assert fusion.dynamic_flags(cell, (1, 1))[flag] == 1.0
+    none = np.zeros(window.size)
+    fusion.update(cell, [_evidence(window.size, none), _evidence(window.size, none, none)])
+    assert fusion.dynamic_flags(cell, (1, 1))[flag] == 0.0  # no range sensor hit it now
+
+
+def test_on_a_scene_where_each_sees_what_the_other_cannot_dual_covers_strictly_more():
+    occ = np.zeros((16, 12, 6), dtype=bool)
+    occ[9, :, :] = True  # a glass facade 3.5 m ahead (camera only)
+    occ[1, 6, 2] = True  # a pillar behind the drone (LiDAR only: the camera looks ahead)
+    config = RealisticSensorConfig(
+        camera=StereoCameraParams(frame_failure_prob=0.0),
+        lidar=SpinningLidarParams(dropout_prob=0.0),
+        materials=MaterialParams(glass_fraction=1.0, textureless_fraction=0.0, seed=0),
+    )
+    occ_glass = occ.copy()
+    occ_glass[1, 6, 2] = False
+    suite = RealisticSuite(occ, 1.0, 0.2, config)
+    # the pillar is not glass: give it plain material
+    suite.materials.flat[suite.grid.base((1, 6, 2))] = 0
+    rng = np.random.default_rng(0)
+    single = EvidenceFusion(occ.shape, suite.window, ("lidar",))
+    dual = EvidenceFusion(occ.shape, suite.window, ("lidar", "vision"))
+    cell = (5, 6, 2)
+    for _ in range(5):
+        lidar = suite.lidar.measure(suite.grid, suite.materials, cell, False, rng)
+        camera = suite.camera.measure(suite.grid, suite.materials, cell, 0, False, rng)
+        single.update(cell, [lidar])
+        dual.update(cell, [lidar, camera])
+    s_obs, d_obs = single.observed(), dual.observed()
+    assert np.all(s_obs <= d_obs) and d_obs.sum() > s_obs.sum()
+    s_occ, d_occ = single.fused.occupied(), dual.fused.occupied()
+    assert s_occ[1, 6, 2] and d_occ[1, 6, 2]  # LiDAR's pillar, in both
+    assert not s_occ[9].any() and d_occ[9, 4:9, 1:4].all()  # the glass, only with the camera
+
+
+def _linear_kf(zs, ds, dt, q_p, sa, sw, pa, white, sb, tau):
+    """Textbook Kalman filter on the total state [p, v, b_a, b_g], written from the model:
+    d = d_true + v dt + (b_a + n) k, v += (b_a + n) dt; z = p + b_g + n_z."""
+    k, phi = dt * dt / 2, math.exp(-dt / tau)
+    i3, o3 = np.eye(3), np.zeros((3, 3))
+    # estimate e = truth - nominal propagates like the error; track the nominal directly
+    A = np.block(
+        [
+            [i3, -dt * i3, -k * i3, o3],
+            [o3, i3, dt * i3, o3],
+            [o3, o3, i3, o3],
+            [o3, o3, o3, phi * i3],
+        ]
+    )
+    G = np.vstack([-k * i3, dt * i3, o3, o3])  # how the accelerometer noise enters the error
+    Q = G @ G.T * sa**2
+    Q[0:3, 0:3] = q_p * i3
+    Q[6:9, 6:9] = sw**2 * i3
+    Q[9:12, 9:12] = np.diag(np.asarray(sb) ** 2 * (1 - phi**2))
+    H = np.hstack([i3, o3, o3, i3])
+    R = np.diag(np.asarray(white) ** 2)
+    x = np.zeros(12)
+    P = np.diag(np.concatenate([np.zeros(6), np.full(3, pa**2), np.asarray(sb) ** 2]))
+    out = []
+    for z, d in zip(zs, ds, strict=True):
+        x = A @ x
+        x[:3] += d
+        P = A @ P @ A.T + Q
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        x = x + K @ (z - H @ x)
+        P = (np.eye(12) - K @ H) @ P
+        out.append((x.copy(), P.copy()))
+    return out
+
+
+def test_error_state_ekf_equals_a_linear_kalman_filter_on_the_linear_model():
+    dt, sa, sw, pa, q_p = 0.2, 0.05, 0.01, 0.1, 1e-4
+    white, sb, tau = (0.7, 0.7, 1.0), (2.0, 2.0, 3.0), 60.0
+    ekf = ErrorStateEkf(dt, lambda t, m: q_p, sa, sw, pa, white, sb, tau, gate=None)
+    rng = np.random.default_rng(0)
+    zs, ds = rng.normal(size=(40, 3)) * 2, rng.normal(size=(40, 3)) * 0.5
+    ref = _linear_kf(zs, ds, dt, q_p, sa, sw, pa, white, sb, tau)
+    for (x, P), z, d in zip(ref, zs, ds, strict=True):
+        ekf.predict(d, 1, 1.0)
+        assert ekf.update(z)
+        np.testing.assert_allclose(ekf.x, x, atol=1e-9)
+        np.testing.assert_allclose(ekf.P, P, atol=1e-9)
+
+
+def test_ekf_gates_an_outlier_fix_and_takes_a_consistent_one():
+    ekf = ErrorStateEkf(0.2, lambda t, m: 1e-4, 0.05, 0.01, 0.02, (0.7,) * 3, (2.0,) * 3, 60.0)
+    ekf.predict(np.zeros(3), 1, 0.0)
+    assert ekf.update([0.5, -0.3, 0.2]) and not ekf.rejected and ekf.gain > 0
+    before = ekf.position_m
+    assert not ekf.update([100.0, 0.0, 0.0]) and ekf.rejected  # 50 sigma: chi^2 >> 16.3
+    assert np.array_equal(ekf.position_m, before)
+    assert pytest.approx(16.2662, abs=1e-4) == CHI2_GATE_3DOF
+    assert not ekf.update([np.nan] * 3) and not ekf.rejected

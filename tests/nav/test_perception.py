@@ -25,7 +25,8 @@ from nav.world import bfs_path_length
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     out = tmp_path_factory.mktemp("perception")
-    assert main(["--episodes", "3", "--seed", "5", "--out", str(out), "--quiet"]) == 0
+    argv = ["--sensors", "table1", "--episodes", "3", "--seed", "5", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
     return out
 
 
@@ -83,6 +84,8 @@ def test_same_seed_same_study(study, tmp_path):
     assert (
         main(
             [
+                "--sensors",
+                "table1",
                 "--episodes",
                 "3",
                 "--seed",

@@ -293,3 +293,238 @@ def test_beam_directions_are_unit_vectors_at_the_given_elevations():
     assert d.shape == (24, 3)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
     np.testing.assert_allclose(np.rad2deg(np.arcsin(d[:, 2])).reshape(3, 8)[:, 0], [-30, 0, 30])
+
+
+# ============================================================================ realistic preset
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from nav.env import UAVGridEnv  # noqa: E402
+from nav.sensors import (  # noqa: E402
+    GLASS,
+    MaterialParams,
+    RealisticSensorConfig,
+    RealisticSuite,
+    SpinningLidarParams,
+    StereoCameraParams,
+    camera_directions,
+    sensor_config,
+)
+
+
+def scene(cells, shape=(16, 12, 6)):
+    occ = np.zeros(shape, dtype=bool)
+    for c in cells:
+        occ[c] = True
+    return occ
+
+
+def suite_for(occ, glass=0.0, **lidar):
+    config = RealisticSensorConfig(
+        lidar=SpinningLidarParams(
+            **{"n_azimuth": 16, "max_range_m": 6.0, "dropout_prob": 0.0, **lidar}
+        ),
+        camera=StereoCameraParams(n_u=9, n_v=7, max_range_m=6.0, frame_failure_prob=0.0),
+        materials=MaterialParams(glass_fraction=glass, textureless_fraction=0.0),
+    )
+    return RealisticSuite(occ, 1.0, 0.2, config)
+
+
+def marched_visible(occ, cell, directions, max_range, window, step=2e-3):
+    """Independent reference: march each ray in small steps from the voxel centre; a ray that
+    meets an occupied voxel within range observes it and the voxels before it, a ray that leaves
+    the grid or the range observes nothing (no echo)."""
+    out = np.zeros(window.size, dtype=bool)
+    o = np.asarray(cell, dtype=float) + 0.5
+    t = np.arange(1, int(max_range / step) + 1) * step
+    for d in directions:
+        pts = np.floor(o + t[:, None] * d).astype(int)
+        inside = np.all((pts >= 0) & (pts < occ.shape), axis=1)
+        end = int(np.argmin(inside)) if not inside.all() else len(pts)
+        pts = pts[:end]
+        hit = occ[pts[:, 0], pts[:, 1], pts[:, 2]]
+        if not hit.any():
+            continue
+        path = np.unique(pts[: int(np.argmax(hit)) + 1], axis=0)
+        out[window.index(path - np.asarray(cell))] = True
+        out[window.index(np.zeros(3, dtype=int))] = True
+    return out
+
+
+def test_lidar_visibility_matches_marching_and_has_a_near_field_vertical_blind_zone():
+    cell = (5, 6, 2)
+    # one level up: next to the drone (inside the blind zone) and 5 cells away (outside it)
+    occ = scene([(6, 6, 3), (10, 6, 3), (2, 6, 2), (5, 9, 2)])
+    suite = suite_for(occ)
+    seen = suite.lidar.visible(suite.grid, suite.materials, cell)
+    ref = marched_visible(occ, cell, suite.lidar.directions, 6.0, suite.window)
+    assert np.array_equal(seen, ref)
+    idx = suite.window.index
+    assert not seen[idx(np.array([1, 0, 1]))]  # 18.4 deg above the drone's centre: blind
+    assert seen[idx(np.array([5, 0, 1]))] and seen[idx(np.array([-3, 0, 0]))]  # far, behind
+
+
+def test_camera_visibility_matches_marching_and_is_limited_to_its_field_of_view():
+    cell = (5, 6, 2)
+    occ = scene([(6, 6, 3), (2, 6, 2), (9, 6, 2)])
+    suite = suite_for(occ)
+    idx = suite.window.index
+    for heading in range(4):
+        seen = suite.camera.visible(suite.grid, suite.materials, cell, heading)
+        dirs, _ = camera_directions(suite.camera.params, heading)
+        assert np.array_equal(seen, marched_visible(occ, cell, dirs, 6.0, suite.window))
+    ahead = suite.camera.visible(suite.grid, suite.materials, cell, 0)  # looking +x
+    behind = suite.camera.visible(suite.grid, suite.materials, cell, 2)  # looking -x
+    assert ahead[idx(np.array([1, 0, 1]))] and ahead[idx(np.array([4, 0, 0]))]  # LiDAR-blind
+    assert not ahead[idx(np.array([-3, 0, 0]))] and behind[idx(np.array([-3, 0, 0]))]
+    # every pixel ray lies within the field of view around the heading
+    dirs, cos = camera_directions(suite.camera.params, 1)
+    az = np.degrees(np.arctan2(-dirs[:, 0], dirs[:, 1]))
+    assert np.abs(az).max() <= 87.0 / 2 + 1e-9 and np.all(cos > 0)
+
+
+def test_glass_gives_the_lidar_no_echo_but_the_camera_sees_it():
+    occ = scene([(9, y, z) for y in range(12) for z in range(6)])  # a wall 4 cells ahead
+    cell, wall = (5, 6, 2), np.array([4, 0, 0])
+    for glass, lidar_sees in ((0.0, True), (1.0, False)):
+        suite = suite_for(occ, glass=glass)
+        assert (suite.materials.flat == GLASS).any() == (glass == 1.0)
+        lidar = suite.lidar.visible(suite.grid, suite.materials, cell)
+        camera = suite.camera.visible(suite.grid, suite.materials, cell, 0)
+        assert lidar[suite.window.index(wall)] == lidar_sees
+        assert camera[suite.window.index(wall)]
+        ev = suite.lidar.measure(suite.grid, suite.materials, cell, False, np.random.default_rng(0))
+        assert (ev.n_returns > 0) == lidar_sees
+
+
+def test_fog_limits_the_lidar_range():
+    far = [(11, y, z) for y in range(12) for z in range(6)]  # a wall 5.5 m ahead
+    occ = scene([*far, (5, 9, 2)])  # and a pillar 2.5 m to the north
+    suite = suite_for(occ, range_noise_m=0.0, weather_range_m=4.0)
+    rng = np.random.default_rng(1)
+    clear = suite.lidar.measure(suite.grid, suite.materials, (5, 6, 2), False, rng)
+    fog = suite.lidar.measure(suite.grid, suite.materials, (5, 6, 2), True, rng)
+    assert np.nanmax(clear.ranges_m) > 4.0
+    assert fog.n_returns > 0 and np.nanmax(fog.ranges_m) <= 4.0
+
+
+def test_stereo_depth_noise_follows_its_formula():
+    occ = scene([(13, y, z) for y in range(12) for z in range(6)], shape=(16, 12, 6))
+    params = StereoCameraParams(n_u=9, n_v=7, max_range_m=10.0, frame_failure_prob=0.0)
+    config = RealisticSensorConfig(
+        camera=params, materials=MaterialParams(glass_fraction=0.0, textureless_fraction=0.0)
+    )
+    suite = RealisticSuite(occ, 1.0, 0.2, config)
+    _, cos = camera_directions(params, 0)
+    centre = int(np.argmax(cos))  # the optical axis: the wall's face at 13 - 5.5 = 7.5 m
+    rng = np.random.default_rng(3)
+    z = np.array(
+        [
+            suite.camera.measure(suite.grid, suite.materials, (5, 6, 2), 0, False, rng).ranges_m[
+                centre
+            ]
+            for _ in range(3000)
+        ]
+    )
+    f = 0.5 * 848 / math.tan(math.radians(87.0 / 2))  # D435 focal length [px]
+    sigma = 7.5**2 * 0.08 / (f * 0.050)  # z^2 sigma_d / (f B)
+    assert params.depth_sigma_m(7.5) == pytest.approx(sigma, rel=1e-12)
+    assert z.mean() == pytest.approx(7.5, abs=4 * sigma / math.sqrt(len(z)))
+    assert z.std(ddof=1) == pytest.approx(sigma, rel=0.06)  # 3000 samples: 1.3 % s.e.
+
+
+def test_gnss_bias_is_a_stationary_gauss_markov_process():
+    from nav.sensors import Gnss, GnssParams
+
+    params = GnssParams(white_noise_m=(0.0, 0.0, 0.0), bias_sigma_m=(2.0, 2.0, 3.0))
+    gps = Gnss(params, step_s=0.2)
+    rng = np.random.default_rng(0)
+    errs = []
+    for _ in range(400):  # independent episodes: the bias at reset and 50 steps later
+        gps.reset(rng)
+        first = gps.measure(np.zeros(3), None, False, rng).position_m
+        for _ in range(49):
+            last = gps.measure(np.zeros(3), None, False, rng).position_m
+        errs.append((first, last))
+    first, last = (np.array(v) for v in zip(*errs, strict=True))
+    assert first.std(axis=0) == pytest.approx([2.0, 2.0, 3.0], rel=0.12)
+    rho = gps.phi**49  # correlation after 49 steps
+    corr = np.corrcoef(first[:, 0], last[:, 0])[0, 1]
+    assert corr == pytest.approx(rho, abs=0.06)
+
+
+def test_presets_and_the_default_stays_table1():
+    assert isinstance(sensor_config(), SensorConfig)
+    assert isinstance(sensor_config("realistic"), RealisticSensorConfig)
+    with pytest.raises(ValueError, match="sensor preset: unknown 'paper'"):
+        sensor_config("paper")
+    assert UAVGridEnv().sensor_preset == "table1"
+
+
+@given(
+    st.floats(max_value=-1e-9, allow_nan=False), st.sampled_from(["range_noise_m", "max_range_m"])
+)
+def test_bad_lidar_parameters_raise_one_line_naming_the_field(value, name):
+    with pytest.raises(ValueError, match=f"lidar {name}") as info:
+        SpinningLidarParams(**{name: value})
+    assert "\n" not in str(info.value)
+
+
+#: sha256 prefixes of the table1 preset's observations and pose estimates over 40 steps per
+#: sensing mode (seed 3, actions from default_rng(1)), computed before the realistic preset
+#: was added: the bundled policies see exactly what they were trained on.
+PINNED_TABLE1 = {
+    "truth": "e3e3618506faa0bf",
+    "single": "d85637fb3140d91b",
+    "dual": "0d68507a99a6e53f",
+    "multi": "3c6f607f6e0d2bf6",
+}
+
+
+@pytest.mark.parametrize("sensing", sorted(PINNED_TABLE1))
+def test_table1_observations_are_unchanged(sensing):
+    import hashlib
+
+    env = UAVGridEnv(sensing=sensing)
+    h = hashlib.sha256()
+    obs, info = env.reset(seed=3)
+    h.update(obs.tobytes())
+    h.update(np.asarray(info["pose_estimate_m"]).tobytes())
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        obs, _, term, trunc, info = env.step(int(rng.integers(6)))
+        h.update(obs.tobytes())
+        h.update(np.asarray(info["pose_estimate_m"]).tobytes())
+        if term or trunc:
+            obs, info = env.reset(seed=4)
+            h.update(obs.tobytes())
+    assert h.hexdigest()[:16] == PINNED_TABLE1[sensing]
+
+
+@pytest.mark.parametrize("sensing", ["single", "dual", "multi"])
+def test_realistic_env_is_seeded_and_keeps_the_observation_layout(sensing):
+    def run(seed):
+        env = UAVGridEnv(sensing=sensing, dynamic=True, sensor_preset="realistic")
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        for a in (3, 3, 1, 1, 3, 4, 5, 1):
+            obs, *_ = env.step(a)
+            out.append(obs)
+        return env, np.array(out)
+
+    env, a = run(7)
+    _, b = run(7)
+    _, c = run(8)
+    assert a.shape == (9, env.obs_dim) == (9, 331) and env.observation_space.contains(a[-1])
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    w = env.decision_weights()
+    assert w.sum() == pytest.approx(1.0) and w[2] == 0.0
+
+
+def test_realistic_env_rejects_what_it_cannot_do():
+    with pytest.raises(ValueError, match="modality_states"):
+        UAVGridEnv(sensor_preset="realistic", modality_states=True)
+    with pytest.raises(ValueError, match="sensors: sensor_preset='realistic' takes"):
+        UAVGridEnv(sensor_preset="realistic", sensors=SensorConfig())
+    with pytest.raises(ValueError, match="sensor_preset: unknown"):
+        UAVGridEnv(sensor_preset="vlp16")
