@@ -568,7 +568,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seed": args.seed,
         "episodes": args.episodes,
         "map": env.world.name,
-        "sensors": args.sensors,
+        "sensor_preset": args.sensors,
         "maps": list(maps),
         "dynamic": maps == ["dynamic"],
         "weather_window": list(args.weather),

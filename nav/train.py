@@ -102,6 +102,7 @@ from accel.cli import (
 from accel.outputs import prepare_out_dir, write_csv, write_figure, write_json
 from nav.agents import DQNAgent, DQNConfig, EpisodeStats, EpsilonSchedule, run_episode
 from nav.rewards import REWARDS
+from nav.sensors import SENSOR_PRESETS
 
 #: Scenario name -> registered env id.
 SCENARIOS = {"static": "nav/UAVGrid-v0", "dynamic": "nav/UAVGridDynamic-v0"}
@@ -184,6 +185,9 @@ class TrainSpec:
     height_map : str or None
         The env's height map: a bundled map name or a path to a map file (``None``: the
         env's default map, ``nav/maps/default.txt``).
+    sensor_preset : str
+        The env's sensor preset (:data:`nav.sensors.SENSOR_PRESETS`; default ``"table1"``, the
+        bundled policies' sensors; ``"realistic"`` for :mod:`nav.sensors.realistic`).
     mdqn : dict
         Keyword arguments of :class:`nav.mdqn.NoiseModel` for ``algo="mdqn"`` (default: none,
         σ measured from :class:`nav.mdqn.MDQNHardware`'s defaults).
@@ -207,6 +211,7 @@ class TrainSpec:
     convergence_window: int = 20
     convergence_threshold: float = 0.9
     height_map: str | None = None
+    sensor_preset: str = "table1"
     mdqn: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -218,6 +223,7 @@ class TrainSpec:
             "sensing": SENSING,
             "fusion": FUSION,
             "loss": ("huber", "mse"),
+            "sensor_preset": SENSOR_PRESETS,
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -237,6 +243,8 @@ class TrainSpec:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.fusion == "multi_level" and self.algo == "mdqn":
             raise ValueError("fusion 'multi_level' cannot be combined with algo 'mdqn'")
+        if self.fusion == "multi_level" and self.sensor_preset != "table1":
+            raise ValueError("fusion 'multi_level' needs sensor_preset 'table1'")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if not (math.isfinite(self.lr) and self.lr > 0):
@@ -274,12 +282,17 @@ class TrainSpec:
             max_episode_steps=cap,
             modality_states=self.fusion == "multi_level" and not training,
             height_map=self.height_map,
+            sensor_preset=self.sensor_preset,
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON form."""
+        """Plain-JSON form. ``sensor_preset`` is left out at its default ``"table1"``, so that
+        the specs recorded before the field existed (the bundled policies') still compare
+        equal; reading them back gives ``"table1"``."""
         data = asdict(self)
         data["hidden"] = list(self.hidden)
+        if data["sensor_preset"] == "table1":
+            del data["sensor_preset"]
         return data
 
 
@@ -551,6 +564,7 @@ _CLI_FIELDS = (
     "algo",
     "sensing",
     "fusion",
+    "sensor_preset",
     "episodes",
     "lr",
     "seed",
@@ -676,6 +690,7 @@ def build_parser(*, defaults: bool = True) -> OneLineParser:
     p.add_argument("--algo", choices=ALGOS)
     p.add_argument("--sensing", choices=SENSING)
     p.add_argument("--fusion", choices=FUSION)
+    p.add_argument("--sensor-preset", dest="sensor_preset", choices=SENSOR_PRESETS)
     p.add_argument("--episodes", type=positive_int)
     p.add_argument("--lr", type=positive_float)
     p.add_argument("--seed", type=seed_type)

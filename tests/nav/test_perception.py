@@ -137,3 +137,61 @@ def test_ground_truth_map_iou_is_computed_over_observed_voxels():
     summary, _ = run_episode(env, Pilot(env, explore=0.2), seed=1)
     assert 0.5 < summary["map_iou"] <= 1.0
     assert np.isfinite(summary["pose_error_m"]) and summary["w_lidar"] == 1.0
+
+
+# ============================================================================ realistic preset
+from nav.perception import REALISTIC_RUNS, plan_runs  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def realistic(tmp_path_factory):
+    out = tmp_path_factory.mktemp("perception_realistic")
+    argv = ["--episodes", "3", "--seed", "2", "--out", str(out), "--quiet"]
+    assert main([*argv, "--runs", "single", "dual", "multi", "--maps", "static", "dynamic"]) == 0
+    return out
+
+
+def test_realistic_summary_meets_the_contract(realistic):
+    summary = json.loads((realistic / "summary.json").read_text())
+    assert summary["sensor_preset"] == "realistic"
+    episodes = pd.read_csv(realistic / "episodes.csv")
+    for mode in ("single", "dual", "multi"):
+        m = summary["modes"][mode]
+        assert m.keys() >= {"iou_common", "iou_common_ci95", "coverage", "pose_error_m"}
+        rows = episodes[episodes["run"] == mode]
+        assert m["iou_common"] == pytest.approx(rows["iou_common"].mean())
+        assert 0 <= m["coverage"] <= 1 and m["iou_common_ci95"] >= 0
+    for sensor in ("lidar", "vision"):
+        frac = summary["sensors"][sensor]["unique_voxel_fraction"]
+        assert 0 < frac < 1  # on the default map each sensor sees voxels the other cannot
+    assert set(summary["conditions"]) == {
+        f"{m}{s}" for m in ("single", "dual", "multi") for s in ("", "_dynamic")
+    }
+
+
+def test_every_mode_is_scored_on_the_same_mask(realistic):
+    episodes = pd.read_csv(realistic / "episodes.csv")
+    for _, group in episodes.groupby(["map", "episode"]):
+        assert group["mask_voxels"].nunique() == 1 and group["steps"].nunique() == 1
+        assert group["lidar_unique"].nunique() == 1
+    unique = episodes["lidar_unique"] + episodes["vision_unique"]
+    assert (unique <= 1).all()
+    # dynamic flags: scored on the dynamic map; LiDAR alone has no semantics
+    dyn = episodes[episodes["map"] == "dynamic"].set_index("run")["dynamic_iou"]
+    assert (dyn.loc["single_dynamic"].fillna(0) == 0).all()
+    seen = dyn.loc[["dual_dynamic", "multi_dynamic"]].dropna()  # nan: no obstacle came near
+    assert len(seen) > 0 and ((seen >= 0) & (seen <= 1)).all()
+
+
+def test_the_realistic_preset_runs_every_mode_clean_and_degraded_on_both_maps():
+    runs = plan_runs("realistic", ["static", "dynamic"], None)
+    assert len(runs) == 2 * len(REALISTIC_RUNS) == 2 * 3 * 4
+    assert {r.degradation for r in runs} == {
+        "none",
+        "lidar_weather",
+        "vision_occluded",
+        "gps_drift",
+    }
+    assert sum(r.dynamic for r in runs) == len(REALISTIC_RUNS)
+    with pytest.raises(ValueError, match="--runs: multi_lidar_weather not a run of --sensors"):
+        plan_runs("table1", ["static"], ["multi_lidar_weather"])

@@ -528,3 +528,18 @@ def test_realistic_env_rejects_what_it_cannot_do():
         UAVGridEnv(sensor_preset="realistic", sensors=SensorConfig())
     with pytest.raises(ValueError, match="sensor_preset: unknown"):
         UAVGridEnv(sensor_preset="vlp16")
+
+
+def test_nav_train_selects_the_sensor_preset():
+    from nav.train import TrainSpec, build_parser, spec_from_args
+
+    args = build_parser().parse_args(["--sensor-preset", "realistic", "--out", "x"])
+    spec = spec_from_args(args)
+    assert spec.sensor_preset == "realistic" and spec.to_dict()["sensor_preset"] == "realistic"
+    env = spec.make_env(training=False)
+    assert env.unwrapped.sensor_preset == "realistic"
+    assert "sensor_preset" not in TrainSpec().to_dict()  # records made before it compare equal
+    with pytest.raises(ValueError, match="sensor_preset must be one of"):
+        TrainSpec(sensor_preset="lidar16")
+    with pytest.raises(ValueError, match="multi_level' needs sensor_preset 'table1'"):
+        TrainSpec(sensor_preset="realistic", fusion="multi_level")
