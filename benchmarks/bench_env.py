@@ -2,6 +2,11 @@
 
 ``python benchmarks/bench_env.py [--steps N] [--repeats R] [--env ID] [--json PATH]``
 
+Both sensor presets are measured: ``table1`` (the env's default) and ``realistic``
+(:mod:`nav.sensors.realistic`: 1,440 LiDAR beams and 600 camera rays per step, evidence fusion,
+EKF). MiniGrid's ``MiniGrid-Dynamic-Obstacles-16x16-v0`` is measured in the same run when the
+optional ``minigrid`` package is installed (skipped with a message otherwise).
+
 Each configuration of ``nav/UAVGridDynamic-v0`` (by default) is stepped ``N`` times with uniformly
 random actions (resetting at episode ends, resets included in the time), ``R`` times; the best
 repeat is reported (the least disturbed by other load on the machine), with the median beside it.
@@ -31,7 +36,12 @@ CONFIGS = (
     ("dual (LiDAR + vision)", {"sensing": "dual"}),
     ("multi (4 sensors, 3-level fusion)", {"sensing": "multi"}),
     ("multi + info['modality_states']", {"sensing": "multi", "modality_states": True}),
+    ("realistic single", {"sensing": "single", "sensor_preset": "realistic"}),
+    ("realistic dual", {"sensing": "dual", "sensor_preset": "realistic"}),
+    ("realistic multi (EKF)", {"sensing": "multi", "sensor_preset": "realistic"}),
 )
+#: The optional baseline (``pip install minigrid``).
+MINIGRID_ID = "MiniGrid-Dynamic-Obstacles-16x16-v0"
 TARGET_STEPS_PER_S = 5000.0
 
 
@@ -51,6 +61,17 @@ def measure(env_id: str, kwargs: dict, steps: int, seed: int) -> float:
     return steps / elapsed
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=5000, help="steps per repeat [5000]")
@@ -67,7 +88,27 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--steps and --repeats must be >= 1")
 
     results = []
-    for label, kwargs in CONFIGS:
+    try:
+        import minigrid  # noqa: F401  (registers its ids)
+
+        configs = (*CONFIGS, (f"MiniGrid {MINIGRID_ID}", {"env_id": MINIGRID_ID}))
+    except ImportError:
+        print(f"minigrid not installed: {MINIGRID_ID} skipped (pip install minigrid)")
+        configs = CONFIGS
+    for label, kwargs in configs:
+        env_id = kwargs.get("env_id", args.env)
+        if env_id != args.env:
+            rates = [measure(env_id, {}, args.steps, args.seed + r) for r in range(args.repeats)]
+            results.append(
+                {
+                    "config": label,
+                    "kwargs": {"env_id": env_id},
+                    "best_steps_per_s": max(rates),
+                    "median_steps_per_s": statistics.median(rates),
+                    "all_steps_per_s": rates,
+                }
+            )
+            continue
         rates = [measure(args.env, kwargs, args.steps, args.seed + r) for r in range(args.repeats)]
         results.append(
             {
@@ -86,6 +127,9 @@ def main(argv: list[str] | None = None) -> int:
             f"  {r['config']:36s} {r['best_steps_per_s']:9.0f} / {r['median_steps_per_s']:9.0f}"
             f"   {r['ratio_to_sensing_off']:.3f} x sensing off"
         )
+    by_label = {r["config"]: r["best_steps_per_s"] for r in results}
+    realistic = by_label["realistic multi (EKF)"]
+    print(f"realistic multi vs table1 multi: {realistic / results[3]['best_steps_per_s']:.3f} x")
     multi = results[3]["best_steps_per_s"]
     met = multi >= TARGET_STEPS_PER_S
     verdict = "met" if met else "NOT met"
@@ -105,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             "machine": platform.machine(),
             "target_steps_per_s": TARGET_STEPS_PER_S,
             "target_met": met,
+            "cpu": _cpu_model(),
             "results": results,
         }
         args.json.parent.mkdir(parents=True, exist_ok=True)

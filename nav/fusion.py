@@ -776,18 +776,24 @@ class EvidenceFusion:
         if len(evidence) != len(self.sensors):
             raise ValueError(f"expected evidence of {self.sensors}, got {len(evidence)} scans")
         total = []
-        self._hit.fill(False)
+        hit = self._hit.reshape(-1)
+        hit.fill(False)
+        base = self.fused.base(cell)
+        offsets = self.fused.window_offsets
+        flat, sem = self.fused.log_odds_flat, self.semantic.reshape(-1)
+        lo, hi = self.fused._lmin, self.fused._lmax
         for ev in evidence:
-            self.fused.add(cell, ev.delta)
-            self._hit |= (ev.delta > 0).reshape(self._hit.shape)
-            total.append(float(np.abs(ev.delta).sum()))
+            idx = np.flatnonzero(ev.observed)
+            where = base + offsets.take(idx)
+            delta = ev.delta.take(idx)
+            flat[where] = np.clip(flat.take(where) + delta, lo, hi)
+            hit[idx[delta > 0]] = True
+            total.append(float(np.abs(delta).sum()))
             if ev.semantic is not None:
-                sl = tuple(
-                    slice(c, c + 2 * h + 1) for c, h in zip(cell, self.window.half, strict=True)
-                )
-                view = self.semantic[sl]
-                view += ev.semantic.reshape(view.shape)
-                np.clip(view, -self.params.semantic_clamp, self.params.semantic_clamp, out=view)
+                idx = np.flatnonzero(ev.semantic)
+                where = base + offsets.take(idx)
+                c = self.params.semantic_clamp
+                sem[where] = np.clip(sem.take(where) + ev.semantic.take(idx), -c, c)
         s = sum(total)
         self.weights = np.array([v / s for v in total]) if s > 0 else np.zeros(len(total))
         return self.weights

@@ -297,7 +297,7 @@ def producers(sizes: Sizes, seed: int, work: Path) -> list[Producer]:
             "nav.perception",
             (
                 "--episodes", str(sizes.perception_episodes), "--seed", str(seed),
-                "--runs", *PERCEPTION_RUNS, "--quiet",
+                "--runs", *PERCEPTION_RUNS, "--maps", "static", "--quiet",
             ),
         ),
     ]  # fmt: skip

@@ -213,6 +213,9 @@ VIEWS: dict[str, View] = {
         extra=(
             Quantity("Average IoU, known voxels", "-", "ours_iou_known_mean"),
             Quantity("IoU variance, known voxels", "-", "ours_iou_known_var"),
+            Quantity("Average IoU, common voxel mask", "-", "ours_iou_common_mean"),
+            Quantity("Coverage of the common mask", "-", "ours_coverage"),
+            Quantity("Pose error", "m", "ours_pose_error_m"),
             Quantity("Episodes", "-", "ours_episodes"),
         ),
         n=(("ours_episodes", "episodes per scheme"),),

@@ -186,6 +186,12 @@ PERCEPTION_COLUMNS = {
     "ours_iou_known_mean": "as ours_iou_mean, only voxels the map has evidence for [-]",
     "ours_iou_known_mean_ci95": "as ours_iou_mean_ci95, for ours_iou_known_mean [-]",
     "ours_iou_known_var": "as ours_iou_var, only voxels the map has evidence for [-]",
+    "ours_iou_common_mean": "mean over episodes of the final map's IoU over the common voxel "
+    "mask (what the full suite could see from the flown trajectory) [-]",
+    "ours_iou_common_mean_ci95": "half-width of the 95 % Student-t interval of "
+    "ours_iou_common_mean [-]",
+    "ours_coverage": "mean fraction of the common mask the scheme's map has evidence for [-]",
+    "ours_pose_error_m": "mean pose error of the scheme [m]",
     "ours_episodes": "episodes per scheme [-]",
 }
 
@@ -226,10 +232,22 @@ def perception_table(outcome: Outcome) -> Table:
                 "ours_episodes": summary["episodes"],
                 **cis.get(scheme, {}),
             }
+            mode = summary.get("modes", {}).get(scheme)
+            if mode is not None:
+                ours[scheme].update(
+                    {
+                        "ours_iou_common_mean": mode["iou_common"],
+                        "ours_iou_common_mean_ci95": mode["iou_common_ci95"],
+                        "ours_coverage": mode["coverage"],
+                        "ours_pose_error_m": mode["pose_error_m"],
+                    }
+                )
         definition = summary.get("iou_definition", "")
+        preset = summary.get("sensor_preset", "table1")
     else:
         notes = {row["scheme"]: NOT_AVAILABLE + outcome.reason for row in TABLE3.rows}
         definition = ""
+        preset = ""
     frame = assemble(TABLE3, ours, PERCEPTION_COLUMNS, notes)
     return Table(
         "table3_perception",
@@ -242,6 +260,7 @@ def perception_table(outcome: Outcome) -> Table:
                 "Our schemes: single = LiDAR only, dual = LiDAR + vision (feature level), "
                 "multi = LiDAR, vision, IMU and GPS with three-level fusion; every scheme flies "
                 "the same scripted trajectories (nav.perception).",
+                f"Sensors (ours): nav.sensors preset {preset!r}." if preset else "",
                 f"IoU definition (ours): {definition}" if definition else "",
             )
             if n

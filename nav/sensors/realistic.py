@@ -401,6 +401,15 @@ class _RayTable:
         self.t_in = np.where(seg.valid, seg.t_in, np.inf)  # [cells]
         self.rows = np.arange(self.n)
         self.slots = np.arange(self.k)
+        # entry distances made increasing across rows (row r shifted by r * span; padding at
+        # max_range + 2), so that one searchsorted finds each ray's slot of a distance
+        self._max_q = float(max_range_cells) + 1.0
+        self._span = float(max_range_cells) + 3.0
+        padded = np.where(seg.valid, seg.t_in, float(max_range_cells) + 2.0)
+        self._t_in_shifted = (padded + self.rows[:, None] * self._span).ravel()
+        self._t_in_flat = padded.ravel()
+        self._window_flat = self.window_index.ravel()
+        self._slots_flat = np.tile(self.slots, self.n)
 
     @staticmethod
     def reach(directions: np.ndarray, max_range_cells: float) -> np.ndarray:
@@ -433,17 +442,20 @@ class _RayTable:
         """Per-voxel evidence of the returned rays (module doc): the endpoint is the slot whose
         entry face is nearest the measured range, the slots before it are free."""
         rows = np.flatnonzero(returned)
-        t_in = self.t_in[rows]
-        q = measured_cells[rows, None]
-        # slots up to the true hit's + 1 are candidates (beyond it the ray is inside an obstacle)
-        cand = self.slots[None, :] <= np.minimum(first[rows] + 1, self.k - 1)[:, None]
-        cand &= self.valid[rows]
-        end = np.where(cand, np.abs(t_in - q), np.inf).argmin(axis=1)
-        win = self.window_index[rows]
-        occ_idx = win[np.arange(len(rows)), end]
-        free_mask = self.slots[None, :] < end[:, None]
-        free_idx = win[free_mask]
-        free_w = np.broadcast_to(l_free[rows, None], free_mask.shape)[free_mask]
+        q = np.clip(measured_cells[rows], 0.0, self._max_q)
+        # the slot whose entry face is nearest q: the last face at or before q, or the next
+        after = np.searchsorted(self._t_in_shifted, q + rows * self._span, side="right")
+        before = after - 1  # >= the row's first slot: its entry is 0 <= q
+        last = rows * self.k + np.minimum(first[rows] + 1, self.k - 1)  # no deeper than this
+        np.minimum(after, last, out=after)
+        nearer = np.abs(self._t_in_flat.take(after) - q) < np.abs(q - self._t_in_flat.take(before))
+        end = np.where(nearer & (after > before), after, np.minimum(before, last))
+        occ_idx = self._window_flat.take(end)
+        n_free = self._slots_flat.take(end)  # slots 0 .. end - 1 of the row are free
+        starts = rows * self.k
+        free_flat = np.repeat(starts - np.cumsum(n_free) + n_free, n_free) + np.arange(n_free.sum())
+        free_idx = self._window_flat.take(free_flat)
+        free_w = np.repeat(l_free[rows], n_free)
         n_occ = np.bincount(occ_idx, minlength=size)
         s_occ = np.bincount(occ_idx, weights=l_hit[rows], minlength=size)
         n_free = np.bincount(free_idx, minlength=size)
