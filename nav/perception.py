@@ -9,16 +9,16 @@ Sensor presets (``--sensors``, :data:`nav.sensors.SENSOR_PRESETS`)
 
 Common voxel mask
     Every mode is also scored over the same voxels: the *common mask* of an episode is what the
-    full suite (LiDAR and vision, noise-free, undegraded; :meth:`nav.env.UAVGridEnv.visible_voxels`)
-    could observe from the flown trajectory, minus voxels a dynamic obstacle occupied during the
-    episode (their truth changes; they are scored by the dynamic-class score). The modes fly the
-    same trajectories, so the mask is the same for all of them. ``iou_common`` is the IoU of
-    the episode's final map (probability > 0.5, evidence registered at the mode's own pose
-    estimate) against the static truth over the mask; ``coverage`` the fraction of the mask the
-    map has any evidence for; ``lidar_unique`` / ``vision_unique`` the fraction of the mask's
-    occupied voxels that only that sensor could see. ``dynamic_iou`` pools, over the steps,
-    the observation's dynamic flags (at the estimated voxel) against the true dynamic plan
-    cells around the true voxel.
+    full suite (LiDAR and vision, noise-free, undegraded;
+    :meth:`nav.env.UAVGridEnv.visible_voxels`) could observe from the flown trajectory, minus
+    voxels a dynamic obstacle occupied during the episode (their truth changes; they are scored
+    by the dynamic-class score). The modes fly the same trajectories, so the mask is the same
+    for all of them. ``iou_common`` is the IoU of the episode's final map (probability > 0.5,
+    evidence registered at the mode's own pose estimate) against the static truth over the
+    mask; ``coverage`` the fraction of the mask the map has any evidence for;
+    ``lidar_unique`` / ``vision_unique`` the fraction of the mask's occupied voxels that only
+    that sensor could see. ``dynamic_iou`` pools, over the steps, the observation's dynamic
+    flags (at the estimated voxel) against the true dynamic plan cells around the true voxel.
 
 For single (LiDAR), dual (LiDAR + vision) and multi-modal (all four sensors, three-level fusion)
 sensing, the drone flies the same trajectories and the study compares, every step, the occupancy
@@ -28,8 +28,8 @@ with the true occupancy around the true pose. An episode's IoU is pooled over it
 true patch is empty, so averaging ratios would mostly count those); the table reports the mean
 and the sample variance of episode IoUs. ``iou`` counts unknown voxels as free; ``iou_known``
 keeps only voxels the map has evidence for (voxels no sensor can see, such as the inside of a
-building, then do not count). Degraded runs (vision
-occluded, GPS drifting) compare adaptive (residual-based) with fixed (noise-model) weights.
+building, then do not count). With ``table1`` the degraded runs (vision occluded, GPS
+drifting) compare adaptive (residual-based) with fixed (noise-model) weights.
 
 Trajectories
     The paper keeps the decision maker fixed and changes only the perception source; here the
@@ -41,12 +41,16 @@ Trajectories
 Outputs in ``--out DIR``
     ``episodes.csv``: one row per run and episode, columns :data:`EPISODE_COLUMNS`.
     ``steps.csv``: one row per run, episode and step, columns :data:`STEP_COLUMNS`.
-    ``perception.png``: IoU per run (mean and standard deviation) and the fusion weights and
-    pose error over time in the degraded runs.
-    ``summary.json``: per run ``iou_mean``, ``iou_var`` (sample variance over episodes), weights
-    and pose error, the Table 3 comparison with the paper's values, and the degraded-run
-    comparisons: IoU, weight and pose error in the degradation's window, and the pose error
-    over the :data:`AFTER_STEPS` steps after it (how fast the estimate recovers).
+    ``perception.png``: common-mask IoU per run (mean and 95 % interval) with the observation
+    IoU, the fusion weights in the degraded ``table1`` runs, and the pose error over time.
+    ``summary.json``: ``modes.{single,dual,multi}`` (the clean runs on the first map:
+    ``iou_common``, ``coverage``, ``pose_error_m``, ``dynamic_iou``, each with ``*_ci95``, the
+    95 % Student-t half-width over episodes), ``sensors.{lidar,vision}.unique_voxel_fraction``
+    (over those runs' episodes), ``conditions`` (the same figures for every run); per run
+    (``runs``) ``iou_mean``, ``iou_var`` (sample variance over episodes), weights and pose
+    error; the Table 3 comparison with the paper's values; and, with ``table1``, the
+    degraded-run comparisons: IoU, weight and pose error in the degradation's window, and the
+    pose error over the :data:`AFTER_STEPS` steps after it (how fast the estimate recovers).
 """
 
 from __future__ import annotations
