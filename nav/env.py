@@ -346,6 +346,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
     and ``dual`` report gps 1 while they have a fix. ``decision_weights`` are the (lidar,
     vision) evidence shares and 0 for imu_gps; ``modality_states=True`` is refused (decision-
     level fusion is defined for the ``table1`` preset only). ``fusion`` has no effect.
+    ``last_evidence`` holds the step's :class:`~nav.sensors.Evidence` (LiDAR, then camera).
 
     ## Version History
     - v0: Initial version.
@@ -480,6 +481,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         )
         self._heading = 0
         self._gps_used = False
+        self.last_evidence: list[Any] = []
         self._finish_init(half, window)
 
     def _init_observation(self, half: tuple[int, ...], window: Any) -> None:
@@ -694,6 +696,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
                 )
             )
         self.occupancy.update(s.cell, evidence)
+        self.last_evidence = evidence
 
     def visible_voxels(self) -> dict[str, np.ndarray]:
         """World voxels each sensor of the full suite (lidar, vision) would observe from the

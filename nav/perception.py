@@ -17,7 +17,9 @@ Common voxel mask
     evidence registered at the mode's own pose estimate) against the static truth over the
     mask; ``coverage`` the fraction of the mask the map has any evidence for;
     ``lidar_unique`` / ``vision_unique`` the fraction of the mask's occupied voxels that only
-    that sensor could see. ``dynamic_iou`` pools, over the steps, the observation's dynamic
+    that sensor could see. ``iou_common_true_pose`` / ``coverage_true_pose`` (realistic
+    preset): the same for the same scans registered at the true voxel, the sensing without the
+    pose error. ``dynamic_iou`` pools, over the steps, the observation's dynamic
     flags (at the estimated voxel) against the true dynamic plan cells around the true voxel.
 
 For single (LiDAR), dual (LiDAR + vision) and multi-modal (all four sensors, three-level fusion)
@@ -75,7 +77,7 @@ from accel.cli import (
 from accel.outputs import prepare_out_dir, write_csv, write_figure, write_json
 from accel.stats import mean_ci95
 from nav.env import UAVGridEnv
-from nav.fusion import iou
+from nav.fusion import EvidenceFusion, iou
 from nav.sensors import SENSOR_PRESETS, Degradations
 from nav.world import ACTION_DELTAS, bfs_distances
 
@@ -110,6 +112,8 @@ EPISODE_COLUMNS = (
     "lidar_unique",
     "vision_unique",
     "dynamic_iou",
+    "iou_common_true_pose",
+    "coverage_true_pose",
 )
 STEP_COLUMNS = (
     "run",
@@ -237,11 +241,19 @@ def run_episode(
     seen["vision"] = seen["lidar"].copy()
     dynamic_ever = np.zeros(env.world.shape[:2], dtype=bool)
     dyn_counts = [0, 0]
+    # the same evidence registered at the true voxel: what the sensors give without pose error
+    oracle = (
+        EvidenceFusion(env.world.shape, env.suite.window, env.occupancy.sensors)
+        if env.sensor_preset == "realistic"
+        else None
+    )
 
     def record(info: dict) -> None:
         true_m = (np.array(info["pose"], dtype=float) + 0.5) * c
         for name, mask in env.visible_voxels().items():
             seen[name] |= mask
+        if oracle is not None:
+            oracle.update(info["pose"], env.last_evidence)
         cells = info["dynamic_obstacles"]
         dynamic_ever[cells[:, 0], cells[:, 1]] = True
         d_inter, d_union = env.dynamic_overlap()
@@ -305,6 +317,12 @@ def run_episode(
         if n_occ
         else float("nan"),
         "dynamic_iou": dyn_counts[0] / dyn_counts[1] if dyn_counts[1] else float("nan"),
+        "iou_common_true_pose": float("nan")
+        if oracle is None
+        else iou(oracle.fused.occupied(), static, mask),
+        "coverage_true_pose": float("nan")
+        if oracle is None or not n_mask
+        else float((oracle.observed() & mask).sum()) / n_mask,
     }
     return summary, rows
 
@@ -321,7 +339,14 @@ def _pooled_rows(rows: pd.DataFrame) -> float:
 def _common_scores(e: pd.DataFrame) -> dict[str, float | int]:
     """Mean and 95 % half-width over episodes of the common-mask scores of one run."""
     out: dict[str, float | int] = {}
-    for key in ("iou_common", "coverage", "pose_error_m", "dynamic_iou"):
+    for key in (
+        "iou_common",
+        "coverage",
+        "pose_error_m",
+        "dynamic_iou",
+        "iou_common_true_pose",
+        "coverage_true_pose",
+    ):
         m = mean_ci95(e[key])
         out[key] = m.mean
         out[f"{key}_ci95"] = m.ci95
@@ -334,6 +359,8 @@ def _contract(per_run: dict, episodes: pd.DataFrame) -> dict:
     unique-voxel fractions over those runs' episodes)."""
     keys = ("iou_common", "iou_common_ci95", "coverage", "coverage_ci95", "pose_error_m")
     keys += ("pose_error_m_ci95", "dynamic_iou", "dynamic_iou_ci95", "n_episodes")
+    keys += ("iou_common_true_pose", "iou_common_true_pose_ci95", "coverage_true_pose")
+    keys += ("coverage_true_pose_ci95",)
     out: dict = {}
     clean = [r for r in per_run.values() if r["degradation"] == "none"]
     first_map = clean[0]["map"] if clean else None

@@ -164,6 +164,9 @@ def test_realistic_summary_meets_the_contract(realistic):
     for sensor in ("lidar", "vision"):
         frac = summary["sensors"][sensor]["unique_voxel_fraction"]
         assert 0 < frac < 1  # on the default map each sensor sees voxels the other cannot
+    for mode in ("single", "dual", "multi"):  # the sensing without the pose error
+        m = summary["modes"][mode]
+        assert 0 <= m["iou_common_true_pose"] <= 1 and 0 <= m["coverage_true_pose"] <= 1
     assert set(summary["conditions"]) == {
         f"{m}{s}" for m in ("single", "dual", "multi") for s in ("", "_dynamic")
     }
