@@ -456,10 +456,10 @@ class _RayTable:
         free_flat = np.repeat(starts - np.cumsum(n_free) + n_free, n_free) + np.arange(n_free.sum())
         free_idx = self._window_flat.take(free_flat)
         free_w = np.repeat(l_free[rows], n_free)
-        n_occ = np.bincount(occ_idx, minlength=size)
-        s_occ = np.bincount(occ_idx, weights=l_hit[rows], minlength=size)
-        n_free = np.bincount(free_idx, minlength=size)
-        s_free = np.bincount(free_idx, weights=free_w, minlength=size)
+        both = np.concatenate([occ_idx, free_idx + size])  # occupied counts, then free
+        counts = np.bincount(both, minlength=2 * size)
+        sums = np.bincount(both, weights=np.concatenate([l_hit[rows], free_w]), minlength=2 * size)
+        n_occ, n_free, s_occ, s_free = counts[:size], counts[size:], sums[:size], sums[size:]
         occupied = n_occ > 0
         free = (n_free > 0) & ~occupied
         delta = np.zeros(size)
@@ -625,16 +625,22 @@ class StereoCamera:
             target = (lab == STATIC) | (lab == DYNAMIC)
             depth = target & ~((lab == STATIC) & (mat == TEXTURELESS))
             z_true = np.where(depth, t_first * self.cell_size_m * self.cos_axis[heading], 0.0)
+            sigma_z = self.params.depth_sigma_m(z_true)
+            l_hit, l_free = self.params.ism.log_odds(
+                sigma_z / self.cos_axis[heading], self.cell_size_m
+            )
             if len(self._cache) >= _CACHE_SIZE:
                 self._cache.clear()
-            hit = self._cache.setdefault(key, (first, depth, lab == DYNAMIC, z_true))
+            hit = self._cache.setdefault(
+                key, (first, depth, lab == DYNAMIC, z_true, sigma_z, l_hit, l_free)
+            )
         return hit
 
     def visible(
         self, grid: LabelGrid, materials: Materials, cell: Sequence[int], heading: int
     ) -> np.ndarray:
         """Window voxels a clean, noise-free frame from ``cell`` observes (bool (W,))."""
-        first, depth, _, _ = self._geometry(grid, materials, cell, heading)
+        first, depth = self._geometry(grid, materials, cell, heading)[:2]
         return self.tables[heading].visible(depth, first, self.size)
 
     def measure(
@@ -658,13 +664,11 @@ class StereoCamera:
                 np.full(self.tables[heading].n, np.nan),
             )
         table = self.tables[heading]
-        first, depth, dynamic, z_true = self._geometry(grid, materials, cell, heading)
+        geometry = self._geometry(grid, materials, cell, heading)
+        first, depth, dynamic, z_true, sigma_z, l_hit, l_free = geometry
         cos = self.cos_axis[heading]
-        sigma_z = p.depth_sigma_m(z_true)
         z = z_true + sigma_z * rng.standard_normal(table.n)
         returned = depth & (z > 0) & (z <= p.max_range_m)
-        sigma_r = sigma_z / cos
-        l_hit, l_free = p.ism.log_odds(sigma_r, self.cell_size_m)
         measured = z / cos / self.cell_size_m
         delta, observed = table.evidence(returned, first, measured, l_hit, l_free, self.size)
         # semantics: each returned ray's label through the confusion matrix, its LLR at the
