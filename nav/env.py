@@ -347,6 +347,8 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
     vision) evidence shares and 0 for imu_gps; ``modality_states=True`` is refused (decision-
     level fusion is defined for the ``table1`` preset only). ``fusion`` has no effect.
     ``last_evidence`` holds the step's :class:`~nav.sensors.Evidence` (LiDAR, then camera).
+    Each sensor draws from its own generator, spawned from ``np_random`` at reset, so runs
+    that differ in one sensor's degradation share the other sensors' noise.
 
     ## Version History
     - v0: Initial version.
@@ -482,6 +484,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._heading = 0
         self._gps_used = False
         self.last_evidence: list[Any] = []
+        self._sensor_rngs: dict[str, np.random.Generator] = {}
         self._finish_init(half, window)
 
     def _init_observation(self, half: tuple[int, ...], window: Any) -> None:
@@ -534,7 +537,11 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._events = StepEvents()
         start_m = (np.array(self.world.start, dtype=float) + 0.5) * self.world.cell_size_m
         if self.sensor_preset == "realistic":
-            self.suite.reset(start_m, self.np_random)
+            # one stream per sensor, spawned from np_random: a degradation that changes how
+            # many numbers one sensor draws leaves the others' noise as it was
+            streams = self.np_random.spawn(4)
+            self._sensor_rngs = dict(zip(("lidar", "camera", "imu", "gps"), streams, strict=True))
+            self.suite.reset(start_m, self._sensor_rngs["gps"], self._sensor_rngs["imu"])
             to_goal = np.subtract(self.world.goal[:2], self.world.start[:2])
             axis = int(np.argmax(np.abs(to_goal)))
             plan = [0, 0]
@@ -662,15 +669,16 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self, command_m: Sequence[float], moved_m: Sequence[float], true_m: np.ndarray
     ) -> None:
         """:meth:`_sense` for the ``realistic`` preset (the class doc's "Realistic preset")."""
-        state, s, rng, suite = self._state, self._sense_state, self.np_random, self.suite
+        state, s, suite = self._state, self._sense_state, self.suite
+        rngs = self._sensor_rngs
         t = state.t
         cx, cy = float(command_m[0]), float(command_m[1])
         if cx or cy:
             self._heading = HEADINGS.index((int(np.sign(cx)), int(np.sign(cy))))
-        fix = suite.gps.measure(true_m, suite.gps_drift(t), suite.gps_outage(t), rng)
+        fix = suite.gps.measure(true_m, suite.gps_drift(t), suite.gps_outage(t), rngs["gps"])
         if self.sensing == "multi":
             if t > 0:
-                imu = suite.imu.measure(moved_m, suite.imu_bias(t), rng)
+                imu = suite.imu.measure(moved_m, suite.imu_bias(t), rngs["imu"])
                 move = abs(cx) + abs(cy) + abs(float(command_m[2]))
                 self.pose_fusion.predict(imu.delta_m, t, move)
             self.pose_fusion.update(fix.position_m)
@@ -685,14 +693,21 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             for v, n in zip(s.position_m.tolist(), self.world.shape, strict=True)
         )
         evidence = [
-            suite.lidar.measure(suite.grid, suite.materials, state.pos, suite.foggy(t), rng)
+            suite.lidar.measure(
+                suite.grid, suite.materials, state.pos, suite.foggy(t), rngs["lidar"]
+            )
         ]
         s.occluded = False
         if self.sensing in ("dual", "multi"):
             s.occluded = suite.camera_failed(t)
             evidence.append(
                 suite.camera.measure(
-                    suite.grid, suite.materials, state.pos, self._heading, s.occluded, rng
+                    suite.grid,
+                    suite.materials,
+                    state.pos,
+                    self._heading,
+                    s.occluded,
+                    rngs["camera"],
                 )
             )
         self.occupancy.update(s.cell, evidence)

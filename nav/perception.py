@@ -48,7 +48,9 @@ Outputs in ``--out DIR``
     ``summary.json``: ``modes.{single,dual,multi}`` (the clean runs on the first map:
     ``iou_common``, ``coverage``, ``pose_error_m``, ``dynamic_iou``, each with ``*_ci95``, the
     95 % Student-t half-width over episodes), ``sensors.{lidar,vision}.unique_voxel_fraction``
-    (over those runs' episodes), ``conditions`` (the same figures for every run); per run
+    (over those runs' episodes), ``paired`` (per-episode differences between the modes with
+    95 % intervals: the runs share trajectories and, in the realistic preset, the noise of the
+    sensors they have in common), ``conditions`` (the same figures for every run); per run
     (``runs``) ``iou_mean``, ``iou_var`` (sample variance over episodes), weights and pose
     error; the Table 3 comparison with the paper's values; and, with ``table1``, the
     degraded-run comparisons: IoU, weight and pose error in the degradation's window, and the
@@ -378,6 +380,20 @@ def _contract(per_run: dict, episodes: pd.DataFrame) -> dict:
             }
             for s in ("lidar", "vision")
         }
+        # paired per-episode differences (same trajectories; single and dual share the GNSS
+        # noise, dual and multi the LiDAR and camera noise)
+        paired = {}
+        for a, b in (("dual", "single"), ("multi", "dual"), ("multi", "single")):
+            if a in modes and b in modes:
+                ea = episodes[episodes["run"] == modes[a]["run"]].set_index("episode")
+                eb = episodes[episodes["run"] == modes[b]["run"]].set_index("episode")
+                diff = {}
+                for key in ("iou_common", "coverage", "iou_common_true_pose", "coverage_true_pose"):
+                    m = mean_ci95(ea[key] - eb[key])
+                    diff[key] = m.mean
+                    diff[f"{key}_ci95"] = m.ci95
+                paired[f"{a}_minus_{b}"] = diff
+        out["paired"] = paired
         out["conditions"] = {
             name: {"sensing": r["sensing"], "degradation": r["degradation"], "map": r["map"]}
             | {k: r[k] for k in keys}

@@ -778,10 +778,17 @@ class RealisticSuite:
         self.imu = Imu(c.imu, step_s)
         self.gps = Gnss(c.gps, step_s)
 
-    def reset(self, position_m: Sequence[float], rng: np.random.Generator) -> None:
-        """Reset the stateful sensors (IMU biases and dead reckoning, GNSS bias and drift)."""
-        self.imu.reset(position_m, rng)
-        self.gps.reset(rng)
+    def reset(
+        self,
+        position_m: Sequence[float],
+        gps_rng: np.random.Generator,
+        imu_rng: np.random.Generator | None = None,
+    ) -> None:
+        """Reset the stateful sensors (IMU biases and dead reckoning, GNSS bias and drift),
+        drawing the new GNSS bias from ``gps_rng`` and the IMU's from ``imu_rng`` (default
+        ``gps_rng``)."""
+        self.imu.reset(position_m, gps_rng if imu_rng is None else imu_rng)
+        self.gps.reset(gps_rng)
 
     def set_dynamic(self, cells: Sequence[Sequence[int]]) -> None:
         """Place the dynamic obstacles (plan cells) in the label grid."""

@@ -198,3 +198,17 @@ def test_the_realistic_preset_runs_every_mode_clean_and_degraded_on_both_maps():
     assert sum(r.dynamic for r in runs) == len(REALISTIC_RUNS)
     with pytest.raises(ValueError, match="--runs: multi_lidar_weather not a run of --sensors"):
         plan_runs("table1", ["static"], ["multi_lidar_weather"])
+
+
+def test_paired_differences_are_the_mean_of_per_episode_differences(realistic):
+    summary = json.loads((realistic / "summary.json").read_text())
+    episodes = pd.read_csv(realistic / "episodes.csv")
+    a = episodes[episodes["run"] == "dual"].set_index("episode")["iou_common_true_pose"]
+    b = episodes[episodes["run"] == "single"].set_index("episode")["iou_common_true_pose"]
+    diff = summary["paired"]["dual_minus_single"]
+    assert diff["iou_common_true_pose"] == pytest.approx((a - b).mean())
+    # single and dual share the GNSS noise: the same pose error episode by episode
+    pose = episodes[episodes["map"] == "static"].pivot(
+        index="episode", columns="run", values="pose_error_m"
+    )
+    assert np.allclose(pose["single"], pose["dual"])
