@@ -84,6 +84,23 @@ EPISODE_COLUMNS = (
 )  # fmt: skip
 
 
+#: Columns of ``movers.csv``: the moving obstacles' plan cells (a mover fills its whole
+#: column) at world step ``t`` of each episode, ``t = 0`` the start; steps.csv's step k ends
+#: at ``t = k + 1``.
+MOVER_COLUMNS = ("episode", "t", "mover", "x", "y")
+
+
+def mover_rows(world: Any, episode: int, steps: int) -> list[dict[str, int]]:
+    """The ``movers.csv`` rows of an episode of ``steps`` steps in ``world`` (its movers as
+    the episode drew them): one per mover per world step ``t = 0 .. steps``."""
+    cells = world.dynamic_trajectory(steps)  # (steps + 1, M, 2): [x, y]
+    return [
+        {"episode": episode, "t": t, "mover": m, "x": int(x), "y": int(y)}
+        for t, movers in enumerate(cells)
+        for m, (x, y) in enumerate(movers)
+    ]
+
+
 def setpoint_ned(cell: tuple[int, int, int], cell_size_m: float) -> tuple[float, float, float]:
     """NED setpoint [m] of a world voxel (x east, y north, z up): its centre."""
     x, y, z = cell
@@ -291,6 +308,8 @@ class RunResult:
     """Why the run stopped early (a runtime failure after the finished episodes), or None."""
     host_inference_s: list[float] = field(default_factory=list)
     """Measured host wall time of every inference [s] (the simulator's cost)."""
+    movers: list[dict[str, int]] = field(default_factory=list)
+    """The moving obstacles' cells per world step (:data:`MOVER_COLUMNS`)."""
 
 
 class CoSimulation:
@@ -365,6 +384,7 @@ class CoSimulation:
                 for episode in range(self.scenario.episodes):
                     steps, summary = self._episode(link, episode, start, result.host_inference_s)
                     result.steps.extend(steps)
+                    result.movers.extend(mover_rows(self.env.world, episode, len(steps)))
                     result.episodes.append(summary)
                     result.link_stats = link.stats.as_dict()
                     result.host_time_s = time.perf_counter() - began

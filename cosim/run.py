@@ -10,6 +10,9 @@ leaves its finished episodes readable:
     One row per step (:data:`cosim.master.STEP_COLUMNS`), simulated quantities only.
 ``episodes.csv``
     One row per episode (:data:`cosim.master.EPISODE_COLUMNS`).
+``movers.csv``
+    The moving obstacles' plan cells at every world step of every episode
+    (:data:`cosim.master.MOVER_COLUMNS`); no rows without movers.
 ``ledger.csv``
     Energy and latency by component: the memristive accelerator's ledger (programming and
     all inferences) and the modelled digital platform (``hardware = digital_<platform>``)
@@ -243,13 +246,14 @@ def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
 def write_outputs(out: Path, scenario: Any, result: Any, env: Any, command: str) -> None:
     """Write (or rewrite) every output of the run so far, each atomically; ``command`` is the
     command line recorded in summary.json."""
-    from cosim.master import EPISODE_COLUMNS, STEP_COLUMNS
+    from cosim.master import EPISODE_COLUMNS, MOVER_COLUMNS, STEP_COLUMNS
     from cosim.report import render_report
 
     steps = pd.DataFrame(result.steps, columns=list(STEP_COLUMNS))
     episodes = pd.DataFrame(result.episodes, columns=list(EPISODE_COLUMNS))
     write_csv(out / "steps.csv", steps)
     write_csv(out / "episodes.csv", episodes)
+    write_csv(out / "movers.csv", pd.DataFrame(result.movers, columns=list(MOVER_COLUMNS)))
     write_csv(out / "ledger.csv", _ledger_frame(result))
     summary = _summary(scenario, result, command)
     write_json(out / "summary.json", summary)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import base64
 import io
+import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -242,17 +243,24 @@ def energy_components(
 def flight(slug: str, runs: Mapping[str, Sequence[Outcome]], out_dir: Path | None) -> Figure | None:
     """Setpoints and flown track (top view), altitude and tracking error over time, for
     episode 0 of chip instance 0 of each mode."""
-    flown = {}
+    flown, movers = {}, None
     for mode, outcomes in runs.items():
         for outcome in outcomes[:1]:
             path = outcome.out_dir / "steps.csv"
             if outcome.ok and path.is_file():
                 steps = pd.read_csv(path)
-                flown[mode] = steps[steps["episode"] == steps["episode"].min()]
+                episode = steps["episode"].min()
+                flown[mode] = steps[steps["episode"] == episode]
+                if movers is None:
+                    movers = _movers(outcome.out_dir, episode)
     if not flown:
         return None
     plt = _plt()
     fig, (top, alt, err) = plt.subplots(1, 3, figsize=(13, 4), layout="constrained")
+    if movers is not None:
+        for k, (_, track) in enumerate(movers.groupby("mover")):
+            top.plot(track["east_m"], track["north_m"], "-", lw=4, color="0.8", zorder=0,
+                     label="moving obstacles' tracks" if k == 0 else None)  # fmt: skip
     for mode, steps in flown.items():
         line = top.plot(steps["flown_e_m"], steps["flown_n_m"], lw=1.5, label=f"{mode}: flown")
         top.plot(
@@ -276,10 +284,25 @@ def flight(slug: str, runs: Mapping[str, Sequence[Outcome]], out_dir: Path | Non
     return save(
         fig,
         f"{slug}_flight",
-        "Flown track against the setpoints, altitude and "
-        "tracking error (steps.csv; moving obstacles are not recorded in it).",
+        "Flown track against the setpoints with the moving obstacles' tracks (grey), altitude "
+        "and tracking error (steps.csv, movers.csv).",
         out_dir,
     )
+
+
+def _movers(out_dir: Path, episode: int) -> pd.DataFrame | None:
+    """An episode's moving-obstacle cells from a run's ``movers.csv`` with their centres in
+    metres (``east_m``, ``north_m``; the cell size from ``summary.json``), or None."""
+    path = out_dir / "movers.csv"
+    if not path.is_file():
+        return None
+    movers = pd.read_csv(path)
+    movers = movers[movers["episode"] == episode]
+    if movers.empty:
+        return None
+    summary = json.loads((out_dir / "summary.json").read_text())
+    cell = summary.get("scenario_config", {}).get("vehicle", {}).get("cell_size_m", 1.0)
+    return movers.assign(east_m=(movers["x"] + 0.5) * cell, north_m=(movers["y"] + 0.5) * cell)
 
 
 def learning(slug: str, outcome: Outcome, out_dir: Path | None) -> Figure | None:

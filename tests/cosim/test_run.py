@@ -14,7 +14,7 @@ import sys
 import pandas as pd
 import pytest
 
-from cosim.master import EPISODE_COLUMNS, STEP_COLUMNS
+from cosim.master import EPISODE_COLUMNS, MOVER_COLUMNS, STEP_COLUMNS
 from cosim.mavlink import read_tlog
 from cosim.run import main
 
@@ -59,6 +59,7 @@ def test_outputs_follow_the_contract(tmp_path, checkpoint):
     assert names == {
         "steps.csv",
         "episodes.csv",
+        "movers.csv",
         "ledger.csv",
         "summary.json",
         "flight.tlog",
@@ -68,6 +69,19 @@ def test_outputs_follow_the_contract(tmp_path, checkpoint):
     episodes = pd.read_csv(out / "episodes.csv")
     assert tuple(steps.columns) == STEP_COLUMNS and tuple(episodes.columns) == EPISODE_COLUMNS
     assert len(episodes) == 2 and episodes["steps"].sum() == len(steps)
+    # the movers of Table 7, at every world step of each episode, as the world moves them
+    from nav.env import UAVGridEnv
+
+    movers = pd.read_csv(out / "movers.csv")
+    assert tuple(movers.columns) == MOVER_COLUMNS
+    world = UAVGridEnv(dynamic=True).world
+    for _, ep in episodes.iterrows():
+        rows = movers[movers.episode == ep.episode]
+        assert rows.t.max() == ep.steps and len(rows) == (ep.steps + 1) * len(
+            world.dynamic_obstacles
+        )
+        for t, cells in rows.groupby("t"):
+            assert (cells[["x", "y"]].to_numpy() == world.dynamic_positions(int(t))).all()
     # energy split adds up, step by step and per episode
     for _, ep in episodes.iterrows():
         rows = steps[steps.episode == ep.episode]

@@ -173,3 +173,21 @@ def test_learning_curves_are_drawn_from_the_training_history(tmp_path):
     assert (tmp_path / "out" / "figures" / "table4_ablation_learning.png").stat().st_size > 0
     write_csv(folder / "episodes.csv", pd.DataFrame(rows).assign(greedy_success=None))
     assert fg.learning("table4_ablation", Outcome("ablation", folder), None) is None
+
+
+def test_moving_obstacles_are_read_in_metres_for_the_flight_figure(tmp_path):
+    from reports import figures as fg
+
+    folder = tmp_path / "dynamic_memristive_chip0"
+    outcome = _fake_flight(folder, "memristive", 0)
+    assert fg._movers(folder, 0) is None  # a run without movers.csv
+    rows = [{"episode": e, "t": t, "mover": m, "x": 3 + t, "y": 10 * m}
+            for e in (0, 1) for t in range(21) for m in (0, 1)]  # fmt: skip
+    write_csv(folder / "movers.csv", pd.DataFrame(rows))
+    write_json(folder / "summary.json", {"scenario_config": {"vehicle": {"cell_size_m": 2.0}}})
+    movers = fg._movers(folder, 0)
+    assert len(movers) == 42 and set(movers["episode"]) == {0}
+    assert (movers["east_m"] == (movers["x"] + 0.5) * 2.0).all()
+    assert set(movers["north_m"]) == {1.0, 21.0}
+    figure = fg.flight("table8_dynamic", {"memristive": [outcome]}, tmp_path / "out")
+    assert figure is not None and "moving obstacles" in figure.caption
