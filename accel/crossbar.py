@@ -391,26 +391,7 @@ class AnalogTile:
             flat = self._compensate(target, stuck_on, stuck_off, lo, hi).ravel()
         else:
             flat = target.ravel()
-        if xbar.programming == "ideal":
-            g = flat
-            if xbar.g_sigma_d2d > 0:
-                g = g * (1.0 + xbar.g_sigma_d2d * self.rng.standard_normal(flat.size))
-            x = dev.x_for_conductance(np.clip(g, lo, hi))
-        else:
-            result = write_verify(
-                dev,
-                np.clip(flat, lo, hi),
-                xbar.write_verify_config,
-                self.rng,
-                mu_v_c2c=xbar.variation.mu_v_c2c,
-            )
-            x = result.x
-            if self.ledger is not None:
-                # Devices of one word line are programmed together, rows one after another.
-                per_row = result.time_s.reshape(self.rows, -1).max(axis=1).sum()
-                self.ledger.charge("programming", float(result.energy_j.sum()), float(per_row))
-                self.ledger.count("programming_pulses", int(result.pulses.sum()))
-                self.ledger.count("programming_unconverged", int((~result.converged).sum()))
+        x = self._write(np.clip(flat, lo, hi), dev, None, np.arange(flat.size) // (2 * self.cols))
         if not xbar.fault_aware:
             stuck_on, stuck_off = self._draw_faults(flat.size)
         x = np.where(stuck_on, 1.0, np.where(stuck_off, 0.0, x))
@@ -421,6 +402,97 @@ class AnalogTile:
             found = self.defect_map()
             self.ledger.count("stuck_on_detected", int(np.count_nonzero(found == 1)))
             self.ledger.count("stuck_off_detected", int(np.count_nonzero(found == -1)))
+
+    def _write(
+        self,
+        g_s: FloatArray,
+        devices: DeviceArray,
+        x_start: FloatArray | None,
+        rows: NDArray[np.int64],
+    ) -> FloatArray:
+        """Program ``devices`` toward the conductances ``g_s`` [S] (within their ranges) by
+        the configured method, from ``x_start`` (``None``: the devices' initial states);
+        return their new states. ``rows`` is each device's word line: write-verify's energy,
+        time (devices of one word line together, word lines one after another), pulses and
+        unconverged devices are charged to the ledger."""
+        xbar = self.config.crossbar
+        if xbar.programming == "ideal":
+            g = g_s
+            if xbar.g_sigma_d2d > 0:
+                g = g * (1.0 + xbar.g_sigma_d2d * self.rng.standard_normal(g_s.size))
+            lo, hi = 1.0 / devices.r_off_ohm, 1.0 / devices.r_on_ohm
+            return devices.x_for_conductance(np.clip(g, lo, hi))
+        result = write_verify(
+            devices,
+            g_s,
+            xbar.write_verify_config,
+            self.rng,
+            x_start=x_start,
+            mu_v_c2c=xbar.variation.mu_v_c2c,
+        )
+        if self.ledger is not None:
+            per_row = np.zeros(self.rows)
+            np.maximum.at(per_row, rows, result.time_s)
+            self.ledger.charge("programming", float(result.energy_j.sum()), float(per_row.sum()))
+            self.ledger.count("programming_pulses", int(result.pulses.sum()))
+            self.ledger.count("programming_unconverged", int((~result.converged).sum()))
+        return result.x
+
+    def pair_dg_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """The range [lo, hi] of ΔG = G⁺ − G⁻ each pair can still be programmed to [S], (r, c).
+
+        What the chip knows from its march test (:meth:`march_map`), which writes every
+        device to both of its states and reads it: a stuck device holds the conductance it
+        reads; any other device can take any conductance in its own [1/Roff_k, 1/Ron_k].
+        So lo = min G⁺ − max G⁻ and hi = max G⁺ − min G⁻ over the pair's devices: about
+        ±(G_max − G_min) for a healthy pair, [G_s − max G⁻, G_s − min G⁻] for a stuck G⁺ at
+        G_s, and so on; one point for two stuck devices (Xia et al., "Fault-tolerant
+        training with on-line fault detection for RRAM-based neural computing systems", DAC
+        2017, constrain retraining the same way).
+        """
+        found = self.march_map() != 0
+        dev = self.devices
+        g = dev.conductance(self.x).reshape(found.shape)
+        own_lo = np.broadcast_to(1.0 / dev.r_off_ohm, g.size).reshape(g.shape)
+        own_hi = np.broadcast_to(1.0 / dev.r_on_ohm, g.size).reshape(g.shape)
+        dev_lo = np.where(found, g, own_lo)
+        dev_hi = np.where(found, g, own_hi)
+        return dev_lo[:, 0::2] - dev_hi[:, 1::2], dev_hi[:, 0::2] - dev_lo[:, 1::2]
+
+    def reprogram(self, dg_target_s: ArrayLike) -> int:
+        """Re-program the pairs toward new differences ΔG (r, c) [S]; return devices written.
+
+        Each ΔG is mapped like :func:`accel.mapping.map_weights` (the device of its sign at
+        G_min + |ΔG|, the other at G_min), then the partner of every device in the
+        :meth:`march_map` is compensated (:meth:`_compensate`) whatever ``fault_aware``
+        says: the repair knows its defects. Only healthy devices whose target changed are
+        programmed, from their present states (write-verify charges the ledger; a device
+        already within tolerance takes its verify read and no pulse). The read path is
+        rebuilt (the ADC ranges are kept).
+        """
+        dg = np.asarray(dg_target_s, dtype=float)
+        if dg.shape != (self.rows, self.cols) or not np.all(np.isfinite(dg)):
+            raise ValueError(f"dg_target_s must be finite with shape {(self.rows, self.cols)}")
+        mapping, dev = self.config.mapping, self.devices
+        span = mapping.g_max_s - mapping.g_min_s
+        pos = mapping.g_min_s + np.clip(dg, 0.0, span)
+        neg = mapping.g_min_s + np.clip(-dg, 0.0, span)
+        found = self.march_map().ravel()
+        lo, hi = 1.0 / dev.r_off_ohm, 1.0 / dev.r_on_ohm
+        target = self._compensate(_interleave(pos, neg), found == 1, found == -1, lo, hi)
+        flat = np.clip(target.ravel(), lo, hi)
+        moved = ~np.isclose(flat, self.g_target.ravel(), rtol=1e-9, atol=0)  # not rounding
+        changed = np.flatnonzero((found == 0) & moved)
+        if changed.size:
+            rows = changed // (2 * self.cols)
+            x = self.x.copy()
+            x[changed] = self._write(flat[changed], dev.take(changed), self.x[changed], rows)
+            self.x = x
+            g_target = self.g_target.ravel().copy()
+            g_target[changed] = flat[changed]
+            self.g_target = g_target.reshape(self.stuck.shape)
+            self._refresh()
+        return int(changed.size)
 
     def defect_map(self, rel_tol: float | None = None) -> NDArray[np.int8]:
         """What a final verify read of every device finds, shape (r, 2c): +1 stuck on, −1
@@ -446,6 +518,19 @@ class AnalogTile:
         at_hi = np.isclose(g, hi, rtol=1e-9, atol=0) & (np.abs(target - hi) > tol * target)
         at_lo = np.isclose(g, lo, rtol=1e-9, atol=0) & (np.abs(target - lo) > tol * target)
         return np.where(at_hi, 1, np.where(at_lo, -1, 0)).astype(np.int8)
+
+    def march_map(self) -> NDArray[np.int8]:
+        """What a march test finds, shape (r, 2c): +1 stuck on, −1 stuck off, 0 otherwise.
+
+        A march test writes every cell to both states and reads it after each write, so it
+        finds every stuck-at fault, including those :meth:`defect_map` misses because the
+        device's target is its stuck value (March C−, van de Goor, "Testing semiconductor
+        memories", 1991; applied to a 4 Mb RRAM chip by Chen et al., IEEE Trans. Computers
+        64(1), 2015). It is what ``fault_aware`` programming and :meth:`reprogram` assume is
+        known; a post-fabrication test, not charged to the ledger.
+        """
+        x = self.x.reshape(self.stuck.shape)
+        return np.where(self.stuck, np.where(x >= 0.5, 1, -1), 0).astype(np.int8)
 
     def _draw_faults(self, n: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """Stuck-on and stuck-off masks of ``n`` devices (one uniform draw each)."""
@@ -945,13 +1030,52 @@ class TiledCrossbar:
         k·ΔG of every tile (with line resistance, of its transfer matrix), before DAC and ADC
         quantisation and read noise.
         """
-        aug = np.zeros((self.n_rows, self.n_out))
-        for rs, row in zip(self.row_slices, self.tiles, strict=True):
-            for cs, tile in zip(self.col_slices, row, strict=True):
-                aug[rs, cs] = self.k_s_inv * tile.effective_dg()
+        aug = self.effective_augmented()
         if self.has_bias:
             return aug[:-1].T.copy(), aug[-1].copy()
         return aug.T.copy(), None
+
+    def _augmented(self, block: Any) -> FloatArray:
+        """Per tile values (r, c) → the layer's augmented (n_rows, n_out) matrix."""
+        aug = np.zeros((self.n_rows, self.n_out))
+        for rs, row in zip(self.row_slices, self.tiles, strict=True):
+            for cs, tile in zip(self.col_slices, row, strict=True):
+                aug[rs, cs] = block(tile)
+        return aug
+
+    def weight_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """The range [lo, hi] each weight of the augmented matrix [Wᵀ; b] (n_rows, n_out) can
+        still be programmed to: k times every tile's :meth:`AnalogTile.pair_dg_bounds`."""
+        bounds = [self._augmented(lambda t, i=i: t.pair_dg_bounds()[i]) for i in (0, 1)]
+        return self.k_s_inv * bounds[0], self.k_s_inv * bounds[1]
+
+    def stuck_conductances(self) -> tuple[FloatArray, FloatArray]:
+        """G⁺ and G⁻ of the stuck devices (:meth:`AnalogTile.march_map`) as augmented
+        matrices (n_rows, n_out) [S], NaN where the device is healthy."""
+
+        def stuck(tile: AnalogTile, sign: int) -> FloatArray:
+            found = tile.march_map()[:, sign::2] != 0
+            return np.where(found, (tile.g_pos, tile.g_neg)[sign], np.nan)
+
+        return self._augmented(lambda t: stuck(t, 0)), self._augmented(lambda t: stuck(t, 1))
+
+    def effective_augmented(self) -> FloatArray:
+        """k·ΔG of every tile as the augmented matrix [Wᵀ; b] (n_rows, n_out)."""
+        return self.k_s_inv * self._augmented(lambda tile: tile.effective_dg())
+
+    def reprogram(self, augmented: ArrayLike) -> int:
+        """Re-program the layer toward a new augmented matrix [Wᵀ; b] (n_rows, n_out) at the
+        layer's k (weights beyond what a pair can hold saturate); return the devices written
+        (:meth:`AnalogTile.reprogram`; the ledger is charged, the rescaling rebuilt)."""
+        aug = np.asarray(augmented, dtype=float)
+        if aug.shape != (self.n_rows, self.n_out):
+            raise ValueError(f"augmented must have shape {(self.n_rows, self.n_out)}")
+        written = 0
+        for rs, row in zip(self.row_slices, self.tiles, strict=True):
+            for cs, tile in zip(self.col_slices, row, strict=True):
+                written += tile.reprogram(aug[rs, cs] / self.k_s_inv)
+        self._prepare_rescaling()
+        return written
 
     def matvec(self, x: ArrayLike, ledger: Ledger | None = None) -> FloatArray:
         """y = W·x + b through the tiles for a batch x (B, n_in); charges the ledger.

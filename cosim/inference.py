@@ -28,6 +28,7 @@ from accel.digital import digital_baseline, get_platform
 from accel.ledger import Ledger
 from accel.network import MemristiveMLP
 from accel.peripherals import ADCConfig, DACConfig
+from accel.repair import RepairConfig, RepairResult, repair
 from cosim.scenario import AcceleratorSection
 
 
@@ -129,6 +130,15 @@ class QEngine:
         Representative observations that set the ADC ranges
         (:meth:`accel.network.MemristiveMLP.calibrate_adc`, with
         ``adc_range = "percentile"``); without them the worst-case range is used.
+    repair_observations : ndarray, shape (M, n_in), optional
+        Observations the on-chip repair fits (:func:`accel.repair.repair`), needed when
+        ``section.repair`` is not ``"none"``. The repair runs after programming and before
+        the ADC calibration (which then sees the repaired chip).
+
+    Attributes
+    ----------
+    repair_result : accel.repair.RepairResult or None
+        What the repair did (``None`` without one).
     """
 
     def __init__(
@@ -137,6 +147,7 @@ class QEngine:
         section: AcceleratorSection,
         seed: int,
         calibration: np.ndarray | None = None,
+        repair_observations: np.ndarray | None = None,
     ) -> None:
         import torch
 
@@ -150,6 +161,14 @@ class QEngine:
         # The chip is programmed only when it flies: a digital run has an empty ledger.
         self.mlp = MemristiveMLP(network, config, seed=seed) if self.mode == "memristive" else None
         self._ledger = self.mlp.ledger if self.mlp is not None else Ledger()
+        self.repair_result: RepairResult | None = None
+        if self.mlp is not None and section.repair != "none":
+            if repair_observations is None:
+                raise ValueError("accelerator.repair needs repair_observations")
+            config = RepairConfig(
+                steps=section.repair_steps, rounds=section.repair_rounds, lr=section.repair_lr
+            )
+            self.repair_result = repair(self.mlp, repair_observations, config, seed=seed)
         if self.mlp is not None and calibration is not None and section.adc_range == "percentile":
             self.mlp.calibrate_adc(calibration)
         self._int8 = int8_quantised(network) if self.platform.precision == "int8" else None

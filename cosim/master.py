@@ -338,7 +338,17 @@ class CoSimulation:
             if calibrated
             else None
         )
-        self.engine = QEngine(self.agent.online, scenario.accelerator, scenario.seed, calibration)
+        repairs = accelerator.mode == "memristive" and accelerator.repair != "none"
+        observations = (
+            calibration_observations(
+                scenario, reward, self.agent.online, accelerator.repair_observations
+            )
+            if repairs
+            else None
+        )
+        self.engine = QEngine(
+            self.agent.online, accelerator, scenario.seed, calibration, observations
+        )
         self.sensing_w = SensorPower().power_w(scenario.world.sensing)
         self.cell_m = scenario.vehicle.cell_size_m
         self.period_s = scenario.vehicle.decision_period_s

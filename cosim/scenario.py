@@ -42,6 +42,7 @@ from typing import Any
 
 from accel.digital import DEFAULT_PLATFORM, PLATFORMS
 from accel.peripherals import DAC_SCHEMES
+from accel.repair import REPAIR_METHODS
 from fmu.multirotor.reference import G0
 
 if sys.version_info >= (3, 11):
@@ -169,6 +170,17 @@ class AcceleratorSection:
     fault_aware: bool = spec(
         False, "program each stuck device's partner to restore the pair (known faults)"
     )
+    repair: str = spec(
+        "none",
+        "on-chip repair after programming: chip-specific distillation (accel.repair)",
+        choices=REPAIR_METHODS,
+    )
+    repair_observations: int = spec(
+        2048, "observations of a seeded rollout the repair fits (20 % held out)", lo=10, hi=100_000
+    )
+    repair_steps: int = spec(400, "Adam steps per repair round", lo=1, hi=100_000)
+    repair_rounds: int = spec(3, "repair rounds (fine-tune, re-program)", lo=1, hi=20)
+    repair_lr: float = spec(1e-3, "Adam learning rate of the repair [-]", lo=0, hi=1, lo_open=True)
     r_line_ohm: float = spec(0.0, "wire resistance per cell segment (IR drop) [ohm]", lo=0, hi=100)
     ir_drop: str = spec(
         "exact",
@@ -375,6 +387,8 @@ def _cross_checks(scenario: Scenario) -> list[str]:
     acc = scenario.accelerator
     if acc.stuck_on_rate + acc.stuck_off_rate > 1:
         problems.append("accelerator.stuck_on_rate: stuck_on_rate + stuck_off_rate must be <= 1")
+    if acc.repair != "none" and acc.mode != "memristive":
+        problems.append(f"accelerator.repair: needs mode = 'memristive'; got mode = {acc.mode!r}")
     if acc.r_line_ohm > 0 and max(acc.tile_rows, acc.tile_cols) > IR_DROP_MAX_TILE:
         problems.append(
             f"accelerator.tile_rows: with r_line_ohm > 0 tiles must be at most "

@@ -86,6 +86,13 @@ def test_degradation_entries_and_cross_checks():
         ("[vehicle]\ndecision_period_s = 0.5", "vehicle.decision_period_s: must be >= cell_size_m"),
         ("[sensors]\nlidar_latency_s = -1", "sensors.lidar_latency_s: must be >= 0"),
         ("[link]\naddress = 'localhost:5'", "link.address: must be an IPv4 address"),
+        ("[accelerator]\nrepair = 'retrain'", "accelerator.repair: must be one of"),
+        ("[accelerator]\nrepair_steps = 0", "accelerator.repair_steps: must be in"),
+        ("[accelerator]\nrepair_lr = 0", "accelerator.repair_lr: must be in"),
+        (
+            "[accelerator]\nmode = 'digital'\nrepair = 'distill'",
+            "accelerator.repair: needs mode = 'memristive'",
+        ),
     ],
 )
 def test_bad_files_name_the_field(text, expected):
@@ -201,3 +208,34 @@ def test_the_cosimulation_scores_with_the_policy_s_own_reward(name):
     recorded = bundled_sidecar(name)["extra"]["source"]["train_spec"]["reward"]
     assert recorded == "geodesic"  # what the bundled policies were trained with
     assert policy_reward(load_scenario(name)) == recorded
+
+
+def test_repair_option_repairs_the_chip_before_the_adc_calibration():
+    """accelerator.repair = 'distill' fine-tunes and re-programs the engine's chip, charged
+    to its ledger; without observations to fit it refuses in one line."""
+    import dataclasses
+
+    import numpy as np
+    import torch
+
+    from cosim.inference import QEngine
+
+    torch.manual_seed(0)
+    network = torch.nn.Sequential(
+        torch.nn.Linear(6, 16), torch.nn.ReLU(), torch.nn.Linear(16, 4)
+    )  # fmt: skip
+    section = parse(
+        "[accelerator]\nstuck_on_rate = 0.09\nstuck_off_rate = 0.02\nfault_aware = true\n"
+        "repair = 'distill'\nrepair_steps = 100\nrepair_rounds = 1\nread_noise = 0.02\n"
+    ).accelerator
+    x = np.random.default_rng(0).uniform(-1, 1, (200, 6))
+    engine = QEngine(network, section, 0, x, x)
+    result = engine.repair_result
+    assert result is not None and result.devices_written > 0
+    assert result.q_error_after < result.q_error_before
+    assert engine.ledger.events["repair_devices_written"] == result.devices_written
+    assert engine.mlp.adc_calibrated
+    plain = QEngine(network, dataclasses.replace(section, repair="none"), 0, x)
+    assert plain.repair_result is None and "repair_devices_written" not in plain.ledger.events
+    with pytest.raises(ValueError, match=r"accelerator\.repair needs repair_observations"):
+        QEngine(network, section, 0, x)
