@@ -11,23 +11,24 @@ re-programs it:
    after every optimiser step (projected gradient descent), so every weight the training
    ends with is one the chip can hold.
 2. **The chip in the forward pass.** The network computes with
-   W_eff(W) = clip(W, lo, hi) + E, where E = W_chip − clip(W₀, lo, hi) is the chip's measured
-   residual at its present programming (write-verify tolerance, device spread, IR drop;
+   W_eff(W) = clip(W, lo, hi) + E, where E = W_chip − clip(W_asked, lo, hi) is the chip's
+   measured residual at its present programming (write-verify tolerance, device spread, IR drop;
    :meth:`~accel.crossbar.TiledCrossbar.effective_augmented`), held fixed: the weights learn
    around the chip's own errors, not only its stuck devices. A re-programmed pair gets a
    fresh write-verify error, so E is the expected residual of the pairs that change, exact
    for those that do not.
-3. **Distillation.** The loss is the mean squared error between the chip network's Q values
-   and the ideal (trained, float) network's on observations of the states the policy meets
-   (Hinton, Vinyals and Dean, "Distilling the knowledge in a neural network", 2015; used for
-   hardware-aware repair of analog chips by e.g. Yang et al., "Tolerating noise effects in
-   processing-in-memory systems for neural networks: a hardware-software codesign
-   perspective", 2022). Why it is sound: the ideal network's policy is the one known to
-   reach the goal; a chip that reproduces its Q values on the states it visits takes the same
-   greedy actions there, and so flies the same paths. The targets are fixed (no
-   bootstrapping, unlike a TD update), so it is ordinary supervised regression: stable, and
-   short (hundreds of Adam steps on a few thousand states). Its limit is coverage: states the
-   rollouts never visit are not fitted (ε-greedy rollouts widen them).
+3. **Distillation.** The loss is the mean squared error between the chip network's
+   advantages A = Q − mean_a Q (the greedy action depends on nothing else) and the ideal
+   (trained, float) network's, with the chip's read noise in the forward pass
+   (:class:`_ReadNoise`, noise injection as in Joshi et al., Nat. Commun. 11, 2473, 2020),
+   on observations of the states the policy meets (knowledge distillation: Hinton, Vinyals
+   and Dean, "Distilling the knowledge in a neural network", arXiv:1503.02531, 2015). Why
+   it is sound: the ideal network's policy is the one known to reach the goal; a chip that
+   reproduces its advantages on the states it visits takes the same greedy actions there,
+   and so flies the same paths. The targets are fixed (no bootstrapping, unlike a TD
+   update), so it is ordinary supervised regression: stable, and short (hundreds of Adam
+   steps on a few thousand states per round). Its limit is coverage: states the rollouts
+   never visit are not fitted (ε-greedy rollouts widen them).
 4. **Re-programming.** Every tile is re-programmed toward the fine-tuned weights
    (:meth:`~accel.crossbar.TiledCrossbar.reprogram`): only healthy devices whose target
    changed, from their present states, by the tile's own programming (write-verify pulses
@@ -74,9 +75,9 @@ class RepairConfig:
     Attributes
     ----------
     steps : int
-        Adam steps [-] (default 400: the loss of a 331→64→64→6 Q-network on a Chen-rate chip
-        levels off within a few hundred, measured with ``python -m accel.repair``-free
-        :func:`repair` runs; see docs/accel.md).
+        Adam steps per round [-] (default 400: a few passes over 2,048 observations at
+        batch 256; the held-out error of the bundled 331→64→64→6 policies on a Chen-rate
+        chip changes little beyond it, see docs/accel.md).
     rounds : int
         Fine-tune and re-program this many times [-] (default 3). Each round measures the
         chip's residual E anew; a re-programmed device gets a fresh write-verify error, and
