@@ -131,11 +131,12 @@ def test_mdqn_stuck_at_sweep_is_the_study_it_claims() -> None:
     rates = {p.scenario.accelerator.stuck_on_rate for p in spec.points}
     assert len(rates) >= 4 and 0.0 in rates
     assert {p.scenario.accelerator.fault_aware for p in spec.points} == {False, True}
+    assert {p.scenario.accelerator.repair for p in spec.points} == {"none", "distill"}
     assert all(p.scenario.accelerator.programming == "write_verify" for p in spec.points)
     for p in spec.points:  # both rates scaled together, at the measured chip's ratio
         acc = p.scenario.accelerator
         assert acc.stuck_off_rate == pytest.approx(acc.stuck_on_rate * 0.0175 / 0.0904)
-    assert len(spec.points) == len({p.id for p in spec.points}) == 100 * 5 * 2
+    assert len(spec.points) == len({p.id for p in spec.points}) == 100 * 5 * 2 * 2
 
 
 # --- validation ------------------------------------------------------------------------
