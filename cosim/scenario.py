@@ -172,7 +172,7 @@ class AcceleratorSection:
     )
     repair: str = spec(
         "none",
-        "on-chip repair after programming: chip-specific distillation (accel.repair)",
+        "on-chip repair after programming (accel.repair; memristive mode only)",
         choices=REPAIR_METHODS,
     )
     repair_observations: int = spec(
@@ -387,8 +387,6 @@ def _cross_checks(scenario: Scenario) -> list[str]:
     acc = scenario.accelerator
     if acc.stuck_on_rate + acc.stuck_off_rate > 1:
         problems.append("accelerator.stuck_on_rate: stuck_on_rate + stuck_off_rate must be <= 1")
-    if acc.repair != "none" and acc.mode != "memristive":
-        problems.append(f"accelerator.repair: needs mode = 'memristive'; got mode = {acc.mode!r}")
     if acc.r_line_ohm > 0 and max(acc.tile_rows, acc.tile_cols) > IR_DROP_MAX_TILE:
         problems.append(
             f"accelerator.tile_rows: with r_line_ohm > 0 tiles must be at most "

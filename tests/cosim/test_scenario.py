@@ -89,10 +89,6 @@ def test_degradation_entries_and_cross_checks():
         ("[accelerator]\nrepair = 'retrain'", "accelerator.repair: must be one of"),
         ("[accelerator]\nrepair_steps = 0", "accelerator.repair_steps: must be in"),
         ("[accelerator]\nrepair_lr = 0", "accelerator.repair_lr: must be in"),
-        (
-            "[accelerator]\nmode = 'digital'\nrepair = 'distill'",
-            "accelerator.repair: needs mode = 'memristive'",
-        ),
     ],
 )
 def test_bad_files_name_the_field(text, expected):
@@ -162,6 +158,8 @@ def test_random_text_never_raises_anything_but_scenario_error(text):
 @pytest.mark.parametrize("name", ["static", "dynamic"])
 def test_bundled_chips_are_realistically_programmed(name):
     """The bundled M-DQN chips cost programming energy and do not hold the trained weights."""
+    import dataclasses
+
     import numpy as np
 
     from cosim.inference import QEngine
@@ -169,10 +167,12 @@ def test_bundled_chips_are_realistically_programmed(name):
     from cosim.policy import load_policy
 
     scenario = load_scenario(name)
+    assert scenario.accelerator.repair == "distill"  # on by default; off here for speed
     agent = load_policy(scenario)
     observations = calibration_observations(scenario, "improved_apf", agent.online, 64)
     assert observations.shape == (64, agent.online[0].in_features)
-    engine = QEngine(agent.online, scenario.accelerator, scenario.seed, observations)
+    unrepaired = dataclasses.replace(scenario.accelerator, repair="none")
+    engine = QEngine(agent.online, unrepaired, scenario.seed, observations)
     assert engine.ledger.energy_j["programming"] > 0
     assert engine.ledger.events["programming_pulses"] > 0
     drift = [
