@@ -190,3 +190,21 @@ def test_repair_read_noise_surrogate_matches_the_crossbars_read_noise():
          for s in range(4000)]
     )[:, 0]  # fmt: skip
     np.testing.assert_allclose(reads.std(axis=0), draws.std(dim=0).numpy(), rtol=0.08)
+
+
+def test_fault_aware_programming_beats_naive_on_a_seeded_one_percent_chip():
+    """‖W_eff − W‖/‖W‖ of a 64×128 Gaussian layer with 0.5 % stuck-on and 0.5 % stuck-off
+    devices: about 0.36 naive, 0.10 fault-aware (seed 0; a stuck-on device under a small
+    weight errs by ~G_max unmitigated, by at most |w| compensated)."""
+    w = np.random.default_rng(0).normal(0, 0.3, (64, 128))
+    errors = []
+    for aware in (False, True):
+        config = TileConfig.ideal().with_crossbar(
+            stuck_on_rate=0.005, stuck_off_rate=0.005, fault_aware=aware
+        )
+        effective, _ = TiledCrossbar(
+            w, None, config, rng=np.random.default_rng(0)
+        ).effective_weights()
+        errors.append(relative_error(effective, w))
+    assert 0.2 < errors[0] < 0.6
+    assert errors[1] < 0.5 * errors[0]
