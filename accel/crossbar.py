@@ -391,7 +391,7 @@ class AnalogTile:
             flat = self._compensate(target, stuck_on, stuck_off, lo, hi).ravel()
         else:
             flat = target.ravel()
-        x = self._write(np.clip(flat, lo, hi), dev, None, np.arange(flat.size) // (2 * self.cols))
+        x = self._write(flat, dev, None, np.arange(flat.size) // (2 * self.cols))
         if not xbar.fault_aware:
             stuck_on, stuck_off = self._draw_faults(flat.size)
         x = np.where(stuck_on, 1.0, np.where(stuck_off, 0.0, x))
@@ -410,11 +410,12 @@ class AnalogTile:
         x_start: FloatArray | None,
         rows: NDArray[np.int64],
     ) -> FloatArray:
-        """Program ``devices`` toward the conductances ``g_s`` [S] (within their ranges) by
-        the configured method, from ``x_start`` (``None``: the devices' initial states);
-        return their new states. ``rows`` is each device's word line: write-verify's energy,
-        time (devices of one word line together, word lines one after another), pulses and
-        unconverged devices are charged to the ledger."""
+        """Program ``devices`` toward the conductances ``g_s`` [S] (clipped to each device's
+        range; ideal programming's error applies before the clip) by the configured method,
+        from ``x_start`` (``None``: the devices' initial states); return their new states.
+        ``rows`` is each device's word line: write-verify's energy, time (devices of one word
+        line together, word lines one after another), pulses and unconverged devices are
+        charged to the ledger."""
         xbar = self.config.crossbar
         if xbar.programming == "ideal":
             g = g_s
@@ -424,7 +425,7 @@ class AnalogTile:
             return devices.x_for_conductance(np.clip(g, lo, hi))
         result = write_verify(
             devices,
-            g_s,
+            np.clip(g_s, 1.0 / devices.r_off_ohm, 1.0 / devices.r_on_ohm),
             xbar.write_verify_config,
             self.rng,
             x_start=x_start,
