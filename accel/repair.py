@@ -75,9 +75,9 @@ class RepairConfig:
     Attributes
     ----------
     steps : int
-        Adam steps per round [-] (default 400: a few passes over 2,048 observations at
-        batch 256; the held-out error of the bundled 331→64→64→6 policies on a Chen-rate
-        chip changes little beyond it, see docs/accel.md).
+        Adam steps per round [-] (default 400: about 60 passes over 1,638 training
+        observations at batch 256, where the held-out advantage error of the bundled
+        331→64→64→6 policy on a Chen-rate chip had levelled off when tried).
     rounds : int
         Fine-tune and re-program this many times [-] (default 3). Each round measures the
         chip's residual E anew; a re-programmed device gets a fresh write-verify error, and
