@@ -44,6 +44,7 @@ from typing import Any
 
 from accel.digital import DEFAULT_PLATFORM, PLATFORMS
 from accel.peripherals import DAC_SCHEMES
+from accel.repair import REPAIR_METHODS
 from fmu.multirotor.reference import G0
 from nav.world import CrossingMovers
 
@@ -211,6 +212,17 @@ class AcceleratorSection:
     fault_aware: bool = spec(
         False, "program each stuck device's partner to restore the pair (known faults)"
     )
+    repair: str = spec(
+        "none",
+        "on-chip repair after programming (accel.repair; memristive mode only)",
+        choices=REPAIR_METHODS,
+    )
+    repair_observations: int = spec(
+        2048, "observations of a seeded rollout the repair fits (20 % held out)", lo=10, hi=100_000
+    )
+    repair_steps: int = spec(400, "Adam steps per repair round", lo=1, hi=100_000)
+    repair_rounds: int = spec(3, "repair rounds (fine-tune, re-program)", lo=1, hi=20)
+    repair_lr: float = spec(1e-3, "Adam learning rate of the repair [-]", lo=0, hi=1, lo_open=True)
     r_line_ohm: float = spec(0.0, "wire resistance per cell segment (IR drop) [ohm]", lo=0, hi=100)
     ir_drop: str = spec(
         "exact",
