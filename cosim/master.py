@@ -45,6 +45,7 @@ labelled as measured.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import sys
 import time
@@ -310,6 +311,8 @@ class RunResult:
     """Measured host wall time of every inference [s] (the simulator's cost)."""
     movers: list[dict[str, int]] = field(default_factory=list)
     """The moving obstacles' cells per world step (:data:`MOVER_COLUMNS`)."""
+    repair: dict[str, Any] | None = None
+    """What the on-chip repair did (:class:`accel.repair.RepairResult` as a dict), or None."""
 
 
 class CoSimulation:
@@ -386,6 +389,11 @@ class CoSimulation:
             0.0,
             policy_name(self.scenario) or self.scenario.policy.checkpoint,
             reward=self.reward,
+            repair=(
+                dataclasses.asdict(self.engine.repair_result)
+                if self.engine.repair_result is not None
+                else None
+            ),
         )
         self.result = result  # what is finished stays reachable if the run fails
         began = time.perf_counter()

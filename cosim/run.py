@@ -110,9 +110,11 @@ def host_times(samples: Sequence[float]) -> dict[str, Any]:
     }
 
 
-def _programming(ledger: Any) -> dict[str, Any]:
-    """The one-off programming cost, apart and amortised over the run's inferences, and the
-    stuck devices its final verify read found (:meth:`accel.crossbar.AnalogTile.defect_map`)."""
+def _programming(ledger: Any, repair: dict[str, Any] | None) -> dict[str, Any]:
+    """The one-off programming cost (the on-chip repair's re-programming included), apart and
+    amortised over the run's inferences, the stuck devices its final verify read found
+    (:meth:`accel.crossbar.AnalogTile.defect_map`), and ``repair``: what the on-chip repair
+    did (:class:`accel.repair.RepairResult`; null without one)."""
     energy, duration = ledger.energy_j["programming"], ledger.time_s["programming"]
     n = ledger.n_inferences
     per = ledger.inference_energy_j / n if n else None
@@ -125,6 +127,7 @@ def _programming(ledger: Any) -> dict[str, Any]:
         "stuck_off_detected": int(ledger.events.get("stuck_off_detected", 0)),
         "amortised_over_inferences": n,
         "energy_per_inference_incl_programming_j": per + energy / n if n else None,
+        "repair": repair,
         "modelled": True,
     }
 
@@ -232,7 +235,7 @@ def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
         "comparison": _comparison(result, steps),
         "host_inference_time_s": host_times(result.host_inference_s),
         "host_step_time_s": host_times(episodes["host_step_time_s"] if len(episodes) else []),
-        "programming": _programming(result.ledger),
+        "programming": _programming(result.ledger, result.repair),
         "programming_energy_j": result.ledger.energy_j["programming"],
         "ledger": result.ledger.to_dict(),
         "link": result.link_stats,

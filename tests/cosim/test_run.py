@@ -98,6 +98,7 @@ def test_outputs_follow_the_contract(tmp_path, checkpoint):
     assert summary_of(out)["collisions"] == int(steps.flown_collision.sum())
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == 2 and summary["accelerator"] == "memristive"
+    assert summary["programming"]["repair"] is None  # no on-chip repair asked for
     ledger = pd.read_csv(out / "ledger.csv")
     assert set(ledger.hardware) == {"memristive", "digital_baseline"}
     digital_rows = ledger[ledger.hardware == "digital_baseline"]
@@ -341,3 +342,21 @@ def test_a_killed_run_leaves_no_key_and_no_vehicle(tmp_path, checkpoint):
     while _alive(vehicle) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _alive(vehicle), "the vehicle outlived its parent by more than 5 s"
+
+
+def test_an_on_chip_repair_is_recorded_and_charged(tmp_path, checkpoint):
+    accelerator = (
+        'read_noise = 0.02\nprogramming = "write_verify"\nstuck_on_rate = 0.02\n'
+        'fault_aware = true\nrepair = "distill"\nrepair_observations = 64\n'
+        "repair_steps = 10\nrepair_rounds = 1"
+    )
+    path = scenario_file(tmp_path, checkpoint)
+    text = path.read_text().replace(
+        "[accelerator]\nread_noise = 0.02", f"[accelerator]\n{accelerator}"
+    )
+    path.write_text(text.replace("episodes = 2", "episodes = 1"))
+    out = run(tmp_path, path, "--in-process")
+    programming = summary_of(out)["programming"]
+    repair = programming["repair"]
+    assert repair["devices_written"] > 0 and repair["steps"] == 10
+    assert 0 < repair["programming_energy_j"] < programming["energy_j"]
