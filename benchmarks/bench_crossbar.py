@@ -51,6 +51,7 @@ from accel.crossbar import TileConfig
 from accel.digital import measure_wall_time
 from accel.mapping import MappingConfig
 from accel.network import MemristiveMLP
+from memcosim.outputs import cpu_model
 
 SIZES = (200, 128, 128, 6)
 READ_NOISE = 0.02
@@ -184,7 +185,9 @@ def main() -> None:
         nets[dtype] = MemristiveMLP(model, config, seed=2026)
         figures[f"{dtype}_program_time_s"] = time.perf_counter() - start
     figures["tiles"] = nets["float64"].n_tiles
+    figures["cpu_model"] = cpu_model()
     analog, aihwkit_status = aihwkit_model(model)
+    print(f"CPU: {figures['cpu_model']} (absolute figures are this CPU's; ratios travel)")
     print(f"MLP {'→'.join(map(str, SIZES))} on {figures['tiles']} tiles of 128×128 pairs")
     print("  8-bit DAC/ADC, 64 conductance levels, 2 % read noise; torch threads = 1")
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from accel.device import DeviceArray, DeviceParams, Variation
 from accel.programming import WriteVerifyConfig, write_verify
+from memcosim.outputs import cpu_model
 
 
 def timed(fn):
@@ -74,7 +75,9 @@ def main() -> None:
         "ratio_fast_vs_direct": t_direct / t_fast,
         "target_ratio_vs_loop": 100.0,
         "target_array_time_s": 10.0,
+        "cpu_model": cpu_model(),
     }
+    print(f"CPU: {figures['cpu_model']} (absolute figures are this CPU's; ratios travel)")
     print(f"write-verify of {n} devices ({side}×{side} differential pairs), Table 5 + 5 % d2d")
     print(
         f"  fast mode          {t_fast:8.2f} s  {figures['device_pulses_per_s_fast']:12.3g} "

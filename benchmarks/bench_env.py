@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 
 import nav  # noqa: F401  (registers the environments)
+from memcosim.outputs import cpu_model
 
 #: Configurations measured: (label, env kwargs).
 CONFIGS = (
@@ -59,17 +60,6 @@ def measure(env_id: str, kwargs: dict, steps: int, seed: int) -> float:
     elapsed = time.perf_counter() - t0
     env.close()
     return steps / elapsed
-
-
-def _cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -149,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             "machine": platform.machine(),
             "target_steps_per_s": TARGET_STEPS_PER_S,
             "target_met": met,
-            "cpu": _cpu_model(),
+            "cpu": cpu_model(),
             "results": results,
         }
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -33,18 +33,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from memcosim.outputs import cpu_model
+
 TARGET_SPEEDUP = 1.8
-
-
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo (``platform.processor()`` elsewhere)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def tasks(points: int, max_steps: int, root: Path, seed0: int = 0) -> list[Any]:

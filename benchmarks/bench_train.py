@@ -37,6 +37,7 @@ from pathlib import Path
 
 import torch
 
+from memcosim.outputs import cpu_model
 from nav.agents import DQNAgent, DQNConfig, EpsilonSchedule
 from nav.train import TrainSpec
 
@@ -124,8 +125,10 @@ def main(argv: list[str] | None = None) -> int:
         "ours_steps_per_s": max(runs),
         "ours_runs": runs,
         "platform": platform.platform(),
+        "cpu_model": cpu_model(),
         "torch": torch.__version__,
     }
+    print(f"CPU: {out['cpu_model']} (absolute figures are this CPU's; ratios travel)")
     print(f"ours: {max(runs):.0f} env steps/s (best of {args.repeats}, learning every step)")
     if not have_sb3:
         print("stable-baselines3 is not installed: SB3 comparison skipped (pip install it to run)")

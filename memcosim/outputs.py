@@ -1,4 +1,4 @@
-"""Atomic writing of run outputs (CSV, JSON, figures).
+"""Atomic writing of run outputs (CSV, JSON, figures), and the machine a result came from.
 
 Every file is written to a temporary sibling and renamed into place, so an interrupted run
 never leaves a half-written file behind: what it finished stays readable, the rest is absent.
@@ -11,6 +11,7 @@ import contextlib
 import json
 import math
 import os
+import platform
 import secrets
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
@@ -118,3 +119,16 @@ def write_figure(path: str | os.PathLike[str], figure: Any, dpi: int = 120) -> P
         return atomic_write(path, lambda tmp: figure.savefig(tmp, dpi=dpi, format="png"))
     finally:
         plt.close(figure)
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``'s ``model name``; ``platform.processor()`` or
+    the machine type elsewhere): the label of every absolute timing, since machines of one
+    kind differ 2–4× in speed."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"

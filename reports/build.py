@@ -59,7 +59,7 @@ from typing import Any
 import pandas as pd
 
 from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
-from memcosim.outputs import atomic_write, prepare_out_dir, write_csv, write_json
+from memcosim.outputs import atomic_write, cpu_model, prepare_out_dir, write_csv, write_json
 from reports.paper import TABLE6, TABLE8
 from reports.tables import (
     HOST_TIME_COLUMNS,
@@ -694,17 +694,6 @@ def git_commit() -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return f"{head}-dirty" if dirty else head or "unknown"
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _versions() -> dict[str, str]:
