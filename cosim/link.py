@@ -17,7 +17,7 @@ Lockstep use (what the co-simulation master does each episode)::
     link.set_guided()                      # a setpoint first, then OFFBOARD (PX4's rule)
     for _ in range(steps):
         telemetry = link.step(x, y, z)     # one control period; returns the new state
-    link.disarm()                          # in the air: with PX4's force code
+    link.disarm(force=True)                # in the air: a simulator-only forced disarm
     print(link.stats.as_dict())
     link.close(); proc.close()
 
@@ -37,14 +37,16 @@ steps; the resend timeout counts from each send, and one step is in flight at a 
 The link is a PX4-style offboard client (the vehicle follows PX4's conventions, see
 :mod:`cosim.vehicle`): :meth:`Link.set_guided` streams a setpoint at the vehicle's position
 before asking for OFFBOARD, because PX4 enters OFFBOARD only while setpoints arrive;
-:meth:`Link.disarm` adds PX4's force code by default, because an episode ends in the air;
+:meth:`Link.disarm` is a normal disarm (refused in the air, as PX4 refuses it) unless asked
+for PX4's force code, which the master uses only to end a simulated episode in the air;
 :meth:`Link.takeoff` and :meth:`Link.land` send MAV_CMD_NAV_TAKEOFF / MAV_CMD_NAV_LAND.
 
 Free-running use (a vehicle in ``--realtime`` mode): :meth:`Link.send_setpoint` streams
 setpoints and :meth:`Link.poll` processes what arrives, updating :attr:`Link.telemetry` and
-:attr:`Link.vehicle_status`, and sends the companion's 1 Hz HEARTBEAT. Keep the stream above
-2 Hz in OFFBOARD: after the vehicle's offboard-loss timeout (PX4's COM_OF_LOSS_T) it switches
-to HOLD, and :meth:`Link.set_guided` must be called again.
+:attr:`Link.vehicle_status`, and sends the companion's 1 Hz HEARTBEAT. Keep the stream up
+in OFFBOARD (PX4's user guide advises > 2 Hz): with no setpoint for the vehicle's
+offboard-loss timeout (PX4's COM_OF_LOSS_T) it switches to HOLD, and :meth:`Link.set_guided`
+must be called again.
 
 Counts (:attr:`Link.stats`, a :class:`LinkStats`): ``sent`` messages (resends included),
 ``received`` valid messages, ``acknowledged`` requests answered (completed steps, accepted
@@ -535,10 +537,15 @@ class Link:
     def arm(self) -> None:
         self.command(d.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
 
-    def disarm(self, *, force: bool = True) -> None:
-        """COMPONENT_ARM_DISARM 0. ``force`` adds PX4's force code (param2 = 21196): a
-        co-simulation episode ends in the air and the simulation is reset, and PX4 refuses a
-        disarm in the air without it (MAV_RESULT_TEMPORARILY_REJECTED)."""
+    def disarm(self, *, force: bool = False) -> None:
+        """COMPONENT_ARM_DISARM 0: a disarm PX4 refuses in the air (MAV_RESULT_TEMPORARILY_
+        REJECTED, raised as :class:`CommandRejected`).
+
+        ``force=True`` adds PX4's force code (param2 = 21196), which disarms in the air: on
+        PX4 SITL or a real vehicle that stops the motors in flight. It is meant for a
+        simulator reset only (the co-simulation master ends each episode in the air that
+        way, then resets the simulation).
+        """
         self.command(d.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, ml.ARM_FORCE if force else 0.0))
 
     def takeoff(self, altitude_amsl_m: float = math.nan) -> None:
@@ -559,14 +566,23 @@ class Link:
     def set_guided(self) -> None:
         """Enter OFFBOARD as a PX4 offboard client does: a setpoint first, then the switch.
 
-        PX4 enters OFFBOARD only while setpoints are arriving (> 2 Hz), so the link sends
+        PX4 enters OFFBOARD only while setpoints are arriving (the latest younger than
+        COM_OF_LOSS_T, PX4's offboardCheck.cpp), so the link sends
         the vehicle's current position as a setpoint and waits for its answer (in lockstep
         the STATUSTEXT ``setpoint not flown: ...``, time does not advance; in realtime the
         next period's telemetry), then sends DO_SET_MODE OFFBOARD. A TEMPORARILY_REJECTED
         switch (the setpoint was lost) is tried again, up to ``retries`` times. In realtime
-        the caller keeps the stream up from then on (:meth:`send_setpoint` at > 2 Hz), or the
+        the caller keeps the stream up from then on (:meth:`send_setpoint`, PX4's guide
+        advises > 2 Hz), or the
         vehicle's offboard-loss failsafe switches it to HOLD.
+
+        Already in OFFBOARD (as the vehicle's latest HEARTBEAT says, after what has arrived
+        is processed) it sends nothing: armed, that setpoint would be flown, a step nobody
+        asked for.
         """
+        self._pump(lambda: None, 0.0)  # take in what has arrived: the latest HEARTBEAT
+        if self.vehicle_status is not None and self.vehicle_status.guided:
+            return
         for attempt in range(self.retries + 1):
             self._prove_life()
             try:

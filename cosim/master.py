@@ -433,7 +433,9 @@ class CoSimulation:
             if terminated or truncated or crashed:
                 break
         host_step = (time.perf_counter() - step_began) / max(len(rows), 1)
-        link.disarm()
+        # a simulator-only reset: the episode ends in the air and the next one resets the
+        # simulation, so the force code (which on a real vehicle stops the motors) is safe here
+        link.disarm(force=True)
         return rows, self._summarise(
             episode, rows, link, stats_before, host_step, host_inference / max(len(rows), 1)
         )

@@ -38,21 +38,27 @@ Behaviour (system 1, component 1 = autopilot by default):
   MAVProxy, QGroundControl and MAVSDK read them with PX4's table; ``custom_mode`` has the
   main mode in bits 16-23 and the sub mode in bits 24-31, :func:`cosim.mavlink.px4_custom_mode`):
   POSCTL (3) and HOLD = AUTO.LOITER (4/3) hold the position (POSCTL as with centred sticks:
-  there is no RC), AUTO.TAKEOFF (4/2), AUTO.LAND (4/6) and OFFBOARD (6), where the
+  there is no RC; PX4 refuses POSCTL without manual control input, this vehicle accepts it
+  on purpose, as the one manual-style mode a stickless client can select), AUTO.TAKEOFF
+  (4/2), AUTO.LAND (4/6) and OFFBOARD (6), where the
   companion's setpoints are flown (this code's older name for it is GUIDED). The vehicle
   boots, and a simulation reset leaves it, disarmed in HOLD. Other PX4 modes are
   MAV_RESULT_DENIED. ``base_mode`` is pymavlink's ``px4_map`` flags of the mode (custom
   mode and stabilize; manual input for POSCTL; auto and guided for the others) plus
   SAFETY_ARMED when armed.
-* PX4's offboard rules (PX4 User Guide, "Offboard Mode"; the parameters are listed by
-  PARAM_REQUEST_LIST): a setpoint is PX4's "proof of life" in every mode; OFFBOARD is
-  entered (DO_SET_MODE, SET_MODE, or arming while in it) only while setpoints are arriving
-  at more than :data:`OFFBOARD_MIN_RATE_HZ` = 2 Hz, i.e. the latest is younger than 0.5 s,
-  else MAV_RESULT_TEMPORARILY_REJECTED and ``offboard refused: no setpoint stream``
-  (counted ``modes_refused``). Offboard loss: armed in OFFBOARD with no setpoint for
-  COM_OF_LOSS_T = ``failsafe_timeout_s`` (PX4's default 1 s), the vehicle switches to the
-  COM_OBL_RC_ACT action this vehicle fixes, 5 = Hold (PX4's default 0, Position mode, also
-  holds without sticks), counts it (``failsafe_events``, SYS_STATUS ``errors_count1``),
+* PX4's offboard rules (PX4's ``HealthAndArmingChecks/checks/offboardCheck.cpp`` and
+  ``failsafe/failsafe.cpp``; the parameters are listed by PARAM_REQUEST_LIST): a setpoint
+  is PX4's "proof of life" in every mode. One window, COM_OF_LOSS_T =
+  ``failsafe_timeout_s`` (PX4's default 1 s), decides both rules, as in offboardCheck.cpp:
+  the offboard signal is present while the latest setpoint is younger than it
+  (:meth:`Vehicle.offboard_signal`). OFFBOARD is entered (DO_SET_MODE, SET_MODE, or arming
+  while in it) only with the signal present, else MAV_RESULT_TEMPORARILY_REJECTED and
+  ``offboard refused: no setpoint stream`` (counted ``modes_refused``); the user guide's
+  "> 2 Hz" is its advice for the stream, not the rule. Offboard loss: armed in OFFBOARD
+  without the signal, the vehicle switches to the COM_OBL_RC_ACT action this vehicle fixes,
+  5 = Hold (PX4's default 0 asks for Position mode, which needs manual control input; with
+  no RC PX4's mode fallback goes on to Return), counts it (``failsafe_events``, SYS_STATUS
+  ``errors_count1``),
   sends STATUSTEXT ``offboard lost: ...``, logs a warning (``cosim.vehicle`` logger; the
   command line prints it on stderr) and reports MAV_STATE_CRITICAL (SYS_STATUS
   ``errors_count4`` = 1) until the next accepted mode switch. Setpoints arriving again do
@@ -74,7 +80,8 @@ Behaviour (system 1, component 1 = autopilot by default):
   vehicle's own system and component id — its own signed frames sent back to it — are
   dropped unread (codec counter ``reflected``), so a reflector without the key cannot
   become a peer.
-* Commands (COMMAND_LONG, answered with COMMAND_ACK as PX4's Commander answers them):
+* Commands (COMMAND_LONG with PX4's parameters, answered with COMMAND_ACK; the results
+  are this vehicle's, not checked one by one against PX4's Commander):
   COMPONENT_ARM_DISARM (param1 1 arms, 0 disarms, anything else UNSUPPORTED; a disarm
   while not on the ground is TEMPORARILY_REJECTED, ``Disarming denied: not landed``,
   unless param2 is the force code 21196); DO_SET_MODE (param1 with
@@ -87,9 +94,9 @@ Behaviour (system 1, component 1 = autopilot by default):
   (HEARTBEAT, SYS_STATUS, AUTOPILOT_VERSION, BATTERY_STATUS, EXTENDED_SYS_STATE,
   HOME_POSITION; any bundle message sends the whole bundle) and GET_HOME_POSITION;
   REQUEST_AUTOPILOT_CAPABILITIES; and :data:`cosim.mavlink.MAV_CMD_SIM_RESET`
-  (MAV_CMD_USER_1, params 1-4 the new start pose, disarmed only; answered with the ACK and
-  the bundle at time 0). Any other command, and every COMMAND_INT, is
-  MAV_RESULT_UNSUPPORTED. SET_MODE (``custom_mode`` PX4-encoded) is honoured like
+  (MAV_CMD_USER_1, params 1-4 the new start pose, disarmed only; answered with the ACK, a
+  HEARTBEAT of the fresh boot and the bundle at time 0). Any other command, and every
+  COMMAND_INT, is MAV_RESULT_UNSUPPORTED. SET_MODE (``custom_mode`` PX4-encoded) is honoured like
   DO_SET_MODE. PARAM_REQUEST_LIST / PARAM_REQUEST_READ answer PARAM_VALUE (read-only
   parameters; a PARAM_SET is answered with the unchanged value), MISSION_REQUEST_LIST
   answers count 0 — enough for a GCS to finish connecting.
@@ -168,11 +175,11 @@ _SENSORS = (
 )
 # PX4 behaviour this vehicle mirrors, each with the PX4 parameter (and its default) it stands
 # for (PX4 User Guide: "Offboard Mode", "Parameter Reference").
-#: Offboard mode is entered, and kept, only while setpoints arrive at more than 2 Hz: the
-#: switch needs a setpoint younger than 1 / 2 Hz = 0.5 s (PX4 User Guide, Offboard Mode).
-OFFBOARD_MIN_RATE_HZ = 2.0
-#: COM_OBL_RC_ACT, the offboard-loss action, as this vehicle fixes it: 5 = Hold mode (PX4's
-#: default 0, Position mode, holds the position as well when no RC sticks are moved).
+#: COM_OBL_RC_ACT, the offboard-loss action, as this vehicle fixes it: 5 = Hold mode. PX4's
+#: default is 0, Position mode, which needs manual control input: without RC, PX4's
+#: ``Failsafe::checkModeFallback`` (failsafe/failsafe.cpp) finds Position, Altitude and
+#: Stabilized mode unable to run (ModeUtil/mode_requirements.cpp) and falls back to Return.
+#: This vehicle has no RC and no Return mode; Hold keeps it where the stream stopped.
 COM_OBL_RC_ACT = 5
 #: MIS_TAKEOFF_ALT: takeoff altitude above home when MAV_CMD_NAV_TAKEOFF gives none [m].
 MIS_TAKEOFF_ALT_M = 2.5
@@ -304,16 +311,26 @@ class Battery:
 
     Defaults: a 4S 5000 mAh LiPo, the battery Holybro specifies for its X500 V2 frame (the
     PX4 reference quadrotor); ``v_cell_charged`` / ``v_cell_empty`` are PX4's BAT1_V_CHARGED
-    and BAT1_V_EMPTY defaults, ``v_cell_nominal`` the LiPo nominal cell voltage. Only the
-    FMU's propulsion energy E [J] is drawn from it (avionics and sensors are not). With the
-    capacity E_bat = cells · v_cell_nominal · capacity_ah · 3600 [J]:
+    and BAT1_V_EMPTY defaults, ``v_cell_nominal`` the LiPo nominal cell voltage, which only
+    sizes the capacity. The FMU's power P [W] is the rotors' aerodynamic (shaft) power
+    (Zeng, Xu & Zhang 2019, docs/fmu.md); ``drive_efficiency`` η turns it into the power
+    drawn from the battery, P / η. Its default, 1, is an ideal motor and ESC (no loss), not a
+    measured figure: the battery figures are then lower bounds. Only propulsion is drawn
+    (avionics and sensors are not). With E the FMU's propulsion energy [J]:
 
-        soc = max(0, 1 - E / E_bat)                         state of charge [-]
+        E_bat = cells · v_cell_nominal · capacity_ah · 3600    usable energy [J]
+        E_d = E / η                                             energy drawn [J]
+        soc = max(0, 1 - E_d / E_bat)                           state of charge [-]
         V = cells · (v_cell_empty + soc · (v_cell_charged - v_cell_empty))   [V]
-        I = P / V                                           current [A], P the power [W]
-        Q = E / (cells · v_cell_nominal)                    charge drawn [C]
+        I = (P / η) / V                                         current [A]
 
-    (PX4's own voltage-based estimate read backwards: a linear cell curve, no sag.)
+    (PX4's own voltage-based estimate read backwards: a linear cell curve, no sag). The
+    charge drawn is Q = ∫ I dt = ∫ dE_d / V(E_d), which depends on E_d alone because V does;
+    with V_full = cells · v_cell_charged and ΔV = cells · (v_cell_charged - v_cell_empty),
+    V = V_full - ΔV · E_d / E_bat while soc > 0, so
+
+        Q = (E_bat / ΔV) · ln(V_full / V)                       for E_d ≤ E_bat   [C]
+        Q = (E_bat / ΔV) · ln(V_full / V_empty) + (E_d - E_bat) / V_empty   beyond.
     """
 
     cells: int = 4
@@ -321,6 +338,18 @@ class Battery:
     v_cell_nominal: float = 3.7
     v_cell_charged: float = 4.05
     v_cell_empty: float = 3.6
+    drive_efficiency: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.cells, int) or self.cells < 1:
+            raise ValueError(f"cells must be an integer >= 1, got {self.cells!r}")
+        for name in ("capacity_ah", "v_cell_nominal", "v_cell_charged", "v_cell_empty"):
+            _positive(getattr(self, name), name)
+        if not self.v_cell_empty < self.v_cell_charged:
+            raise ValueError("v_cell_empty must be below v_cell_charged")
+        eta = _positive(self.drive_efficiency, "drive_efficiency")
+        if eta > 1.0:
+            raise ValueError(f"drive_efficiency must be in (0, 1], got {eta}")
 
     @property
     def energy_j(self) -> float:
@@ -328,11 +357,17 @@ class Battery:
         return self.cells * self.v_cell_nominal * self.capacity_ah * 3600.0
 
     def state(self, energy_j: float, power_w: float) -> tuple[float, float, float, float]:
-        """(soc [-], voltage [V], current [A], charge drawn [C]) after ``energy_j`` drawn at
-        ``power_w`` now."""
-        soc = max(0.0, 1.0 - energy_j / self.energy_j)
-        volts = self.cells * (self.v_cell_empty + soc * (self.v_cell_charged - self.v_cell_empty))
-        return soc, volts, power_w / volts, energy_j / (self.cells * self.v_cell_nominal)
+        """(soc [-], voltage [V], current [A], charge drawn [C]) after the propulsion energy
+        ``energy_j`` [J], drawing the propulsion power ``power_w`` [W] now."""
+        drawn = energy_j / self.drive_efficiency
+        e_bat = self.energy_j
+        soc = max(0.0, 1.0 - drawn / e_bat)
+        v_full = self.cells * self.v_cell_charged
+        v_empty = self.cells * self.v_cell_empty
+        volts = v_empty + soc * (v_full - v_empty)
+        scale = e_bat / (v_full - v_empty)  # [C]: E_bat / ΔV
+        coulombs = scale * math.log(v_full / volts) + max(0.0, drawn - e_bat) / v_empty
+        return soc, volts, power_w / self.drive_efficiency / volts, coulombs
 
 
 @dataclass
@@ -463,10 +498,13 @@ class Vehicle:
         return self.sim_ms / 1000.0 if self.config.lockstep else now
 
     def offboard_signal(self, now: float) -> bool:
-        """Whether setpoints are arriving fast enough to enter OFFBOARD: the latest is younger
-        than 1 / :data:`OFFBOARD_MIN_RATE_HZ` (PX4's "> 2 Hz")."""
+        """Whether the offboard signal is present: the latest setpoint is younger than
+        COM_OF_LOSS_T = ``failsafe_timeout_s``, t_now < t_setpoint + COM_OF_LOSS_T, PX4's
+        ``data_is_recent`` (HealthAndArmingChecks/checks/offboardCheck.cpp). OFFBOARD is
+        entered only with it present; armed in OFFBOARD, its absence is the offboard loss."""
         last = self._last_setpoint_t
-        return last is not None and self._time_s(now) - last < 1.0 / OFFBOARD_MIN_RATE_HZ
+        timeout = self.config.failsafe_timeout_s
+        return last is not None and self._time_s(now) < last + timeout
 
     def counters(self) -> dict[str, int]:
         """Vehicle and codec counters, flat."""
@@ -520,9 +558,10 @@ class Vehicle:
         """(remaining %, voltage mV, current cA, drawn mAh, drawn hJ) as MAVLink carries them."""
         s = self.state
         soc, volts, amps, coulombs = self.battery.state(s.energy, s.power)
+        drawn_j = s.energy / self.battery.drive_efficiency
         return (
             round(100 * soc), min(round(volts * 1000), 65534), min(round(amps * 100), 32767),
-            round(coulombs / 3.6), round(s.energy / 100),
+            round(coulombs / 3.6), round(drawn_j / 100),
         )  # fmt: skip
 
     def _sys_status(self) -> None:
@@ -764,9 +803,10 @@ class Vehicle:
         return d.MAV_RESULT_TEMPORARILY_REJECTED
 
     def _enter_mode(self, mode: int, now: float, *, altitude_amsl: float = math.nan) -> int:
-        """Switch to ``mode`` (a PX4 ``custom_mode``); the MAV_RESULT, as PX4's Commander
-        gives it: DENIED for a mode this vehicle does not fly, TEMPORARILY_REJECTED for one it
-        cannot enter now (OFFBOARD without a setpoint stream, TAKEOFF or LAND disarmed)."""
+        """Switch to ``mode`` (a PX4 ``custom_mode``); the MAV_RESULT this vehicle answers
+        (not checked against PX4's Commander): DENIED for a mode it does not fly,
+        TEMPORARILY_REJECTED for one it cannot enter now (OFFBOARD without the offboard
+        signal, TAKEOFF or LAND disarmed)."""
         if mode not in ml.MODE_NAMES:
             self.stats.modes_refused += 1
             return d.MAV_RESULT_DENIED
@@ -828,9 +868,10 @@ class Vehicle:
         self._extended_sys_state()
 
     def _arm_disarm(self, p: Sequence[float], now: float) -> int:
-        """COMPONENT_ARM_DISARM as PX4 answers it: param1 1 arms, 0 disarms (anything else is
-        UNSUPPORTED); a disarm in the air is TEMPORARILY_REJECTED unless param2 is the force
-        code 21196 (:data:`cosim.mavlink.ARM_FORCE`); arming in OFFBOARD needs the stream."""
+        """COMPONENT_ARM_DISARM: param1 1 arms, 0 disarms (anything else is UNSUPPORTED); a
+        disarm in the air is refused (TEMPORARILY_REJECTED, with PX4's text) unless param2 is
+        PX4's force code 21196 (:data:`cosim.mavlink.ARM_FORCE`); arming in OFFBOARD needs
+        the offboard signal."""
         action = round(p[0]) if math.isfinite(p[0]) else -1
         if action == 1:
             return self._arm(now)
@@ -894,6 +935,7 @@ class Vehicle:
                 return
             self._reset_state(pose)
             self._ack(msg, d.MAV_RESULT_ACCEPTED)
+            self._heartbeat()  # a fresh boot: HOLD, disarmed
             self._bundle()
         else:
             self.stats.commands_unsupported += 1
@@ -1002,16 +1044,15 @@ class Vehicle:
         return self._boot + (self.n_steps + 1) * cfg.period_s
 
     def _check_failsafe(self, now: float) -> None:
-        """Offboard loss (PX4's COM_OF_LOSS_T = ``failsafe_timeout_s``): armed in OFFBOARD
-        with no setpoint for that long, the vehicle switches to the COM_OBL_RC_ACT mode
-        (HOLD at the current position), counts the event, says so in a STATUSTEXT and the
-        log, and reports MAV_STATE_CRITICAL until the next accepted mode switch. Setpoints
-        arriving again do not re-enter OFFBOARD: the companion switches back, as on PX4."""
-        if not (self.armed and self.guided) or self._last_setpoint_t is None:
+        """Offboard loss: armed in OFFBOARD without the offboard signal (no setpoint for
+        COM_OF_LOSS_T = ``failsafe_timeout_s``, :meth:`offboard_signal`), the vehicle
+        switches to the COM_OBL_RC_ACT mode (HOLD at the current position), counts the
+        event, says so in a STATUSTEXT and the log, and reports MAV_STATE_CRITICAL until the
+        next accepted mode switch. Setpoints arriving again do not re-enter OFFBOARD: the
+        companion switches back, as on PX4."""
+        if not (self.armed and self.guided) or self.offboard_signal(now):
             return
         timeout = self.config.failsafe_timeout_s
-        if self._time_s(now) - self._last_setpoint_t <= timeout:
-            return
         s = self.state
         self.mode = ml.CUSTOM_MODE_HOLD
         self.hold = (s.x, s.y, s.z, s.yaw)

@@ -38,7 +38,7 @@ def test_in_process_lockstep_flight(make_vehicle, key) -> None:
         # + reset, arm, the setpoint streamed before the switch (PX4's rule), the switch
         assert stats.steps == stats.acknowledged - 4 == len(TARGETS)
         assert (stats.resent, stats.lost, stats.refused, stats.rejected) == (0, 0, 0, 0)
-        link.disarm()
+        link.disarm(force=True)
         assert vehicle.counters()["steps"] == len(TARGETS)
 
 
@@ -134,12 +134,31 @@ def test_refusals_raise_at_once(make_vehicle, key) -> None:
         with pytest.raises(CommandRejected, match="MAV_RESULT_TEMPORARILY_REJECTED"):
             link.reset()
         with pytest.raises(CommandRejected, match="MAV_RESULT_TEMPORARILY_REJECTED") as info:
-            link.disarm(force=False)  # in the air: PX4 wants the force code
-        assert info.value.result == d.MAV_RESULT_TEMPORARILY_REJECTED
+            link.disarm()  # the default: in the air PX4 wants the force code
+        assert info.value.result == d.MAV_RESULT_TEMPORARILY_REJECTED and vehicle.armed
         with pytest.raises(CommandRejected, match="MAV_RESULT_UNSUPPORTED"):
             link.command(d.MAV_CMD_DO_ORBIT)
-        link.disarm()
+        link.disarm(force=True)
         assert vehicle.n_steps == 0 and not vehicle.armed
+
+
+def test_set_guided_in_offboard_sends_nothing_and_adds_no_step(make_vehicle, key) -> None:
+    vehicle = make_vehicle(key)
+    with Link.in_process(vehicle, key) as link:
+        fly(link, TARGETS[:3])
+        sent, accepted = link.stats.sent, vehicle.stats.setpoints_accepted
+        link.set_guided()  # armed in OFFBOARD: its proof-of-life setpoint would be flown
+        assert (vehicle.n_steps, vehicle.sim_ms) == (3, 300)
+        assert (link.stats.sent, vehicle.stats.setpoints_accepted) == (sent, accepted)
+        assert link.step(*TARGETS[3]).time_boot_ms == 400
+        # after a disarm and a reset (a fresh boot in HOLD, announced) it switches again
+        link.disarm(force=True)
+        link.reset()
+        assert link.vehicle_status.mode_name == "LOITER"
+        link.arm()
+        link.set_guided()
+        assert vehicle.guided and vehicle.n_steps == 0
+        assert link.stats.sent == sent + 1 + 5  # step, disarm, reset, arm, setpoint, switch
 
 
 def test_hold_mode_stops_accepting_setpoints(make_vehicle, key) -> None:
@@ -277,7 +296,7 @@ def test_takeoff_and_land_commands(make_vehicle, key) -> None:
         assert vehicle.mode == ml.CUSTOM_MODE_LAND and vehicle.hold[2] == 0.0
         link.poll(0.1)  # a few periods: LAND detects the touchdown (it never left the ground)
         assert vehicle.landed_state == ml.dialect.MAV_LANDED_STATE_ON_GROUND
-        link.disarm(force=False)  # on the ground: no force needed
+        link.disarm()  # on the ground: no force needed
         assert not vehicle.armed
 
 

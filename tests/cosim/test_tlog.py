@@ -25,7 +25,7 @@ def record(link: Link) -> list:
     link.arm()
     link.set_guided()
     trace = [link.step(k / 10.0, 0.0, -10.0) for k in range(STEPS)]
-    link.disarm()
+    link.disarm(force=True)  # in the air: a simulator reset
     return trace
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import random
@@ -223,12 +224,14 @@ def test_offboard_switch_refused_without_a_setpoint_stream(make_vehicle, raw_pee
     assert [m.text for m in peer.of_type(reply, "STATUSTEXT")] == [
         "offboard refused: no setpoint stream"
     ]
+    window = vehicle.config.failsafe_timeout_s  # COM_OF_LOSS_T, as in offboardCheck.cpp
+    assert window == 1.0
     peer.setpoint(0, 1.0, 0.0, -10.0)
-    clock.now += 0.5  # the stream has stopped: 1 / 2 Hz old is too old
+    clock.now += window  # the stream has stopped: a setpoint COM_OF_LOSS_T old is too old
     assert peer.ack_result(peer.command(*offboard)) == d.MAV_RESULT_TEMPORARILY_REJECTED
     assert not vehicle.guided and vehicle.counters()["modes_refused"] == 2
     peer.setpoint(0, 1.0, 0.0, -10.0)
-    clock.now += 0.49
+    clock.now += 0.9  # older than the user guide's 1 / 2 Hz, younger than the window
     assert peer.ack_result(peer.command(*offboard)) == d.MAV_RESULT_ACCEPTED
     assert vehicle.guided and vehicle.setpoint[:3] == (1.0, 0.0, -10.0)
     # arming in OFFBOARD needs the stream too
@@ -295,12 +298,13 @@ def test_battery_home_and_landed_state_telemetry(make_vehicle, raw_peer, key) ->
     assert len(statuses) == len(batteries) == 2
     energy = vehicle.state.energy
     assert energy > 0
-    # the closed form of Battery's docstring, from the FMU's propulsion energy
+    # the closed form of Battery's docstring, from the FMU's propulsion energy (η = 1)
     soc = 1 - energy / (4 * 3.7 * 5.0 * 3600)
     volts = 4 * (3.6 + soc * (4.05 - 3.6))
     b = batteries[-1]
     assert b.energy_consumed == round(energy / 100)
-    assert b.current_consumed == round(energy / (4 * 3.7) / 3.6)
+    charge = 4 * 3.7 * 5.0 * 3600 / (4 * 0.45) * math.log(4 * 4.05 / volts)  # [C]
+    assert b.current_consumed == round(charge / 3.6)
     assert sum(b.voltages[:4]) == pytest.approx(volts * 1000, abs=4)
     assert b.voltages[4:] == [65535] * 6 and b.battery_remaining == round(100 * soc)
     assert statuses[-1].voltage_battery == round(volts * 1000)
@@ -351,6 +355,79 @@ def test_commands(make_vehicle, raw_peer, key) -> None:
     assert version.capabilities & d.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 
 
+def _simpson(f, a: float, b: float, n: int = 2000) -> float:
+    """Composite Simpson's rule of ``f`` over [a, b] with ``n`` (even) intervals."""
+    h = (b - a) / n
+    inner = sum((4 if k % 2 else 2) * f(a + k * h) for k in range(1, n))
+    return h / 3 * (f(a) + inner + f(b))
+
+
+def test_battery_charge_is_the_integral_of_its_current() -> None:
+    """Property: at any constant power, efficiency and duration (across soc = 0 too), the
+    drawn charge Battery reports equals ∫ I dt of the current it reports (Simpson)."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=40, deadline=None)
+    @given(
+        power=st.floats(10.0, 2000.0),
+        efficiency=st.floats(0.3, 1.0),
+        capacity=st.floats(0.05, 10.0),
+        fraction=st.floats(0.01, 1.5),  # of the usable energy drawn at the end
+    )
+    def check(power: float, efficiency: float, capacity: float, fraction: float) -> None:
+        battery = Battery(capacity_ah=capacity, drive_efficiency=efficiency)
+        duration = fraction * battery.energy_j * efficiency / power  # [s]
+
+        def current(t: float) -> float:
+            return battery.state(power * t, power)[2]
+
+        knee = battery.energy_j * efficiency / power  # soc reaches 0: the current's kink
+        cuts = [0.0, min(knee, duration), duration]
+        integral = sum(_simpson(current, a, b) for a, b in itertools.pairwise(cuts) if b > a)
+        charge = battery.state(power * duration, power)[3]
+        assert charge == pytest.approx(integral, rel=1e-6)
+
+    check()
+
+
+def test_battery_charge_follows_the_reported_current_in_flight(raw_peer, key) -> None:
+    """In a flight that nearly empties a small battery (its voltage sweeps from 16.2 V to
+    ~14.6 V), the drawn charge equals the trapezoid integral of the current reported each
+    period, and differs from the energy over the nominal voltage, E_d / (cells · 3.7 V)."""
+    from cosim.vehicle import Vehicle
+
+    battery = Battery(capacity_ah=0.035, drive_efficiency=0.8)
+    vehicle = Vehicle(VehicleConfig(period_s=0.01), key, battery=battery)
+    try:
+        peer = raw_peer(vehicle, key)
+        peer.arm_guided()
+        previous, integral = None, 0.0
+        for k in range(800):  # 8 s: out and back along north, then hover
+            target = 4.0 if k < 300 else 0.0
+            peer.setpoint(vehicle.sim_ms, target, 0.0, -10.0)
+            amps = battery.state(vehicle.state.energy, vehicle.state.power)[2]
+            if previous is not None:
+                integral += 0.5 * (amps + previous) * 0.01
+            previous = amps
+        s = vehicle.state
+        soc, _volts, _amps, charge = battery.state(s.energy, s.power)
+        assert 0.0 < soc < 0.25
+        assert charge == pytest.approx(integral, rel=2e-3)
+        assert abs(s.energy / 0.8 / (4 * 3.7) / charge - 1) > 0.03
+    finally:
+        vehicle.close()
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("cells", 0), ("capacity_ah", -1.0), ("v_cell_empty", 4.1), ("drive_efficiency", 1.2)],
+)
+def test_battery_refuses_bad_fields(field: str, value: float) -> None:
+    with pytest.raises(ValueError, match=field):
+        Battery(**{field: value})
+
+
 def test_reset_requires_disarmed_and_restarts_time(make_vehicle, raw_peer, key) -> None:
     vehicle = make_vehicle(key)
     peer = raw_peer(vehicle, key)
@@ -365,6 +442,11 @@ def test_reset_requires_disarmed_and_restarts_time(make_vehicle, raw_peer, key) 
     assert peer.ack_result(reply) == d.MAV_RESULT_ACCEPTED
     (lp,) = peer.of_type(reply, "LOCAL_POSITION_NED")
     assert (lp.time_boot_ms, lp.x, lp.y, lp.z) == (0, 1.0, 2.0, -3.0)
+    (hb,) = peer.of_type(reply, "HEARTBEAT")  # a fresh boot announces itself: HOLD, disarmed
+    assert (hb.custom_mode, hb.base_mode) == (
+        ml.CUSTOM_MODE_HOLD,
+        ml.base_mode_flags(ml.CUSTOM_MODE_HOLD, armed=False),
+    )
     energy = [m for m in peer.of_type(reply, "NAMED_VALUE_FLOAT") if m.name == ml.ENERGY_NAME]
     assert energy[0].value == 0.0
     reply = peer.command(ml.MAV_CMD_SIM_RESET, math.nan, math.nan, math.nan, math.nan)
@@ -695,29 +777,32 @@ def test_a_standard_pymavlink_gcs_connects_with_signing(make_vehicle) -> None:
         server.close()
 
 
-def test_offboard_rules_hold_for_any_setpoint_age(make_vehicle, raw_peer, key) -> None:
-    """Property: the switch into OFFBOARD is accepted iff the latest setpoint is younger than
-    1 / 2 Hz, and an armed OFFBOARD vehicle falls back to HOLD iff the gap exceeds
-    COM_OF_LOSS_T (checked at the next tick)."""
+@pytest.mark.parametrize("window", [0.3, 1.0, 1.7])
+def test_offboard_rules_hold_for_any_setpoint_age(make_vehicle, raw_peer, key, window) -> None:
+    """Property: one window, COM_OF_LOSS_T = ``failsafe_timeout_s``, decides both rules (PX4's
+    offboardCheck.cpp): the switch into OFFBOARD is accepted iff the latest setpoint is
+    younger than it, and an armed OFFBOARD vehicle falls back to HOLD iff the gap reaches it
+    (checked at the next tick)."""
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
     clock = FakeClock()
-    vehicle = make_vehicle(key, lockstep=False, failsafe_timeout_s=1.0, clock=clock)
+    vehicle = make_vehicle(key, lockstep=False, failsafe_timeout_s=window, clock=clock)
     peer = raw_peer(vehicle, key)
     offboard = (d.MAV_CMD_DO_SET_MODE, *ml.mavutil.px4_map["OFFBOARD"])
     hold = (d.MAV_CMD_DO_SET_MODE, *ml.mavutil.px4_map["LOITER"])
     assert peer.ack_result(peer.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == 0
-    ages = st.floats(0.0, 3.0, allow_nan=False).filter(lambda a: abs(a - 0.5) > 1e-6)
+    ages = st.floats(0.0, 3.0, allow_nan=False).filter(lambda a: abs(a - window) > 1e-6)
 
     @settings(max_examples=60, deadline=None)
-    @given(switch_age=ages, gap=st.floats(0.0, 3.0).filter(lambda g: abs(g - 1.0) > 0.15))
+    @given(switch_age=ages, gap=ages)
     def check(switch_age: float, gap: float) -> None:
         peer.command(*hold)
         peer.setpoint(0, 0.0, 0.0, -10.0)
         clock.now += switch_age
         result = peer.ack_result(peer.command(*offboard))
-        expected = d.MAV_RESULT_ACCEPTED if switch_age < 0.5 else d.MAV_RESULT_TEMPORARILY_REJECTED
+        accepted = switch_age < window
+        expected = d.MAV_RESULT_ACCEPTED if accepted else d.MAV_RESULT_TEMPORARILY_REJECTED
         assert result == expected
         if result != d.MAV_RESULT_ACCEPTED:
             return
@@ -726,7 +811,7 @@ def test_offboard_rules_hold_for_any_setpoint_age(make_vehicle, raw_peer, key) -
         clock.now += gap
         vehicle.tick()
         vehicle.take_outbox()
-        lost = gap > 1.0  # the tick checks the gap before it advances
+        lost = gap > window  # the tick checks the gap before it advances
         assert vehicle.guided is not lost
         assert vehicle.stats.failsafe_events == losses + lost
 
