@@ -1,16 +1,21 @@
 """Real PX4 clients against the standalone vehicle: MAVSDK-Python and MAVProxy (optional).
 
-Each test skips with one line when its client is not installed (MAVSDK: ``pip install
-"memcosim[px4]"``, i.e. ``mavsdk<4``; MAVProxy: ``pip install MAVProxy``). The vehicle and
-every message are on 127.0.0.1 and every wait is bounded; mavsdk_server itself binds its
-gRPC port and its UDP socket on all interfaces (it has no option to restrict them), for the
-few seconds of its test. MAVSDK does not sign, so its vehicle runs ``--unsigned``; MAVProxy
-signs with the SHA-256 of a passphrase (``signing key``).
+Both are slow (``-m slow``: a realtime vehicle, client processes, tens of seconds each) and
+each skips with one line when its client is not installed (MAVSDK: ``pip install
+"memcosim[px4]"``, i.e. ``mavsdk<4``, an optional extra and not in the test extra;
+MAVProxy: ``pip install MAVProxy``). The vehicle and every message are on 127.0.0.1 and
+every wait is bounded; mavsdk_server itself binds its gRPC port and its UDP socket on all
+interfaces (it has no option to restrict them), for the seconds of its test. MAVSDK does not
+sign, so its vehicle runs ``--unsigned``; MAVProxy signs with the SHA-256 of a passphrase
+(``signing key``). Time limits are in the vehicle's simulated time (``time_boot_ms`` of
+LOCAL_POSITION_NED, read by a listening :class:`cosim.link.Link`), which a loaded host slows
+down but does not shorten.
 """
 
 from __future__ import annotations
 
 import asyncio
+import importlib.metadata
 import importlib.util
 import re
 import shutil
@@ -38,6 +43,34 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+class Listener:
+    """A :class:`Link` that only listens (a second peer of the vehicle), in a thread: it
+    records (custom_mode, time_boot_ms, x) after every message batch."""
+
+    def __init__(self, address: str, key: bytes | None) -> None:
+        self.link = Link.udp(address, key, timeout_s=0.3)
+        self.link.connect()
+        self.records: list[tuple[int, int, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        deadline = time.monotonic() + 120.0
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            telemetry = self.link.poll(0.01)
+            status = self.link.vehicle_status
+            if telemetry is not None and status is not None:
+                record = (status.custom_mode, telemetry.time_boot_ms, telemetry.x)
+                if not self.records or self.records[-1] != record:
+                    self.records.append(record)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.link.close()
+
+
 async def first(stream, predicate=lambda _v: True, timeout_s: float = 10.0):
     """The first value of a MAVSDK telemetry stream that satisfies ``predicate``."""
 
@@ -50,6 +83,7 @@ async def first(stream, predicate=lambda _v: True, timeout_s: float = 10.0):
     return await asyncio.wait_for(scan(), timeout_s)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not HAVE_MAVSDK, reason='MAVSDK-Python not installed (pip install "mavsdk<4")')
 def test_mavsdk_flies_offboard_lands_and_disarms() -> None:
     import warnings
@@ -77,14 +111,12 @@ def test_mavsdk_flies_offboard_lands_and_disarms() -> None:
             await first(drone.telemetry.armed(), bool)
             await drone.offboard.set_position_ned(PositionNedYaw(10.0, 0.0, -2.5, 0.0))
             await drone.offboard.start()
-            started = time.monotonic()
             await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.OFFBOARD)
-            moved = await first(
+            moved = await first(  # a generous wall-clock bound; the test is in simulated time
                 drone.telemetry.position_velocity_ned(),
                 lambda pv: pv.position.north_m >= 1.5,
-                timeout_s=4.0,
+                timeout_s=30.0,
             )
-            seen["moved_in_s"] = time.monotonic() - started
             seen["north_m"] = moved.position.north_m
             await drone.offboard.stop()
             seen["after_stop"] = await first(
@@ -100,12 +132,20 @@ def test_mavsdk_flies_offboard_lands_and_disarms() -> None:
 
     with spawn_vehicle(config, None, idle_exit_s=30.0) as proc:
         port = int(proc.address.rsplit(":", 1)[1])
-        seen = asyncio.run(asyncio.wait_for(fly(port), 60.0))
+        listener = Listener(proc.address, None)
+        try:
+            seen = asyncio.run(asyncio.wait_for(fly(port), 90.0))
+        finally:
+            listener.close()
         log = proc.stderr_text()
     assert seen["mode"] == FlightMode.HOLD
     assert seen["home"] == (pytest.approx(home_lat, abs=1e-6), pytest.approx(home_lon, abs=1e-6))
     assert 99.0 <= seen["battery"] <= 100.0  # a fresh 4S 5 Ah battery
-    assert seen["moved_in_s"] <= 4.0 and seen["north_m"] >= 1.5
+    # simulated time from the switch into OFFBOARD to 1.5 m north (the vehicle's own clock)
+    records = listener.records
+    entered_ms = next(t for mode, t, _x in records if mode == ml.CUSTOM_MODE_OFFBOARD)
+    moved_ms = next(t for _mode, t, x in records if t >= entered_ms and x >= 1.5)
+    assert 0 < moved_ms - entered_ms <= 4000 and seen["north_m"] >= 1.5
     assert seen["after_stop"] == FlightMode.HOLD  # MAVSDK's offboard.stop() asks for HOLD
     assert seen["armed_at_end"] is False
     assert "signing is off" in log
@@ -152,8 +192,15 @@ class Console:
         self._reader.join(5)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed (pip install MAVProxy)")
-def test_mavproxy_shows_and_sets_px4_modes_by_name(tmp_path: Path) -> None:
+def test_mavproxy_shows_px4_modes_by_name_and_sets_them_with_long(tmp_path: Path) -> None:
+    """MAVProxy shows the vehicle's PX4 modes by name; its ``mode NAME`` (1.8.75) fails for
+    any PX4 vehicle (it hands pymavlink ``px4_map``'s (base, main, sub) tuple to DO_SET_MODE
+    as one number: ``ERROR in command``, nothing sent), so the mode is set with ``long
+    DO_SET_MODE base main sub``. Both are asserted: a MAVProxy whose ``mode NAME`` works, or
+    whose ``long`` stops working, fails this test, and docs/cosim.md is to be updated."""
+    version = importlib.metadata.version("MAVProxy")
     passphrase = "memcosim-test"
     key = key_from_passphrase(passphrase)  # MAVProxy's key for the passphrase
     config = VehicleConfig(period_s=0.05, lockstep=False)
@@ -180,20 +227,26 @@ def test_mavproxy_shows_and_sets_px4_modes_by_name(tmp_path: Path) -> None:
             assert console.wait_for(r"Mode LOITER"), console.text  # signed, PX4's table
             console.send("mode")
             assert console.wait_for(r"Available modes: .*OFFBOARD"), console.text
-            shown = {}
+            shown = {}  # name -> (what `mode NAME` did, the mode MAVProxy then showed)
             for name in ("OFFBOARD", "POSCTL", "LOITER"):
+                before = link.vehicle_status.mode_name
                 mark = len(console.text)
                 console.send(f"mode {name}")
-                console.wait_for(rf"Mode {name}\b|ERROR in command", mark, timeout_s=3.0)
-                if not re.search(rf"Mode {name}\b", console.text[mark:]):
-                    # MAVProxy 1.8.75's `mode NAME` hands pymavlink px4_map's (base, main,
-                    # sub) tuple as one float and sends nothing; send those numbers apart
-                    base, main, sub = ml.mavutil.px4_map[name]
-                    console.send(f"long DO_SET_MODE {base} {main} {sub}")
-                    assert console.wait_for(rf"Mode {name}\b", mark), console.text[mark:]
-                    shown[name] = "long"
-                else:
-                    shown[name] = "mode"
+                assert console.wait_for(r"ERROR in command|Mode \w+", mark, timeout_s=5.0), (
+                    f"MAVProxy {version}: no answer to `mode {name}`: {console.text[mark:]}"
+                )
+                error = "ERROR in command" in console.text[mark:]
+                time.sleep(0.5)  # let a mode change, had one been sent, reach the vehicle
+                mode_worked = link.vehicle_status.mode_name == name != before
+                base, main, sub = ml.mavutil.px4_map[name]
+                mark = len(console.text)
+                console.send(f"long DO_SET_MODE {base} {main} {sub}")
+                console.wait_for(rf"Mode {name}\b", mark)
+                match = re.search(r"Mode (\w+)", console.text[mark:])
+                shown[name] = (
+                    "error" if error and not mode_worked else "worked" if mode_worked else "?",
+                    match[1] if match else None,
+                )
                 deadline = time.monotonic() + 5.0
                 while time.monotonic() < deadline:
                     status = link.vehicle_status
@@ -206,5 +259,7 @@ def test_mavproxy_shows_and_sets_px4_modes_by_name(tmp_path: Path) -> None:
             stop.set()
             streamer.join(5)
             link.close()
-    assert "DO_SET_MODE: ACCEPTED" in console.text
-    assert set(shown) == {"OFFBOARD", "POSCTL", "LOITER"}
+    # `mode NAME` fails and `long` sets the mode, shown by name, each time
+    expected = {name: ("error", name) for name in ("OFFBOARD", "POSCTL", "LOITER")}
+    assert shown == expected, f"MAVProxy {version}: update docs/cosim.md if this changed"
+    assert console.text.count("DO_SET_MODE: ACCEPTED") == 3
