@@ -567,14 +567,13 @@ class Link:
         """Enter OFFBOARD as a PX4 offboard client does: a setpoint first, then the switch.
 
         PX4 enters OFFBOARD only while setpoints are arriving (the latest younger than
-        COM_OF_LOSS_T, PX4's offboardCheck.cpp), so the link sends
-        the vehicle's current position as a setpoint and waits for its answer (in lockstep
-        the STATUSTEXT ``setpoint not flown: ...``, time does not advance; in realtime the
-        next period's telemetry), then sends DO_SET_MODE OFFBOARD. A TEMPORARILY_REJECTED
-        switch (the setpoint was lost) is tried again, up to ``retries`` times. In realtime
-        the caller keeps the stream up from then on (:meth:`send_setpoint`, PX4's guide
-        advises > 2 Hz), or the
-        vehicle's offboard-loss failsafe switches it to HOLD.
+        COM_OF_LOSS_T, PX4's offboardCheck.cpp), so the link sends the vehicle's current
+        position as a setpoint and waits for its answer (in lockstep the STATUSTEXT
+        ``setpoint not flown: ...``, time does not advance; in realtime the next period's
+        telemetry), then sends DO_SET_MODE OFFBOARD. A TEMPORARILY_REJECTED switch (the
+        setpoint was lost) is tried again, up to ``retries`` times. In realtime the caller
+        keeps the stream up from then on (:meth:`send_setpoint`; PX4's guide advises
+        > 2 Hz), or the vehicle's offboard-loss failsafe switches it to HOLD.
 
         Already in OFFBOARD (as the vehicle's latest HEARTBEAT says, after what has arrived
         is processed) it sends nothing: armed, that setpoint would be flown, a step nobody
