@@ -3,8 +3,8 @@
 End to end = the vehicle in its own process over signed MAVLink 2 on loopback, its dynamics
 in the FMU, the Q-network on the circuit-level accelerator model, the environment's sensors
 and fusion. One step is one decision: the master decides, then streams the setpoint for
-the decision period's stream ticks (``vehicle.decision_period_s / setpoint_period_s``, 4 in
-the dynamic scenario), each tick one lockstep round trip (setpoint out, FMU step, telemetry
+the decision period's stream ticks (``vehicle.decision_period_s / setpoint_period_s``; the
+output prints the count), each tick one lockstep round trip (setpoint out, FMU step, telemetry
 bundle back), and the environment follows the flown state (``cosim.master``). The loop
 strictly alternates: nothing of the vehicle's turn overlaps the master's, so the step time
 is the sum of the stages.

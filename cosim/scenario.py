@@ -44,6 +44,7 @@ from typing import Any
 
 from accel.digital import DEFAULT_PLATFORM, PLATFORMS
 from accel.peripherals import DAC_SCHEMES
+from fmu.multirotor.reference import DEFAULTS as FMU_DEFAULTS
 from fmu.multirotor.reference import G0
 from nav.world import CrossingMovers
 
@@ -55,6 +56,8 @@ else:  # pragma: no cover - Python 3.10
 #: Largest tile side [pairs] accepted with line resistance: accel.irdrop's exact solve is
 #: checked up to 128×128 pairs (0.26 s a tile) and grows as P·R³, about 2 s at 256×256.
 IR_DROP_MAX_TILE = 256
+#: The FMU's internal sub-step [s], which a co-simulation keeps (its default).
+FMU_SUBSTEP_S = FMU_DEFAULTS["h_internal"]
 #: Bundled scenario names (``cosim/scenarios/NAME.toml``).
 BUNDLED = (
     "static",
@@ -297,7 +300,10 @@ class VehicleSection:
     )
     gust_repeat_s: float = spec(0.0, "gust period [s]; 0 = one gust, else >= 2 gust_length_s", lo=0)
     drag_coeff_per_s: float = spec(
-        0.4, "linear (rotor) drag per unit mass on the wind [1/s]", lo=0, hi=1000
+        0.4, "horizontal linear rotor drag per unit mass, on the airspeed [1/s]", lo=0, hi=1000
+    )
+    drag_coeff_z_per_s: float = spec(
+        0.1, "vertical linear rotor drag per unit mass, on the airspeed [1/s]", lo=0, hi=1000
     )
     thrust_loss: float = spec(
         0.0, "fraction of the commanded thrust a motor fault loses [-]", lo=0, hi=1, hi_open=True
@@ -317,6 +323,7 @@ class VehicleSection:
             "gust_length": self.gust_length_s,
             "gust_repeat": self.gust_repeat_s,
             "drag_coeff": self.drag_coeff_per_s,
+            "drag_coeff_z": self.drag_coeff_z_per_s,
             "thrust_loss": self.thrust_loss,
             "thrust_loss_start": self.thrust_loss_start_s,
         }
@@ -488,6 +495,13 @@ def _cross_checks(scenario: Scenario) -> list[str]:
         problems.append(
             f"vehicle.gust_repeat_s: must be 0 (one gust) or >= 2 × gust_length_s "
             f"({2 * vehicle.gust_length_s:g} s); got {vehicle.gust_repeat_s:g}"
+        )
+    drag = max(vehicle.drag_coeff_per_s, vehicle.drag_coeff_z_per_s)
+    if (vehicle.k_vel + drag) * FMU_SUBSTEP_S > 1.0:
+        problems.append(
+            f"vehicle.drag_coeff_per_s: k_vel + max(drag_coeff_per_s, drag_coeff_z_per_s) must "
+            f"be <= {1 / FMU_SUBSTEP_S:g} 1/s (the FMU's {FMU_SUBSTEP_S * 1e3:g} ms sub-step, "
+            f"fmu/multirotor/readme.md); got {vehicle.k_vel + drag:g}"
         )
     shortest = vehicle.cell_size_m / min(vehicle.v_max_xy_mps, vehicle.v_max_z_mps)
     if vehicle.decision_period_s < shortest - 1e-12:

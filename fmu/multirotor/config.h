@@ -8,7 +8,7 @@
 #define MEMCOSIM_MULTIROTOR_CONFIG_H
 
 #define MODEL_IDENTIFIER multirotor
-#define MODEL_GUID "{6966c066-3ee3-5c7d-af43-98c2d14b3c65}"
+#define MODEL_GUID "{4e9cf6b8-3fb5-473e-8094-5f94372ea0ac}"
 
 /* Value references of the Real variables (dense, 0..N_REALS-1). */
 enum {
@@ -77,6 +77,7 @@ enum {
     VR_DRAG_COEFF,
     VR_THRUST_LOSS,
     VR_THRUST_LOSS_START, /* 58 */
+    VR_DRAG_COEFF_Z,      /* 59 */
     N_REALS
 };
 

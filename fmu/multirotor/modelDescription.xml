@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName="memcosim.multirotor" guid="{6966c066-3ee3-5c7d-af43-98c2d14b3c65}" description="Point-mass multirotor with a cascaded position/velocity controller, dynamic limits and a propulsion power model (memcosim)" author="memcosim" version="1.0" generationTool="memcosim fmu.build" variableNamingConvention="flat" numberOfEventIndicators="0">
+<fmiModelDescription fmiVersion="2.0" modelName="memcosim.multirotor" guid="{4e9cf6b8-3fb5-473e-8094-5f94372ea0ac}" description="Point-mass multirotor with a cascaded position/velocity controller, dynamic limits and a propulsion power model (memcosim)" author="memcosim" version="1.0" generationTool="memcosim fmu.build" variableNamingConvention="flat" numberOfEventIndicators="0">
   <CoSimulation modelIdentifier="multirotor" canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true" canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true" providesDirectionalDerivative="false">
     <SourceFiles>
       <File name="fmi2_glue.c"/>
@@ -250,7 +250,7 @@
       <Real unit="s" start="0" min="0"/>
     </ScalarVariable>
     <!-- 57 -->
-    <ScalarVariable name="drag_coeff" valueReference="56" description="Linear drag per unit mass on the wind (rotor drag)" causality="parameter" variability="fixed">
+    <ScalarVariable name="drag_coeff" valueReference="56" description="Horizontal linear rotor drag per unit mass, on the air-relative velocity" causality="parameter" variability="fixed">
       <Real unit="1/s" start="0.4" min="0"/>
     </ScalarVariable>
     <!-- 58 -->
@@ -260,6 +260,10 @@
     <!-- 59 -->
     <ScalarVariable name="thrust_loss_start" valueReference="58" description="Time the thrust loss starts" causality="parameter" variability="fixed">
       <Real unit="s" start="0" min="0"/>
+    </ScalarVariable>
+    <!-- 60 -->
+    <ScalarVariable name="drag_coeff_z" valueReference="59" description="Vertical linear rotor drag per unit mass, on the air-relative velocity" causality="parameter" variability="fixed">
+      <Real unit="1/s" start="0.1" min="0"/>
     </ScalarVariable>
   </ModelVariables>
   <ModelStructure>

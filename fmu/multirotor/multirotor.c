@@ -32,7 +32,8 @@ static const VarKind KINDS[N_REALS] = {
     VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,                  /* steady wind */
     VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,                  /* gust amplitude */
     VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,                  /* gust timing */
-    VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER                   /* drag, thrust loss */
+    VAR_PARAMETER,  VAR_PARAMETER,  VAR_PARAMETER,                  /* drag, thrust loss */
+    VAR_PARAMETER                                                   /* vertical drag */
 };
 
 static const char *const NAMES[N_REALS] = {
@@ -48,7 +49,8 @@ static const char *const NAMES[N_REALS] = {
     "hover_power",
     "w_n", "w_e", "w_d",
     "wind_n", "wind_e", "wind_d", "gust_n", "gust_e", "gust_d",
-    "gust_start", "gust_length", "gust_repeat", "drag_coeff", "thrust_loss", "thrust_loss_start"
+    "gust_start", "gust_length", "gust_repeat", "drag_coeff", "thrust_loss", "thrust_loss_start",
+    "drag_coeff_z"
 };
 
 VarKind model_var_kind(unsigned int vr) { return vr < N_REALS ? KINDS[vr] : VAR_UNKNOWN; }
@@ -82,6 +84,7 @@ void model_set_defaults(ModelData *m) {
     r[VR_FUSELAGE_DRAG_RATIO] = 0.6;
     r[VR_GUST_LENGTH] = 1.0;
     r[VR_DRAG_COEFF] = 0.4;
+    r[VR_DRAG_COEFF_Z] = 0.1;
     m->start_time = 0.0;
     m->n_substeps = 0;
 }
@@ -110,6 +113,12 @@ const char *model_check_parameters(const ModelData *m) {
     if (r[VR_K_VEL] * r[VR_H_INTERNAL] > 1.0 || r[VR_K_POS] * r[VR_H_INTERNAL] > 1.0 ||
         r[VR_K_YAW] * r[VR_H_INTERNAL] > 1.0)
         return "k_pos, k_vel and k_yaw times h_internal must each be <= 1";
+    if (!(r[VR_DRAG_COEFF] >= 0.0)) return "drag_coeff must be >= 0";
+    if (!(r[VR_DRAG_COEFF_Z] >= 0.0)) return "drag_coeff_z must be >= 0";
+    /* the speed limits' proof (readme.md, "Why the limits hold exactly") needs it */
+    if ((r[VR_K_VEL] + r[VR_DRAG_COEFF]) * r[VR_H_INTERNAL] > 1.0 ||
+        (r[VR_K_VEL] + r[VR_DRAG_COEFF_Z]) * r[VR_H_INTERNAL] > 1.0)
+        return "(k_vel + drag_coeff) and (k_vel + drag_coeff_z) times h_internal must be <= 1";
     if (!positive(r[VR_MASS])) return "mass must be > 0";
     if (!positive(r[VR_AIR_DENSITY])) return "air_density must be > 0";
     if (!positive(r[VR_ROTOR_RADIUS])) return "rotor_radius must be > 0";
@@ -122,8 +131,8 @@ const char *model_check_parameters(const ModelData *m) {
     if (!positive(r[VR_GUST_LENGTH])) return "gust_length must be > 0 s";
     if (!(r[VR_GUST_REPEAT] == 0.0 || r[VR_GUST_REPEAT] >= 2.0 * r[VR_GUST_LENGTH]))
         return "gust_repeat must be 0 (one gust) or >= 2 gust_length";
-    if (!(r[VR_DRAG_COEFF] >= 0.0) || r[VR_DRAG_COEFF] * r[VR_H_INTERNAL] > 1.0)
-        return "drag_coeff must be >= 0 and drag_coeff times h_internal <= 1";
+    if (!(r[VR_GUST_START] >= 0.0)) return "gust_start must be >= 0 s";
+    if (!(r[VR_THRUST_LOSS_START] >= 0.0)) return "thrust_loss_start must be >= 0 s";
     if (!(r[VR_THRUST_LOSS] >= 0.0 && r[VR_THRUST_LOSS] < 1.0))
         return "thrust_loss must be in [0, 1)";
     return NULL;
@@ -154,7 +163,8 @@ static void limit_norm(double *x, double *y, double limit) {
     }
 }
 
-/* Electrical-free propulsion power (W) at horizontal speed vh, vertical velocity vz (NED) and
+/* Electrical-free propulsion power (W) at horizontal airspeed vh, vertical air-relative velocity
+ * vz (NED) and
  * thrust ratio kappa = |thrust| / weight; see readme.md, "Propulsion power". */
 static double propulsion_power(const ModelData *m, double vh, double vz, double kappa) {
     double v2 = vh * vh;
@@ -243,9 +253,9 @@ double model_time(const ModelData *m) {
 /* One internal sub-step of length h starting at time t; returns the yaw change. */
 static double substep(ModelData *m, double h, double t) {
     double *r = m->r;
-    double kp = r[VR_K_POS], kv = r[VR_K_VEL], c = r[VR_DRAG_COEFF];
+    double kp = r[VR_K_POS], kv = r[VR_K_VEL], c = r[VR_DRAG_COEFF], cz = r[VR_DRAG_COEFF_Z];
     double loss = t >= r[VR_THRUST_LOSS_START] ? r[VR_THRUST_LOSS] : 0.0;
-    double ax, ay, az, vax, vay;
+    double ax, ay, az, vax, vay, vaz;
     double *w = &r[VR_W_N];
     /* outer loop: position error -> velocity command, limited */
     double vcx = kp * (r[VR_X_SP] - r[VR_X]);
@@ -253,16 +263,21 @@ static double substep(ModelData *m, double h, double t) {
     double vcz = clamp(kp * (r[VR_Z_SP] - r[VR_Z]), r[VR_V_MAX_Z]);
     double acx, acy, acz, yaw_rate, kappa;
     limit_norm(&vcx, &vcy, r[VR_V_MAX_XY]);
-    /* inner loop: velocity error -> acceleration command, limited */
-    acx = kv * (vcx - r[VR_VX]);
-    acy = kv * (vcy - r[VR_VY]);
-    acz = clamp(kv * (vcz - r[VR_VZ]), r[VR_A_MAX_Z]);
+    /* inner loop: velocity error plus the feed-forward of the drag of the vehicle's own
+     * velocity (the wind is not measured) -> acceleration command, limited */
+    acx = kv * (vcx - r[VR_VX]) + c * r[VR_VX];
+    acy = kv * (vcy - r[VR_VY]) + c * r[VR_VY];
+    acz = clamp(kv * (vcz - r[VR_VZ]) + cz * r[VR_VZ], r[VR_A_MAX_Z]);
     limit_norm(&acx, &acy, r[VR_A_MAX_XY]);
-    /* disturbances: the thrust falls short by the lost fraction, the wind drags */
+    /* disturbances: the thrust falls short by the lost fraction; rotor drag on the
+     * air-relative velocity v - w */
     air_velocity(m, t, w);
-    ax = acx + c * w[0] - loss * acx;
-    ay = acy + c * w[1] - loss * acy;
-    az = acz + c * w[2] - loss * (acz - G0);
+    vax = r[VR_VX] - w[0];
+    vay = r[VR_VY] - w[1];
+    vaz = r[VR_VZ] - w[2];
+    ax = acx - loss * acx - c * vax;
+    ay = acy - loss * acy - c * vay;
+    az = acz - loss * (acz - G0) - cz * vaz;
     /* point mass, semi-implicit Euler */
     r[VR_VX] += ax * h;
     r[VR_VY] += ay * h;
@@ -279,12 +294,12 @@ static double substep(ModelData *m, double h, double t) {
     /* yaw: proportional on the wrapped error, rate limited */
     yaw_rate = clamp(r[VR_K_YAW] * wrap_pi(r[VR_YAW_SP] - r[VR_YAW]), r[VR_YAW_RATE_MAX]);
     r[VR_YAW] = wrap_pi(r[VR_YAW] + yaw_rate * h);
-    /* propulsion power and energy */
+    /* propulsion power and energy, at the air-relative velocity after the update */
     kappa = (1.0 - loss) * thrust_ratio(acx, acy, acz);
     r[VR_THRUST_RATIO] = kappa;
     vax = r[VR_VX] - w[0];
     vay = r[VR_VY] - w[1];
-    r[VR_POWER] = propulsion_power(m, sqrt(vax * vax + vay * vay), r[VR_VZ], kappa);
+    r[VR_POWER] = propulsion_power(m, sqrt(vax * vax + vay * vay), r[VR_VZ] - w[2], kappa);
     r[VR_ENERGY] += r[VR_POWER] * h;
     return yaw_rate * h;
 }

@@ -55,6 +55,7 @@ DEFAULTS: dict[str, float] = {
     "drag_coeff": 0.4,
     "thrust_loss": 0.0,
     "thrust_loss_start": 0.0,
+    "drag_coeff_z": 0.1,
 }
 
 #: Disturbances of the second reference run (``reference_disturbed.csv``): every term on.
@@ -166,7 +167,8 @@ class ReferenceMultirotor:
         return tuple(p[f"wind_{a}"] + shape * p[f"gust_{a}"] for a in "ned")  # type: ignore[return-value]
 
     def power(self, vh: float, vz: float, kappa: float) -> float:
-        """Propulsion power (W) at horizontal speed vh, vertical velocity vz, thrust ratio kappa."""
+        """Propulsion power [W] at horizontal airspeed ``vh`` [m/s], vertical air-relative
+        velocity ``vz`` (NED) [m/s] and thrust ratio ``kappa`` [-]."""
         v2 = vh * vh
         x = v2 / (2.0 * self.v0 * self.v0 * kappa)
         profile = self.p0 * (1.0 + 3.0 * v2 / (self.tip_speed * self.tip_speed))
@@ -184,19 +186,28 @@ class ReferenceMultirotor:
             raise ValueError("dt must be a whole multiple of h_internal")
         x_sp, y_sp, z_sp, yaw_sp = setpoint
         roll0, pitch0, dyaw = s["roll"], s["pitch"], 0.0
-        kp, kv, c = p["k_pos"], p["k_vel"], p["drag_coeff"]
+        kp, kv = p["k_pos"], p["k_vel"]
+        drag = (p["drag_coeff"], p["drag_coeff"], p["drag_coeff_z"])
         for i in range(n):
             t = (self.n + i) * h
             loss = p["thrust_loss"] if t >= p["thrust_loss_start"] else 0.0
+            v = (s["vx"], s["vy"], s["vz"])
             vcx, vcy = _limit_norm(kp * (x_sp - s["x"]), kp * (y_sp - s["y"]), p["v_max_xy"])
             vcz = _clamp(kp * (z_sp - s["z"]), p["v_max_z"])
-            acx, acy = _limit_norm(kv * (vcx - s["vx"]), kv * (vcy - s["vy"]), p["a_max_xy"])
-            acz = _clamp(kv * (vcz - s["vz"]), p["a_max_z"])
-            wn, we, wd = self.air(t)
-            # a = a_c + c w - f (a_c - g): the wind's drag, the thrust's lost fraction
-            ax = acx + c * wn - loss * acx
-            ay = acy + c * we - loss * acy
-            az = acz + c * wd - loss * (acz - G0)
+            # velocity error plus the feed-forward of the still-air drag of v, then the limits
+            acx, acy = _limit_norm(
+                kv * (vcx - v[0]) + drag[0] * v[0],
+                kv * (vcy - v[1]) + drag[1] * v[1],
+                p["a_max_xy"],
+            )
+            acz = _clamp(kv * (vcz - v[2]) + drag[2] * v[2], p["a_max_z"])
+            wind = self.air(t)
+            # a = (1 - f)(a_c - g) + g - D (v - w): the thrust's delivered fraction, rotor drag
+            thrust = ((1.0 - loss) * acx, (1.0 - loss) * acy, (1.0 - loss) * (acz - G0))
+            ax, ay, az = (
+                thrust[j] + (G0 if j == 2 else 0.0) - drag[j] * (v[j] - wind[j]) for j in range(3)
+            )
+            wn, we, wd = wind
             s["vx"] += ax * h
             s["vy"] += ay * h
             s["vz"] += az * h
@@ -213,7 +224,7 @@ class ReferenceMultirotor:
             s["thrust_ratio"] = kappa
             vax, vay = s["vx"] - wn, s["vy"] - we  # airspeed
             vh = math.sqrt(vax * vax + vay * vay)
-            s["power"] = self.power(vh, s["vz"], kappa)
+            s["power"] = self.power(vh, s["vz"] - wd, kappa)
             s["energy"] += s["power"] * h
             self.command = (acx, acy, acz)
         self.n += n

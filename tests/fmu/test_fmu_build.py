@@ -111,7 +111,7 @@ def test_variables_in_the_xml_match_the_c_model(fmu_file: Path, tmp_path: Path) 
         assert {k: len(vs) for k, vs in by_kind.items()} == {
             "input": 4,
             "output": 21,
-            "parameter": 33,
+            "parameter": 34,
             "calculatedParameter": 1,
         }
         for v in by_kind["output"] + by_kind["calculatedParameter"]:

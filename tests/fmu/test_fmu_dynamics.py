@@ -33,17 +33,27 @@ def simulate(fmu_file: Path, stop: float = 20.0, interval: float = 0.05, **start
     )
 
 
+C_XY, C_Z, H = 0.4, 0.1, 0.001  # the FMU's default rotor drag [1/s] and sub-step [s]
+
+
+def commanded(a, v, c: float = C_XY):
+    """The commanded (thrust) acceleration of a calm-air sample without a fault: the flown
+    acceleration is a = a_c - c v with v the velocity before the last sub-step, v_out - h a."""
+    return a + c * (v - H * a)
+
+
 def assert_within_limits(r, v_xy=2.0, v_z=1.0, a_xy=2.0, a_z=2.0, yaw_rate=math.pi / 2) -> None:
     assert np.hypot(r["vx"], r["vy"]).max() <= v_xy * (1 + EPS)
     assert np.abs(r["vz"]).max() <= v_z * (1 + EPS)
-    assert np.hypot(r["ax"], r["ay"]).max() <= a_xy * (1 + EPS)
-    assert np.abs(r["az"]).max() <= a_z * (1 + EPS)
+    acx, acy = commanded(r["ax"], r["vx"]), commanded(r["ay"], r["vy"])
+    assert np.hypot(acx, acy).max() <= a_xy * (1 + EPS)
+    assert np.abs(commanded(r["az"], r["vz"], C_Z)).max() <= a_z * (1 + EPS)
     assert np.abs(r["yaw_rate"]).max() <= yaw_rate * (1 + EPS)
-    # the mean acceleration between samples obeys the limits too
+    # the mean flown acceleration between samples: the limit plus the drag at most
     dt = np.diff(r["time"])
     ax, ay, az = (np.diff(r[k]) / dt for k in ("vx", "vy", "vz"))
-    assert np.hypot(ax, ay).max() <= a_xy * (1 + 1e-6)
-    assert np.abs(az).max() <= a_z * (1 + 1e-6)
+    assert np.hypot(ax, ay).max() <= (a_xy + C_XY * v_xy) * (1 + 1e-6)
+    assert np.abs(az).max() <= (a_z + C_Z * v_z) * (1 + 1e-6)
 
 
 def test_step_response_reaches_the_setpoint_within_the_limits(fmu_file: Path) -> None:
@@ -57,7 +67,8 @@ def test_step_response_reaches_the_setpoint_within_the_limits(fmu_file: Path) ->
     assert_within_limits(r)
     # the limits are active, not merely respected: the long move cruises at the speed limit
     assert np.hypot(r["vx"], r["vy"]).max() > 0.999 * 2.0
-    assert np.hypot(r["ax"], r["ay"]).max() == pytest.approx(2.0, rel=1e-12)
+    acx, acy = commanded(r["ax"], r["vx"]), commanded(r["ay"], r["vy"])
+    assert np.hypot(acx, acy).max() == pytest.approx(2.0, rel=1e-9)
     # no overshoot (critically damped cascade)
     assert r["x"].max() <= 10.0 + 1e-9 and r["y"].max() <= 5.0 + 1e-9
     assert r["z"].min() >= -12.0 - 1e-9
@@ -119,8 +130,9 @@ def test_reference_csv_is_what_the_reference_model_computes(csv_path: Path, para
 def test_attitude_follows_the_commanded_acceleration(fmu_file: Path) -> None:
     with Multirotor(fmu=fmu_file) as vehicle:
         north = vehicle.step((10.0, 0.0, -10.0, 0.0), 0.1)
-        assert north.ax > 0 and north.pitch < 0 and abs(north.roll) < 1e-12
-        assert math.tan(-north.pitch) == pytest.approx(north.ax / (G0 - north.az), rel=1e-12)
+        acx, acz = commanded(north.ax, north.vx), commanded(north.az, north.vz, C_Z)
+        assert acx > 0 and north.pitch < 0 and abs(north.roll) < 1e-12
+        assert math.tan(-north.pitch) == pytest.approx(acx / (G0 - acz), rel=1e-9)
         vehicle.reset((0.0, 0.0, -10.0, 0.0))
         east = vehicle.step((0.0, 10.0, -10.0, 0.0), 0.1)
         assert east.ay > 0 and east.roll > 0 and abs(east.pitch) < 1e-12
@@ -128,9 +140,11 @@ def test_attitude_follows_the_commanded_acceleration(fmu_file: Path) -> None:
         vehicle.reset((0.0, 0.0, -10.0, math.pi / 2))
         ahead = vehicle.step((0.0, 10.0, -10.0, math.pi / 2), 0.1)
         assert ahead.pitch < 0 and abs(ahead.roll) < 1e-9
-        # thrust ratio is |a - g| / g
-        expected = math.sqrt(ahead.ax**2 + ahead.ay**2 + (ahead.az - G0) ** 2) / G0
-        assert ahead.thrust_ratio == pytest.approx(expected, rel=1e-12)
+        # thrust ratio is |a_c - g| / g
+        a_c = (commanded(ahead.ax, ahead.vx), commanded(ahead.ay, ahead.vy),
+               commanded(ahead.az, ahead.vz, C_Z))  # fmt: skip
+        expected = math.sqrt(a_c[0] ** 2 + a_c[1] ** 2 + (a_c[2] - G0) ** 2) / G0
+        assert ahead.thrust_ratio == pytest.approx(expected, rel=1e-9)
 
 
 def test_power_model(fmu_file: Path) -> None:
@@ -142,14 +156,19 @@ def test_power_model(fmu_file: Path) -> None:
             state = vehicle.step((0.0, 0.0, -10.0, 0.0), 0.1)
         assert state.power == pytest.approx(ref.hover_power, rel=1e-12)
         assert state.energy == pytest.approx(2.0 * ref.hover_power, rel=1e-9)
-        # cruise at the speed limit, unaccelerated: Zeng et al.'s level-flight power at 2 m/s
+        # cruise at the speed limit, unaccelerated: the thrust holds the drag c V, so
+        # kappa = |(c V, 0, -g)| / g, and the power is Zeng et al.'s with the induced term
+        # at that thrust (momentum theory, readme.md)
         for _ in range(60):
             state = vehicle.step((100.0, 0.0, -10.0, 0.0), 0.1)
         assert math.hypot(state.vx, state.vy) == pytest.approx(2.0, rel=1e-9)
         v, v0 = 2.0, ref.v0
+        kappa = math.hypot(C_XY * v, G0) / G0
+        assert state.thrust_ratio == pytest.approx(kappa, rel=1e-9)
+        x = v**2 / (2 * v0**2 * kappa)
         zeng = (
             ref.p0 * (1 + 3 * v**2 / 120.0**2)
-            + ref.pi * math.sqrt(math.sqrt(1 + v**4 / (4 * v0**4)) - v**2 / (2 * v0**2))
+            + ref.pi * kappa**1.5 * math.sqrt(math.sqrt(1 + x**2) - x)
             + 0.5 * 0.6 * 1.225 * 0.05 * math.pi * 0.4**2 * v**3
         )
         assert state.power == pytest.approx(zeng, rel=1e-9)
@@ -203,21 +222,57 @@ def test_gust_is_the_one_minus_cosine_of_its_closed_form(fmu_file: Path) -> None
 
 
 def test_steady_wind_and_thrust_loss_offsets_match_the_closed_form(fmu_file: Path) -> None:
-    """Hovering under the P cascade: steady state a_c (1 - f) + c w = 0 horizontally, so
-    p - p_sp = c w / ((1 - f) k_pos k_vel); vertically (1 - f) a_c,z + f g = 0, so
-    z - z_sp = f g / ((1 - f) k_pos k_vel) (below the setpoint)."""
-    c, kp, kv, wind, loss = 0.4, 1.0, 4.0, (1.5, -2.0), 0.1
+    """Hovering (v = 0, so the drag is D w and the feed-forward D v is 0) under the P
+    cascade: steady state (1 - f) a_c + c w = 0 horizontally, so p - p_sp = c w / ((1 - f)
+    k_pos k_vel); vertically (1 - f) a_c,z + f g + c_z w_d = 0, so z - z_sp = (f g + c_z w_d)
+    / ((1 - f) k_pos k_vel) (below the setpoint)."""
+    kp, kv, wind, loss = 1.0, 4.0, (1.5, -2.0, 0.5), 0.1
     r = simulate(fmu_file, stop=40.0, interval=1.0, wind_n=wind[0], wind_e=wind[1],
-                 thrust_loss=loss, thrust_loss_start=5.0)  # fmt: skip
+                 wind_d=wind[2], thrust_loss=loss, thrust_loss_start=15.0)  # fmt: skip
     final = r[-1]
-    assert final["x"] == pytest.approx(c * wind[0] / ((1 - loss) * kp * kv), rel=1e-6)
-    assert final["y"] == pytest.approx(c * wind[1] / ((1 - loss) * kp * kv), rel=1e-6)
-    assert final["z"] - -10.0 == pytest.approx(loss * G0 / ((1 - loss) * kp * kv), rel=1e-6)
+    assert final["x"] == pytest.approx(C_XY * wind[0] / ((1 - loss) * kp * kv), rel=1e-6)
+    assert final["y"] == pytest.approx(C_XY * wind[1] / ((1 - loss) * kp * kv), rel=1e-6)
+    sink = (loss * G0 + C_Z * wind[2]) / ((1 - loss) * kp * kv)
+    assert final["z"] - -10.0 == pytest.approx(sink, rel=1e-6)
     assert final["thrust_ratio"] == pytest.approx(
-        math.hypot(c * wind[0], c * wind[1], G0) / G0, rel=1e-6
+        math.hypot(C_XY * wind[0], C_XY * wind[1], G0 + C_Z * wind[2]) / G0, rel=1e-6
     )
-    before = r[r["time"] == 4.0][0]  # the loss has not started: only the wind's offset
-    assert before["z"] == pytest.approx(-10.0, abs=1e-9)
+    before = r[r["time"] == 14.0][0]  # the loss has not started: only the wind's offsets
+    assert before["z"] - -10.0 == pytest.approx(C_Z * wind[2] / (kp * kv), rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("wind", "setpoint", "speed", "held"),
+    [
+        # cruise north into a 1.5 m/s headwind: v = v_max + c w / k_vel, within the budget
+        ((-1.5, 0.0), (1000.0, 0.0), 2.0 - 0.4 * 1.5 / 4.0, True),
+        # a 4 m/s headwind needs c (v - w) > a_max: saturated, v = w + a_max / c
+        ((-4.0, 0.0), (1000.0, 0.0), -4.0 + 2.0 / 0.4, False),
+        # hovering in 6 m/s of air (c w > a_max): blown off at v = w - a_max / c
+        ((0.0, 6.0), (0.0, 0.0), 6.0 - 2.0 / 0.4, False),
+    ],
+    ids=["headwind-held", "headwind-saturated", "blown-off"],
+)
+def test_fighting_the_wind_uses_the_acceleration_budget(
+    fmu_file: Path, wind, setpoint, speed, held
+) -> None:
+    """Rotor drag acts on the air-relative velocity v - w and the thrust must hold it: in a
+    steady state a_c = c (v - w). While c |v - w| <= a_max the velocity loop settles at
+    v = v_c + c w / k_vel; beyond it the command saturates at a_max and the vehicle flies at
+    the air-relative speed a_max / c, whatever its setpoint."""
+    r = simulate(fmu_file, stop=60.0, interval=1.0, wind_n=wind[0], wind_e=wind[1],
+                 x_sp=setpoint[0], y_sp=setpoint[1])  # fmt: skip
+    final = r[-1]
+    axis = "vx" if wind[0] else "vy"
+    assert final[axis] == pytest.approx(speed, rel=1e-6)
+    w = wind[0] or wind[1]
+    a_c = C_XY * (speed - w)
+    assert (abs(a_c) < 2.0) == held
+    assert final["thrust_ratio"] == pytest.approx(math.hypot(a_c, G0) / G0, rel=1e-6)
+    airspeed = abs(speed - w)
+    assert final["power"] == pytest.approx(
+        ReferenceMultirotor().power(airspeed, 0.0, final["thrust_ratio"]), rel=1e-9
+    )
 
 
 def test_invalid_parameters_are_refused_with_their_name(fmu_file: Path) -> None:
@@ -227,6 +282,14 @@ def test_invalid_parameters_are_refused_with_their_name(fmu_file: Path) -> None:
         Multirotor({"gust_repeat": 1.0, "gust_length": 1.0}, fmu=fmu_file)
     with pytest.raises(FMUError, match="gust_length must be > 0"):
         Multirotor({"gust_length": 0.0}, fmu=fmu_file)
+    with pytest.raises(FMUError, match="gust_start must be >= 0"):
+        Multirotor({"gust_start": -1.0}, fmu=fmu_file)
+    with pytest.raises(FMUError, match="thrust_loss_start must be >= 0"):
+        Multirotor({"thrust_loss_start": -1.0}, fmu=fmu_file)
+    with pytest.raises(FMUError, match="drag_coeff_z must be >= 0"):
+        Multirotor({"drag_coeff_z": -0.1}, fmu=fmu_file)
+    with pytest.raises(FMUError, match=r"\(k_vel \+ drag_coeff\)"):
+        Multirotor({"k_vel": 900.0, "drag_coeff": 200.0}, fmu=fmu_file)
     with pytest.raises(FMUError, match="a_max_z must be > 0 and below standard gravity"):
         Multirotor({"a_max_z": 10.0}, fmu=fmu_file)
     with pytest.raises(FMUError, match="times h_internal must each be <= 1"):
@@ -273,10 +336,11 @@ def test_limits_hold_for_any_setpoint_sequence(fmu_file: Path, v_max, a_max, set
                 s = vehicle.step(sp, 0.1)
                 assert math.hypot(s.vx, s.vy) <= v_max * (1 + EPS)
                 assert abs(s.vz) <= v_max / 2 * (1 + EPS)
-                assert math.hypot(s.ax, s.ay) <= a_max * (1 + EPS)
-                assert abs(s.az) <= 1.5 * (1 + EPS)
+                acx, acy = commanded(s.ax, s.vx), commanded(s.ay, s.vy)
+                assert math.hypot(acx, acy) <= a_max * (1 + EPS)
+                assert abs(commanded(s.az, s.vz, C_Z)) <= 1.5 * (1 + EPS)
                 mean_a = math.hypot(s.vx - previous.vx, s.vy - previous.vy) / 0.1
-                assert mean_a <= a_max * (1 + 1e-6)
+                assert mean_a <= (a_max + C_XY * v_max) * (1 + 1e-6)
                 assert abs(s.yaw_rate) <= math.pi / 2 * (1 + EPS)
                 assert -math.pi <= s.yaw < math.pi
                 previous = s

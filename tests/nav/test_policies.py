@@ -95,8 +95,8 @@ def test_bundled_policy_reaches_the_goal_near_the_optimum(name):
 
 
 def test_crossing_policy_avoids_the_movers_that_the_static_optimum_meets():
-    """The crossing env's static optimum collides; the policy reaches the goal anyway (by
-    detours: 64 to 72 steps against the space-time optimum's 62 on sensor seeds 0..5)."""
+    """The crossing env's static optimum collides; the policy reaches the goal anyway (by a
+    detour) on sensor seeds 0..2."""
     from nav.world import static_optimum_meets
 
     env = gym.make(ENV_IDS["crossing"])
