@@ -251,10 +251,11 @@ class VehicleSection:
     The speed limits and the cell size decide the shortest sensible decision period: a cell
     cannot be crossed faster than ``cell_size_m / v_max``, so a decision period below
     ``cell_size_m / min(v_max_xy_mps, v_max_z_mps)`` is refused (the default vehicle: 1 s).
-    With the defaults (k_pos = 2 s⁻¹, k_vel = 4 s⁻¹) a 1 m horizontal move under 3 m/s² and
-    2 m/s flown for a whole second ends 0.14 m short, a vertical one under 2 m/s² and 1 m/s
-    0.31 m short; the decision latency shortens the time the new setpoint is flown, so the
-    flown voxel can lag the commanded one. The world follows the flown voxel; the master counts
+    With the defaults a one-cell move flown for a whole decision period ends short of the
+    cell's centre, by less than half a cell (``tests/cosim/test_scenario.py`` flies it in the
+    FMU's reference model), more so vertically where the limits are lower; the decision
+    latency shortens the time the new setpoint is flown, so the flown voxel can lag the
+    commanded one. The world follows the flown voxel; the master counts
     every step whose tracking error exceeds half a cell.
     """
 

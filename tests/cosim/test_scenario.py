@@ -86,6 +86,7 @@ def test_degradation_entries_and_cross_checks():
         ("[vehicle]\ndecision_period_s = 0.5", "vehicle.decision_period_s: must be >= cell_size_m"),
         ("[sensors]\nlidar_latency_s = -1", "sensors.lidar_latency_s: must be >= 0"),
         ("[link]\naddress = 'localhost:5'", "link.address: must be an IPv4 address"),
+        ("[vehicle]\ndrag_coeff_z_per_s = 997", "vehicle.drag_coeff_per_s: k_vel + max("),
     ],
 )
 def test_bad_files_name_the_field(text, expected):
@@ -202,3 +203,56 @@ def test_the_cosimulation_scores_with_the_policy_s_own_reward(name):
     recorded = bundled_sidecar(name)["extra"]["source"]["train_spec"]["reward"]
     assert recorded == "geodesic"  # what the bundled policies were trained with
     assert policy_reward(load_scenario(name)) == recorded
+
+
+def _vehicle_reference(**params: float):
+    """The FMU's reference model with the scenario's default vehicle (and ``params``)."""
+    from cosim.scenario import VehicleSection
+    from fmu.multirotor.reference import ReferenceMultirotor
+
+    v = VehicleSection()
+    limits = {
+        "v_max_xy": v.v_max_xy_mps, "v_max_z": v.v_max_z_mps, "a_max_xy": v.a_max_xy_mps2,
+        "a_max_z": v.a_max_z_mps2, "k_pos": v.k_pos, "k_vel": v.k_vel,
+        **v.disturbance_parameters(),
+    }  # fmt: skip
+    return v, ReferenceMultirotor({**limits, **params})
+
+
+def test_the_documented_wind_figures_follow_from_the_defaults():
+    """docs/cosim.md's wind figures are the formulas at the defaults, and the FMU's reference
+    model flies them: held just within the budget (at the stated offset), blown off beyond."""
+    from pathlib import Path
+
+    from cosim.scenario import VehicleSection
+
+    v = VehicleSection()
+    c, kk, a = v.drag_coeff_per_s, v.k_pos * v.k_vel, v.a_max_xy_mps2
+    text = " ".join((Path(__file__).parents[2] / "docs" / "cosim.md").read_text().split())
+    for figure in (
+        f"({c / kk:g} m per m/s",
+        f"({a / c:g} m/s with the defaults",
+        f"({a / c - v.cell_size_m / v.decision_period_s:g} m/s at one cell per decision",
+        f"({a / kk:g} m with the defaults), under half a cell",
+    ):
+        assert figure in text
+    assert a / kk < v.cell_size_m / 2
+    _, held = _vehicle_reference(wind_e=0.99 * a / c)
+    _, blown = _vehicle_reference(wind_e=1.05 * a / c)
+    for model in (held, blown):
+        for _ in range(30):
+            model.step((0.0, 0.0, -10.0, 0.0), 1.0)
+    assert held.s["y"] == pytest.approx(0.99 * a / kk, rel=1e-6)
+    assert blown.s["vy"] == pytest.approx(0.05 * a / c, rel=1e-3)  # drifting at the excess
+
+
+def test_a_one_cell_move_ends_within_half_a_cell():
+    """VehicleSection's docstring: one decision period's flight towards the next cell's centre
+    ends short of it, by less than half a cell, horizontally and vertically."""
+    for axis in ("x", "z"):
+        v, model = _vehicle_reference()
+        cell = v.cell_size_m
+        setpoint = (cell, 0.0, -10.0, 0.0) if axis == "x" else (0.0, 0.0, -10.0 - cell, 0.0)
+        start = model.s[axis]
+        flown = abs(model.step(setpoint, v.decision_period_s)[axis] - start)
+        assert 0.0 < cell - flown < cell / 2, axis
