@@ -46,7 +46,7 @@ from accel.digital import DEFAULT_PLATFORM, PLATFORMS
 from accel.peripherals import DAC_SCHEMES
 from fmu.multirotor.reference import DEFAULTS as FMU_DEFAULTS
 from fmu.multirotor.reference import G0
-from nav.world import CrossingMovers
+from nav.world import CrossingMovers, crossing_field_error
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -527,7 +527,7 @@ def _cross_checks(scenario: Scenario) -> list[str]:
         try:
             movers.draw(World(None if world_map == "default" else world_map))
         except ValueError as exc:
-            problems.append(f"world.crossing_phase: {str(exc).removeprefix('movers: ')}")
+            problems.append(crossing_field_error(exc))
     address = scenario.link.address
     try:
         ipaddress.IPv4Address(address)

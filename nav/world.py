@@ -415,6 +415,11 @@ class World:
 
 
 # ------------------------------------------------------------------ crossing movers
+#: The :class:`CrossingMovers` fields a co-simulation scenario sets, as ``world.crossing_*``
+#: (``cosim.scenario.WorldSection``; the others keep their defaults there).
+SCENARIO_CROSSING_FIELDS = ("count", "every", "phase", "seed")
+
+
 @dataclass(frozen=True)
 class CrossingMovers:
     """Movers that cross the static optimum when a drone flying it passes (module docstring).
@@ -422,11 +427,15 @@ class CrossingMovers:
     Step ``k`` of mover ``i`` is drawn uniformly from the ``i``-th of ``count`` equal shares
     of the path's steps ``margin .. n - margin`` (``n`` = the A* path's length,
     :func:`nav.planners.astar`);
-    its line runs through the path's plan cell there, along x if the path moves along y at
-    ``k`` and along y otherwise; its start and direction are drawn among those on that line
+    its line runs through the path's plan cell there at right angles to the path's last
+    horizontal move up to ``k`` (the first one after it if the path only climbs or descends
+    before ``k``; along y if it never moves horizontally): along x if that move is along y,
+    along y otherwise; its start and direction are drawn among those on that line
     (free plan cells outside the start column, either direction) whose motion under the
     reversal rule, one cell every ``every`` steps, is in that cell at step ``k + phase_i``.
-    A share with no such mover at any of its steps is an error (``ValueError``).
+    A path too short for ``count`` shares (``movers.count: ...``) and a share with no such
+    mover at any of its steps (``movers.phase: ...``) are errors (``ValueError`` naming the
+    field, as ``__post_init__``'s do).
 
     Attributes
     ----------
@@ -479,8 +488,8 @@ class CrossingMovers:
         n = 0 if path is None else len(path) - 1
         if n - self.margin < self.margin + self.count - 1:
             raise ValueError(
-                f"movers: the static optimum ({n} steps) is too short for {self.count} movers "
-                f"{self.margin} steps from its ends"
+                f"movers.count: the static optimum ({n} steps) is too short for {self.count} "
+                f"movers {self.margin} steps from its ends"
             )
         bounds = np.linspace(self.margin, n - self.margin + 1, self.count + 1)
         movers = []
@@ -496,8 +505,8 @@ class CrossingMovers:
                     break
             else:
                 raise ValueError(
-                    f"movers: no mover of speed 1/{self.every} can cross the static optimum "
-                    f"at steps {lo}..{hi - 1} with phase {phase}"
+                    f"movers.phase: no mover of speed 1/{self.every} can cross the static "
+                    f"optimum at steps {lo}..{hi - 1} with phase {phase}"
                 )
         return tuple(movers)
 
@@ -509,8 +518,8 @@ class CrossingMovers:
         t_meet = k + phase
         if t_meet < 1:
             return []
-        (x, y, _), (px, py, _) = path[k], path[k - 1]
-        along_x = px == x and py != y  # the path moves along y here: cross along x
+        x, y, _ = path[k]
+        along_x = _moves_along_y(path, k)  # cross the path's horizontal motion at right angles
         nx, ny = world.heights.shape
         line = [(c, y) for c in range(nx)] if along_x else [(x, c) for c in range(ny)]
         axis = ((1, 0), (-1, 0)) if along_x else ((0, 1), (0, -1))
@@ -525,6 +534,17 @@ class CrossingMovers:
         probe = world.with_dynamic([DynamicObstacle("p", c, d, self.every) for c, d in options])
         at = probe._dynamic_at(t_meet)
         return [opt for opt, cell in zip(options, at, strict=True) if cell == (x, y)]
+
+
+def _moves_along_y(path: Sequence[Cell], k: int) -> bool:
+    """Whether the last horizontal move of ``path`` up to step ``k`` (else the first after
+    it) is along y; ``False`` if the path has none."""
+    order = [*range(k, 0, -1), *range(k + 1, len(path))]
+    for j in order:
+        (x0, y0, _), (x1, y1, _) = path[j - 1], path[j]
+        if (x0, y0) != (x1, y1):
+            return x0 == x1
+    return False
 
 
 # ---------------------------------------------------------------------- search
@@ -697,11 +717,21 @@ def _scenario_world(name_or_path: str) -> World:
     if dynamic == "crossing":
         prefix = "crossing_"
         options = {k.removeprefix(prefix): v for k, v in table.items() if k.startswith(prefix)}
+        unknown = sorted(set(options) - set(SCENARIO_CROSSING_FIELDS))
+        if unknown:
+            raise ValueError(f"scenario: world.{prefix}{unknown[0]}: unknown key")
         try:
             world.set_dynamic(CrossingMovers(**options).draw(world))
-        except TypeError as exc:
-            raise ValueError(f"scenario: world: {exc}") from None
+        except ValueError as exc:
+            raise ValueError(f"scenario: {crossing_field_error(exc)}") from None
     return world
+
+
+def crossing_field_error(exc: ValueError) -> str:
+    """A :class:`CrossingMovers` error (``movers.FIELD: what``) as the scenario field it
+    concerns: ``world.crossing_FIELD: what``."""
+    field, _, what = str(exc).removeprefix("movers.").partition(": ")
+    return f"world.crossing_{field}: {what}"
 
 
 def plan_text(world: World, path: Sequence[Sequence[int]] | None = None) -> str:

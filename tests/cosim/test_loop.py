@@ -235,8 +235,21 @@ def _fly_bundled(tmp_path, name, **vehicle):
 
 
 def test_the_bundled_crossing_scenario_flies_its_movers(tmp_path):
+    """The co-simulated world has the scenario's movers, and they cross the static optimum:
+    each is in one of its cells at the step a drone flying it is there (phase 0), so flying
+    it collides."""
+    from nav.planners import astar
+    from nav.world import static_optimum_meets
+
     sim, _ = _fly_bundled(tmp_path, "crossing")
-    assert [o.name for o in sim.env.world.dynamic_obstacles] == ["c1", "c2", "c3"]
+    world = sim.env.world
+    assert [o.name for o in world.dynamic_obstacles] == ["c1", "c2", "c3"]
+    path = astar(world.occupancy, world.start, world.goal)
+    for i in range(3):
+        assert any(
+            tuple(world.dynamic_positions(k)[i]) == path[k][:2] for k in range(1, len(path))
+        ), f"mover {i} never meets the static optimum"
+    assert static_optimum_meets(world)[1] is not None
 
 
 def test_the_bundled_gusty_scenario_flies_in_its_breeze(tmp_path):

@@ -87,6 +87,10 @@ def test_degradation_entries_and_cross_checks():
         ("[sensors]\nlidar_latency_s = -1", "sensors.lidar_latency_s: must be >= 0"),
         ("[link]\naddress = 'localhost:5'", "link.address: must be an IPv4 address"),
         ("[vehicle]\ndrag_coeff_z_per_s = 997", "vehicle.drag_coeff_per_s: k_vel + max("),
+        (
+            "[world]\ndynamic = 'crossing'\ncrossing_phase = -100",
+            "world.crossing_phase: no mover of speed 1/1 can cross",
+        ),
     ],
 )
 def test_bad_files_name_the_field(text, expected):

@@ -330,23 +330,70 @@ def test_crossing_scenario_s_static_optimum_collides_and_dynamic_s_does_not(caps
     seed=st.integers(0, 2**31),
 )
 def test_crossing_movers_are_in_the_optimum_s_cell_at_k_plus_phase(count, every, phase, seed):
+    """Mover i is in the optimum's cell path[k] at step k + phase for a k of the i-th of
+    ``count`` equal shares of the steps margin .. n - margin, and there it moves at right
+    angles to the path's horizontal motion."""
     from nav.planners import astar
 
     world = World()
     path = astar(world.occupancy, world.start, world.goal)
-    movers = CrossingMovers(count=count, every=every, phase=phase, seed=seed).draw(world)
+    drawer = CrossingMovers(count=count, every=every, phase=phase, seed=seed)
+    movers = drawer.draw(world)
     assert len(movers) == count and all(m.every == every for m in movers)
     world.set_dynamic(movers)
-    n = len(path) - 1
+    n, margin = len(path) - 1, drawer.margin
+    edges = np.linspace(margin, n - margin + 1, count + 1)  # the shares, end exclusive
     for i in range(count):
+        share = [k for k in range(margin, n - margin + 1) if edges[i] <= k < edges[i + 1]]
         met = [
             k
-            for k in range(1, n)
+            for k in share
             if k + phase >= 1 and tuple(world.dynamic_positions(k + phase)[i]) == path[k][:2]
         ]
-        assert met, f"mover {i} never in the optimum's cell at k + {phase}"
+        assert met, f"mover {i} not in the optimum's cell at k + {phase} for k in its share"
+        k = met[0]
+        move = np.subtract(path[k][:2], path[k - 1][:2])
+        assert np.dot(move, movers[i].direction) == 0  # across the path, not along it
     if phase == 0:  # the drone flying the optimum meets the first of them, or earlier
         assert static_optimum_meets(world)[1] is not None
+
+
+def test_crossing_lines_are_at_right_angles_to_the_last_horizontal_move():
+    """A climb or descent at step k keeps the direction of the horizontal move before it
+    (or, at the path's start, after it)."""
+    from nav.world import _moves_along_y
+
+    path = [(0, 0, 0), (0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 2)]
+    assert [_moves_along_y(path, k) for k in range(1, 5)] == [True, True, False, False]
+    climb_first = [(0, 0, 0), (0, 0, 1), (1, 0, 1)]
+    assert _moves_along_y(climb_first, 1) is False
+    assert _moves_along_y([(0, 0, 0), (0, 0, 1), (0, 1, 1)], 1) is True
+    assert _moves_along_y([(0, 0, 0), (0, 0, 1)], 1) is False  # no horizontal move at all
+
+
+def test_crossing_draw_errors_name_their_field():
+    with pytest.raises(ValueError, match=r"^movers\.count: the static optimum \(62 steps\)"):
+        CrossingMovers(count=60).draw(World())
+    with pytest.raises(ValueError, match=r"^movers\.phase: no mover of speed 1/1"):
+        CrossingMovers(phase=-100).draw(World())
+
+
+def test_the_world_of_a_scenario_takes_the_scenario_s_crossing_fields_only(tmp_path):
+    from dataclasses import fields
+
+    from cosim.scenario import WorldSection
+    from nav.world import SCENARIO_CROSSING_FIELDS, _scenario_world
+
+    names = [f.name for f in fields(WorldSection)]
+    crossing = {name.removeprefix("crossing_") for name in names if name.startswith("crossing_")}
+    assert crossing == set(SCENARIO_CROSSING_FIELDS)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[world]\ndynamic = "crossing"\ncrossing_redraw = true\n')
+    with pytest.raises(ValueError, match=r"^scenario: world\.crossing_redraw: unknown key$"):
+        _scenario_world(str(bad))
+    bad.write_text('[world]\ndynamic = "crossing"\ncrossing_count = 60\n')
+    with pytest.raises(ValueError, match=r"^scenario: world\.crossing_count: the static"):
+        _scenario_world(str(bad))
 
 
 def test_random_crossing_movers_follow_the_reset_seed():
