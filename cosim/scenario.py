@@ -45,8 +45,9 @@ from typing import Any
 from accel.digital import DEFAULT_PLATFORM, PLATFORMS
 from accel.peripherals import DAC_SCHEMES
 from accel.repair import REPAIR_METHODS
+from fmu.multirotor.reference import DEFAULTS as FMU_DEFAULTS
 from fmu.multirotor.reference import G0
-from nav.world import CrossingMovers
+from nav.world import CrossingMovers, crossing_field_error
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -56,6 +57,8 @@ else:  # pragma: no cover - Python 3.10
 #: Largest tile side [pairs] accepted with line resistance: accel.irdrop's exact solve is
 #: checked up to 128×128 pairs (0.26 s a tile) and grows as P·R³, about 2 s at 256×256.
 IR_DROP_MAX_TILE = 256
+#: The FMU's internal sub-step [s], which a co-simulation keeps (its default).
+FMU_SUBSTEP_S = FMU_DEFAULTS["h_internal"]
 #: Bundled scenario names (``cosim/scenarios/NAME.toml``).
 BUNDLED = (
     "static",
@@ -252,18 +255,21 @@ class VehicleSection:
 
     Two periods: the *decision period* (the agent decides once per period, one cell per
     decision) and the *setpoint stream period* (the companion re-sends its current setpoint
-    this often, as PX4's offboard mode requires: more than 2 Hz, PX4 user guide "Offboard
-    Mode"; it is the lockstep period of the vehicle, and the resolution at which a decision's
+    this often, as PX4's offboard mode requires: the user guide "Offboard Mode" asks for more
+    than 2 Hz, the rule (``offboardCheck.cpp``) is a setpoint younger than COM_OF_LOSS_T, 1 s
+    by default, which the 0.5 s bound here keeps with margin; it is the lockstep period of the
+    vehicle, and the resolution at which a decision's
     latency takes effect; the FMU's own position loop runs at its 1 ms internal rate). The
     decision period must be a whole number of stream periods.
 
     The speed limits and the cell size decide the shortest sensible decision period: a cell
     cannot be crossed faster than ``cell_size_m / v_max``, so a decision period below
     ``cell_size_m / min(v_max_xy_mps, v_max_z_mps)`` is refused (the default vehicle: 1 s).
-    With the defaults (k_pos = 2 s⁻¹, k_vel = 4 s⁻¹) a 1 m horizontal move under 3 m/s² and
-    2 m/s flown for a whole second ends 0.14 m short, a vertical one under 2 m/s² and 1 m/s
-    0.31 m short; the decision latency shortens the time the new setpoint is flown, so the
-    flown voxel can lag the commanded one. The world follows the flown voxel; the master counts
+    With the defaults a one-cell move flown for a whole decision period ends short of the
+    cell's centre, by less than half a cell (``tests/cosim/test_scenario.py`` flies it in the
+    FMU's reference model), more so vertically where the limits are lower; the decision
+    latency shortens the time the new setpoint is flown, so the flown voxel can lag the
+    commanded one. The world follows the flown voxel; the master counts
     every step whose tracking error exceeds half a cell.
     """
 
@@ -273,7 +279,7 @@ class VehicleSection:
     )
     setpoint_period_s: float = spec(
         0.25,
-        "setpoint stream period [s], whole ms, below PX4's 0.5 s (> 2 Hz) offboard limit",
+        "setpoint stream period [s], whole ms, below 0.5 s (PX4's user guide: > 2 Hz)",
         lo=0.001,
         hi=0.5,
         hi_open=True,
@@ -309,7 +315,10 @@ class VehicleSection:
     )
     gust_repeat_s: float = spec(0.0, "gust period [s]; 0 = one gust, else >= 2 gust_length_s", lo=0)
     drag_coeff_per_s: float = spec(
-        0.4, "linear (rotor) drag per unit mass on the wind [1/s]", lo=0, hi=1000
+        0.4, "horizontal linear rotor drag per unit mass, on the airspeed [1/s]", lo=0, hi=1000
+    )
+    drag_coeff_z_per_s: float = spec(
+        0.1, "vertical linear rotor drag per unit mass, on the airspeed [1/s]", lo=0, hi=1000
     )
     thrust_loss: float = spec(
         0.0, "fraction of the commanded thrust a motor fault loses [-]", lo=0, hi=1, hi_open=True
@@ -329,6 +338,7 @@ class VehicleSection:
             "gust_length": self.gust_length_s,
             "gust_repeat": self.gust_repeat_s,
             "drag_coeff": self.drag_coeff_per_s,
+            "drag_coeff_z": self.drag_coeff_z_per_s,
             "thrust_loss": self.thrust_loss,
             "thrust_loss_start": self.thrust_loss_start_s,
         }
@@ -501,6 +511,13 @@ def _cross_checks(scenario: Scenario) -> list[str]:
             f"vehicle.gust_repeat_s: must be 0 (one gust) or >= 2 × gust_length_s "
             f"({2 * vehicle.gust_length_s:g} s); got {vehicle.gust_repeat_s:g}"
         )
+    drag = max(vehicle.drag_coeff_per_s, vehicle.drag_coeff_z_per_s)
+    if (vehicle.k_vel + drag) * FMU_SUBSTEP_S > 1.0:
+        problems.append(
+            f"vehicle.drag_coeff_per_s: k_vel + max(drag_coeff_per_s, drag_coeff_z_per_s) must "
+            f"be <= {1 / FMU_SUBSTEP_S:g} 1/s (the FMU's {FMU_SUBSTEP_S * 1e3:g} ms sub-step, "
+            f"fmu/multirotor/readme.md); got {vehicle.k_vel + drag:g}"
+        )
     shortest = vehicle.cell_size_m / min(vehicle.v_max_xy_mps, vehicle.v_max_z_mps)
     if vehicle.decision_period_s < shortest - 1e-12:
         problems.append(
@@ -524,7 +541,7 @@ def _cross_checks(scenario: Scenario) -> list[str]:
         try:
             movers.draw(World(None if world_map == "default" else world_map))
         except ValueError as exc:
-            problems.append(f"world.crossing_phase: {str(exc).removeprefix('movers: ')}")
+            problems.append(crossing_field_error(exc))
     address = scenario.link.address
     try:
         ipaddress.IPv4Address(address)
