@@ -58,6 +58,8 @@ from typing import Any
 
 import numpy as np
 
+from memcosim.outputs import cpu_model
+
 TARGET_STEPS_PER_S = 1000.0
 #: The closed loop's floor: end-to-end steps/s at least this fraction of the environment's.
 FLOOR_RATIO_VS_ENV = 0.2
@@ -168,20 +170,6 @@ def bench_scenario(checkpoint: Path, total: int) -> Any:
         max_steps=min(per_episode, total),
         policy=dataclasses.replace(base.policy, name="auto", checkpoint=str(checkpoint)),
     )
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``; the platform's processor string elsewhere)."""
-    import platform
-
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def per_step_us(stages: dict[str, float], steps: int) -> dict[str, float]:
