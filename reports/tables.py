@@ -773,10 +773,12 @@ CLAIMS = (
     (
         "multi-modal vs single-modality IoU gain",
         "gain", "table3_perception", TABLE3,
-        ("multi", "ours_iou_mean", "paper_iou_mean"),
-        ("single", "ours_iou_mean", "paper_iou_mean"),
+        ("multi", "ours_iou_common_mean", "paper_iou_mean"),
+        ("single", "ours_iou_common_mean", "paper_iou_mean"),
         "none (perception only)",
-        "the same scripted trajectories for every scheme; IoU of the observation patch",
+        "the same scripted trajectories for every scheme; the final map's IoU over the common "
+        "voxel mask (what the full sensor suite could see from the trajectory), so that a "
+        "scheme is not scored on voxels no sensor of it could see",
         "",
     ),
     (

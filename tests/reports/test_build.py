@@ -135,6 +135,10 @@ def test_measured_tables_hold_our_runs(built):
         / t6.loc["m_dqn", "ours_inference_latency_per_step_ms_modelled"]
     )
     assert digital["baseline"]["platform"] in speed["platform"]
+    t3 = pd.read_csv(out / "table3_perception.csv").set_index("scheme")
+    gain = claims.loc["multi-modal vs single-modality IoU gain", "ours_value"]
+    common = t3["ours_iou_common_mean"]  # scored over the voxels every scheme could see
+    assert gain == pytest.approx(100.0 * (common["multi"] / common["single"] - 1.0))
     hosts = pd.read_csv(out / "host_times.csv")
     assert len(hosts) == 8 and (hosts["host_inference_time_median_ms_measured"] > 0).all()
     sensitivity = pd.read_csv(out / "sensitivity.csv")
