@@ -108,7 +108,7 @@ TRAIN = "train."
 #: Largest number of points one sweep file may ask for.
 MAX_POINTS = 100_000
 #: Bundled sweep names (``cosim/sweeps/NAME.toml``).
-BUNDLED_SWEEPS = ("mdqn-stuck-at", "table9-lr", "sensing-modes")
+BUNDLED_SWEEPS = ("mdqn-stuck-at", "mdqn-stuck-at-small", "table9-lr", "sensing-modes")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -369,3 +369,23 @@ def test_training_option_errors_are_one_line(text: str, message: str) -> None:
         parse_sweep(source)
     assert len(caught.value.problems) == 1, caught.value.problems
     assert re.search(message, caught.value.problems[0]), caught.value.problems
+
+
+def test_mdqn_stuck_at_small_is_the_big_study_cut_down() -> None:
+    small, big = load_sweep("mdqn-stuck-at-small"), load_sweep("mdqn-stuck-at")
+    rates = {
+        (p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate)
+        for p in small.points
+    }
+    assert rates == {
+        (p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate)
+        for p in big.points
+    }
+    mitigations = {
+        (p.scenario.accelerator.fault_aware, p.scenario.accelerator.repair) for p in small.points
+    }
+    assert mitigations == {(False, "none"), (True, "none"), (True, "distill")}
+    seeds = {p.seed for p in small.points}
+    assert 2 <= len(seeds) < 100
+    assert {p.scenario.name for p in small.points} == {p.scenario.name for p in big.points}
+    assert len(small.points) == len({p.id for p in small.points}) == len(seeds) * 5 * 3
