@@ -75,6 +75,7 @@ SUMMARY_COLUMNS = (
     ("constraint_violations", ("constraint_violations",)),
     ("total_energy_j", ("energy_j", "total_energy_j")),
     ("inference_energy_j", ("energy_j", "inference_energy_j")),
+    ("inference_energy_per_step_j", ("per_step", "inference_energy_j")),
     ("digital_inference_energy_j", ("energy_j", "digital_inference_energy_j")),
     ("programming_energy_j", ("programming_energy_j",)),
     ("mean_path_m_success", ("mean_path_m_success",)),

@@ -15,6 +15,8 @@ file                          producer(s)                                       
 ``sensitivity.csv``           :mod:`reports.sensitivity`, in process: the ratios per
                               inference against the assumptions that decide them
 ``host_times.csv``            every ``cosim.run``: host wall time (the simulator's cost)
+``faults_sweep.csv``          with ``--sweep DIR``: :mod:`reports.faults`, from a
+                              ``cosim.sweep`` stuck-at folder's ``sweep.csv``
 ``producers.csv``             every producer run: command, exit status, time, reason
 ``report.html``               all of the above, with figures inlined as base64 PNG
 ``build.json``                sizes, seed, versions, the producer runs
@@ -60,6 +62,7 @@ import pandas as pd
 
 from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
 from memcosim.outputs import atomic_write, cpu_model, prepare_out_dir, write_csv, write_json
+from reports.faults import faults_section, read_sweeps
 from reports.paper import TABLE6, TABLE8
 from reports.tables import (
     HOST_TIME_COLUMNS,
@@ -461,6 +464,7 @@ def build(
     log: Callable[[str], object] = lambda line: None,
     only: Sequence[str] | None = None,
     from_dir: str | os.PathLike[str] | None = None,
+    sweeps: Sequence[str | os.PathLike[str]] = (),
 ) -> list[Table]:
     """Run every producer and write the tables, ``report.html`` and ``build.json``.
 
@@ -486,6 +490,9 @@ def build(
     from_dir : path, optional
         Re-render from an earlier build's producer outputs (``FROM/work/``, or ``FROM``
         itself when it holds the producer folders) instead of running producers.
+    sweeps : sequence of path
+        ``cosim.sweep`` folders of a stuck-at sweep: adds the section "M-DQN against stuck-at
+        rate" and ``faults_sweep.csv`` (:mod:`reports.faults`); none: no such section.
 
     Returns
     -------
@@ -499,6 +506,7 @@ def build(
         if bad:
             raise ValueError(f"--only: unknown part(s) {', '.join(bad)}; choose from "
                              f"{', '.join(PARTS)}")  # fmt: skip
+    faults = read_sweeps(sweeps) if sweeps else None
     out_dir = prepare_out_dir(out)
     began = time.perf_counter()
     if from_dir is not None:
@@ -563,6 +571,11 @@ def build(
     for section in sections:
         write_csv(out_dir / f"{section.slug}.csv", section.frame)
     figures, missing = make_figures(tables, outcomes, out_dir)
+    if faults is not None:
+        section, figure = faults_section(faults, out_dir)
+        write_csv(out_dir / f"{section.slug}.csv", section.frame)
+        sections.append(section)
+        figures[section.slug] = [figure]
     elapsed = time.perf_counter() - began
     from reports.html import render
 
@@ -730,6 +743,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--from", dest="from_dir", metavar="DIR",
         help="re-render from an earlier build's producer outputs (DIR/work) without running them",
     )  # fmt: skip
+    parser.add_argument(
+        "--sweep", dest="sweeps", action="append", default=[], metavar="DIR",
+        help="a cosim.sweep stuck-at folder (repeatable): adds 'M-DQN against stuck-at rate'",
+    )  # fmt: skip
     return parser
 
 
@@ -755,7 +772,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     tables = build(
         out, QUICK if args.quick else FULL, seed=args.seed, jobs=args.jobs, quick=args.quick,
-        log=log, only=args.only, from_dir=args.from_dir,
+        log=log, only=args.only, from_dir=args.from_dir, sweeps=args.sweeps,
     )  # fmt: skip
     if not args.quiet:
         for table in tables:

@@ -75,6 +75,11 @@ machine ({{ host }}). Built {{ built }} in {{ "%.0f"|format(elapsed_s) }} s
 {% if not s.available %}<p class="na">{{ s.notes[0] }}</p>{% else %}
 <div class="scroll">{{ s.html }}</div>
 {% for note in s.notes %}<p class="small">{{ note }}</p>{% endfor %}{% endif %}
+{% for f in s.figures %}<figure>
+<img alt="{{ f.caption }}" src="data:image/png;base64,{{ f.png_base64 }}">
+<figcaption>{{ f.caption }} Files: <code>figures/{{ f.name }}.png</code>, <code>.svg</code>.
+</figcaption></figure>
+{% endfor %}
 <details><summary class="small">CSV columns of <code>{{ s.slug }}.csv</code></summary><dl>
 {% for name, doc in s.columns.items() %}<dt>{{ name }}</dt><dd>{{ doc }}</dd>{% endfor %}
 </dl></details>
@@ -138,6 +143,7 @@ def render(
                 "html": Markup(frame_html(s.frame, wrap=("note",))),
                 "notes": s.notes,
                 "columns": s.columns,
+                "figures": list(figures.get(s.slug, ())),
             }
             for s in sections
         ],

@@ -1,0 +1,214 @@
+"""``faults_sweep.csv``: M-DQN success, path length and inference energy against stuck-at rate.
+
+Drawn from one or more ``python -m cosim.sweep`` folders (``--sweep DIR`` of
+``reports.build``; the bundled sweeps ``mdqn-stuck-at`` and ``mdqn-stuck-at-small``), each
+holding ``sweep.csv`` with one row per point (a seed = one chip instance and its world, one
+episode). A point's mitigation is its pair of swept fields
+
+===================================  ==========================  ===========================
+``accelerator.fault_aware``          ``accelerator.repair``      mitigation
+===================================  ==========================  ===========================
+false                                ``"none"``                  ``naive``
+true                                 ``"none"``                  ``fault-aware``
+true                                 ``"distill"``               ``fault-aware + repair``
+false                                ``"distill"``               ``repair (naive pairs)``
+===================================  ==========================  ===========================
+
+(another repair method is named ``+ <method>``). Rows are grouped by mitigation and stuck-at
+rate (``accelerator.stuck_on_rate``; ``accelerator.stuck_off_rate`` must move with it, as
+in the bundled sweeps, which scale both rates of one measured chip together). Per group,
+over the points whose status is ``ok``, with :func:`cosim.sweepreport.grouped` (the sweep
+summary page's own grouping):
+
+* success rate: mean of the per-chip success (0 or 1 with one episode) ± the Student-t 95 %
+  half-width t_{0.975, n−1}·s/√n over chips (:func:`accel.stats.mean_ci95`), N chips;
+* path length [m]: mean over the chips that reached the goal of their path, ± CI, N;
+* inference energy per step [µJ]: the accelerator's modelled energy per Q-network
+  inference, mean over chips ± CI, N.
+
+Points that failed or are missing are counted (``points_not_ok``), not averaged. The same
+point (seed and settings) found in two folders is counted once, from the first folder.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from cosim.sweepreport import grouped
+from reports.figures import Figure, _plt, save
+from reports.tables import Section
+
+#: sweep.csv columns read here.
+RATE_ON = "accelerator.stuck_on_rate"
+RATE_OFF = "accelerator.stuck_off_rate"
+FAULT_AWARE = "accelerator.fault_aware"
+REPAIR = "accelerator.repair"
+REQUIRED = (
+    "seed",
+    "status",
+    RATE_ON,
+    RATE_OFF,
+    FAULT_AWARE,
+    REPAIR,
+    "success_rate",
+    "mean_path_m_success",
+    "inference_energy_per_step_j",
+)
+#: Metrics of the table: (column prefix, sweep.csv column, scale to the column's unit).
+METRICS = (
+    ("success_rate", "success_rate", 1.0),
+    ("path_m_success", "mean_path_m_success", 1.0),
+    ("inference_energy_per_step_uj", "inference_energy_per_step_j", 1e6),
+)
+#: Columns of ``faults_sweep.csv`` -> what each holds.
+FAULTS_COLUMNS = {
+    "mitigation": "naive, fault-aware, fault-aware + repair (from fault_aware and repair)",
+    "stuck_on_rate_pct": "devices stuck at Ron [%]",
+    "stuck_off_rate_pct": "devices stuck at Roff [%]",
+    "points": "sweep points of this group (chip instances) [-]",
+    "points_not_ok": "of them failed or not run, left out [-]",
+    "success_rate": "mean success over chips (one episode each) [-]",
+    "success_rate_ci95": "half-width of its 95 % Student-t interval over chips [-]",
+    "success_rate_n": "chips averaged [-]",
+    "path_m_success": "mean flown path of the chips that reached the goal [m]",
+    "path_m_success_ci95": "half-width of its 95 % Student-t interval [m]",
+    "path_m_success_n": "chips that reached the goal [-]",
+    "inference_energy_per_step_uj": "modelled accelerator energy per inference [µJ]",
+    "inference_energy_per_step_uj_ci95": "half-width of its 95 % Student-t interval [µJ]",
+    "inference_energy_per_step_uj_n": "chips averaged [-]",
+}
+#: Sentences under the section.
+FAULTS_NOTES = (
+    "Each point is one chip instance (its seed: programming spread, stuck devices, read "
+    "noise) flying one episode of the sweep's scenario; intervals are Student-t 95 % over "
+    "chips, N per row. With few chips per point the intervals are wide.",
+    "Energies are modelled (ledger of the accelerator's per-operation figures); path length "
+    "counts only chips that reached the goal.",
+)
+
+
+def mitigation(fault_aware: Any, repair: Any) -> str:
+    """The mitigation's name of a point (the module doc's table)."""
+    aware = str(fault_aware).strip().lower() in ("true", "1")
+    method = str(repair).strip()
+    base = "fault-aware" if aware else "naive"
+    if method == "none":
+        return base
+    if method == "distill":
+        return f"{base} + repair" if aware else "repair (naive pairs)"
+    return f"{base} + {method}"
+
+
+def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
+    """The rows of every folder's ``sweep.csv``, with a ``mitigation`` column.
+
+    Raises
+    ------
+    ValueError
+        One line naming ``--sweep`` and the folder: no ``sweep.csv``, unreadable, a column
+        missing, or a stuck-off rate that does not move with the stuck-on rate.
+    """
+    frames = []
+    for folder in folders:
+        path = Path(folder) / "sweep.csv"
+        if not path.is_file():
+            raise ValueError(f"--sweep: {folder} has no sweep.csv (a cosim.sweep --out folder)")
+        try:
+            frame = pd.read_csv(path)
+        except (OSError, ValueError, pd.errors.ParserError) as exc:
+            raise ValueError(f"--sweep: {path} is unreadable ({type(exc).__name__})") from None
+        missing = [c for c in REQUIRED if c not in frame.columns]
+        if missing:
+            raise ValueError(f"--sweep: {path} lacks column(s) {', '.join(missing)}")
+        frames.append(frame)
+    table = pd.concat(frames, ignore_index=True)
+    table = table.drop_duplicates(subset=["seed", RATE_ON, RATE_OFF, FAULT_AWARE, REPAIR])
+    table["mitigation"] = [
+        mitigation(a, r) for a, r in zip(table[FAULT_AWARE], table[REPAIR], strict=True)
+    ]
+    pairs = table.groupby(["mitigation", RATE_ON])[RATE_OFF].nunique()
+    if (pairs > 1).any():
+        raise ValueError(
+            f"--sweep: {RATE_OFF} varies at a fixed {RATE_ON}; this section needs both rates "
+            "scaled together (as in the bundled mdqn-stuck-at sweeps)"
+        )
+    return table
+
+
+def faults_frame(table: pd.DataFrame) -> pd.DataFrame:
+    """The rows of ``faults_sweep.csv`` (:data:`FAULTS_COLUMNS`) from :func:`read_sweeps`'s
+    table, ordered by mitigation and stuck-at rate."""
+    rows = []
+    for name, part in table.groupby("mitigation", sort=True):
+        off = part.groupby(RATE_ON)[RATE_OFF].first()
+        counts = part.groupby(RATE_ON)["status"].agg(
+            points="size", points_not_ok=lambda s: int((s != "ok").sum())
+        )
+        stats = {}
+        for prefix, column, scale in METRICS:
+            scaled = part.assign(**{column: pd.to_numeric(part[column], errors="coerce") * scale})
+            stats[prefix] = grouped(scaled, RATE_ON, [], column).set_index("value")
+        for rate in sorted(part[RATE_ON].unique()):
+            row: dict[str, Any] = {
+                "mitigation": name,
+                "stuck_on_rate_pct": 100.0 * float(rate),
+                "stuck_off_rate_pct": 100.0 * float(off[rate]),
+                "points": int(counts.loc[rate, "points"]),
+                "points_not_ok": int(counts.loc[rate, "points_not_ok"]),
+            }
+            for prefix, _, _ in METRICS:
+                got = stats[prefix]
+                have = rate in got.index
+                row[prefix] = float(got.loc[rate, "mean"]) if have else np.nan
+                row[f"{prefix}_ci95"] = float(got.loc[rate, "ci95"]) if have else np.nan
+                row[f"{prefix}_n"] = int(got.loc[rate, "n"]) if have else 0
+            rows.append(row)
+    return pd.DataFrame(rows, columns=list(FAULTS_COLUMNS))
+
+
+def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
+    """``faults_sweep``: the three metrics against the stuck-at-Ron rate, one line per
+    mitigation, error bars the 95 % intervals."""
+    plt = _plt()
+    panels = (
+        ("success_rate", "success rate [-]"),
+        ("path_m_success", "path length, successful chips [m]"),
+        ("inference_energy_per_step_uj", "inference energy per step [µJ] (modelled)"),
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(12.0, 3.6))
+    for ax, (prefix, label) in zip(axes, panels, strict=True):
+        for name, rows in frame.groupby("mitigation", sort=True):
+            n = rows[f"{prefix}_n"]
+            ax.errorbar(
+                rows["stuck_on_rate_pct"],
+                rows[prefix],
+                yerr=rows[f"{prefix}_ci95"].fillna(0.0),
+                marker="o",
+                capsize=3,
+                label=f"{name} (N={int(n.min())}–{int(n.max())})",
+            )
+        ax.set_xlabel("stuck at Ron [%] (stuck at Roff scaled with it)")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+    axes[0].set_ylim(-0.05, 1.05)
+    fig.tight_layout()
+    caption = (
+        "M-DQN against stuck-at rate: mean ± 95 % Student-t interval over chip instances, "
+        "N per line (range over its points)."
+    )
+    return save(fig, "faults_sweep", caption, out_dir)
+
+
+def faults_section(table: pd.DataFrame, out_dir: Path | None) -> tuple[Section, Figure]:
+    """The report's section "M-DQN against stuck-at rate" and its figure."""
+    frame = faults_frame(table)
+    section = Section(
+        "faults_sweep", "M-DQN against stuck-at rate", frame, FAULTS_COLUMNS, FAULTS_NOTES
+    )
+    return section, faults_figure(frame, out_dir)

@@ -1,0 +1,161 @@
+"""reports.faults: the stuck-at section from a sweep folder, and the --sweep hook of the build."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+import reports.build as rb
+from reports.faults import FAULTS_COLUMNS, faults_frame, faults_section, mitigation, read_sweeps
+
+ROOT = Path(__file__).resolve().parents[2]
+RATES = ((0.0, 0.0), (0.0452, 0.00875), (0.0904, 0.0175))
+MITIGATIONS = ((False, "none"), (True, "none"), (True, "distill"))
+
+
+def _sweep_csv(folder: Path, seeds: int = 5, seed: int = 0) -> pd.DataFrame:
+    """A sweep.csv as cosim.sweep writes it, with random figures and one failed point."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for s in range(seeds):
+        for aware, repair in MITIGATIONS:
+            for on, off in RATES:
+                success = float(rng.random() < 0.9 - 4.0 * on)
+                rows.append(
+                    {
+                        "point": len(rows),
+                        "id": f"p{len(rows):04d}",
+                        "seed": s,
+                        "accelerator.fault_aware": aware,
+                        "accelerator.repair": repair,
+                        "accelerator.stuck_on_rate": on,
+                        "accelerator.stuck_off_rate": off,
+                        "status": "ok",
+                        "success_rate": success,
+                        "mean_path_m_success": rng.uniform(20, 40) if success else np.nan,
+                        "inference_energy_per_step_j": rng.uniform(1e-7, 3e-7),
+                        "inference_energy_j": rng.uniform(1e-5, 3e-5),
+                    }
+                )
+    rows[7]["status"] = "failed"  # counted, not averaged
+    frame = pd.DataFrame(rows)
+    folder.mkdir(parents=True, exist_ok=True)
+    frame.to_csv(folder / "sweep.csv", index=False)
+    return frame
+
+
+def _t_ci(values: np.ndarray) -> tuple[float, float, int]:
+    values = values[np.isfinite(values)]
+    n = len(values)
+    if n < 2:
+        return (float(values.mean()) if n else math.nan), math.nan, n
+    half = stats.t.ppf(0.975, n - 1) * values.std(ddof=1) / math.sqrt(n)
+    return float(values.mean()), float(half), n
+
+
+def test_means_and_intervals_equal_an_independent_computation(tmp_path):
+    raw = _sweep_csv(tmp_path / "s")
+    frame = faults_frame(read_sweeps([tmp_path / "s"]))
+    assert list(frame.columns) == list(FAULTS_COLUMNS)
+    assert len(frame) == len(RATES) * len(MITIGATIONS)
+    for row in frame.to_dict("records"):
+        aware, repair = next(m for m in MITIGATIONS if mitigation(*m) == row["mitigation"])
+        mine = raw[
+            (raw["accelerator.fault_aware"] == aware)
+            & (raw["accelerator.repair"] == repair)
+            & np.isclose(100 * raw["accelerator.stuck_on_rate"], row["stuck_on_rate_pct"])
+        ]
+        assert row["points"] == len(mine)
+        assert row["points_not_ok"] == int((mine["status"] != "ok").sum())
+        ok = mine[mine["status"] == "ok"]
+        for prefix, column, scale in (
+            ("success_rate", "success_rate", 1.0),
+            ("path_m_success", "mean_path_m_success", 1.0),
+            ("inference_energy_per_step_uj", "inference_energy_per_step_j", 1e6),
+        ):
+            mean, half, n = _t_ci(ok[column].to_numpy(float) * scale)
+            assert row[f"{prefix}_n"] == n
+            assert row[prefix] == pytest.approx(mean, nan_ok=True)
+            assert row[f"{prefix}_ci95"] == pytest.approx(half, nan_ok=True)
+        off = mine["accelerator.stuck_off_rate"].iloc[0]
+        assert row["stuck_off_rate_pct"] == pytest.approx(100 * off)
+
+
+def test_the_same_point_in_two_folders_counts_once(tmp_path):
+    _sweep_csv(tmp_path / "a")
+    _sweep_csv(tmp_path / "b")
+    once = faults_frame(read_sweeps([tmp_path / "a"]))
+    twice = faults_frame(read_sweeps([tmp_path / "a", tmp_path / "b"]))
+    pd.testing.assert_frame_equal(once, twice)
+
+
+def test_mitigation_names():
+    assert mitigation(False, "none") == "naive"
+    assert mitigation("True", "none") == "fault-aware"
+    assert mitigation(True, "distill") == "fault-aware + repair"
+    assert mitigation(False, "distill") == "repair (naive pairs)"
+
+
+def test_figure_is_written(tmp_path):
+    _sweep_csv(tmp_path / "s")
+    section, figure = faults_section(read_sweeps([tmp_path / "s"]), tmp_path / "out")
+    assert section.title == "M-DQN against stuck-at rate" and section.slug == "faults_sweep"
+    assert (tmp_path / "out" / "figures" / "faults_sweep.png").stat().st_size > 1000
+    assert (tmp_path / "out" / "figures" / "faults_sweep.svg").is_file()
+    assert figure.png_base64
+
+
+def test_bad_sweep_folders_are_one_line_errors(tmp_path):
+    with pytest.raises(ValueError, match=r"^--sweep: .* has no sweep\.csv"):
+        read_sweeps([tmp_path])
+    raw = _sweep_csv(tmp_path / "s")
+    raw.drop(columns=["inference_energy_per_step_j"]).to_csv(tmp_path / "s" / "sweep.csv")
+    with pytest.raises(ValueError, match=r"lacks column.*inference_energy_per_step_j"):
+        read_sweeps([tmp_path / "s"])
+    raw.loc[0, "accelerator.stuck_off_rate"] = 0.5  # no longer moves with the on rate
+    raw.to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    with pytest.raises(ValueError, match="stuck_off_rate varies"):
+        read_sweeps([tmp_path / "s"])
+
+
+def test_cli_with_a_folder_without_sweep_csv_exits_2_in_one_line(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(
+        [sys.executable, "-m", "reports.build", "--out", str(tmp_path / "r"), "--quiet",
+         "--sweep", str(tmp_path)],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "--sweep" in done.stderr and "sweep.csv" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def _headings(html: str) -> list[str]:
+    return re.findall(r"<h2 id=\"([^\"]+)\">", html)
+
+
+def test_report_gets_the_section_only_with_sweep(tmp_path):
+    _sweep_csv(tmp_path / "s")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    sizes = rb.Sizes(1, 1, 1, True, 60.0)
+    rb.build(tmp_path / "plain", sizes, from_dir=empty, only=["host_times"])
+    rb.build(tmp_path / "with", sizes, from_dir=empty, only=["host_times"], sweeps=[tmp_path / "s"])
+    plain = (tmp_path / "plain" / "report.html").read_text(encoding="utf-8")
+    with_ = (tmp_path / "with" / "report.html").read_text(encoding="utf-8")
+    assert "faults_sweep" not in plain and "stuck-at rate" not in plain
+    assert not (tmp_path / "plain" / "faults_sweep.csv").exists()
+    assert _headings(with_) == [*_headings(plain)[:-1], "faults_sweep", _headings(plain)[-1]]
+    assert '<h2 id="faults_sweep">M-DQN against stuck-at rate</h2>' in with_
+    assert "data:image/png;base64," in with_.split('<h2 id="faults_sweep"')[1]
+    written = pd.read_csv(tmp_path / "with" / "faults_sweep.csv")
+    assert list(written.columns) == list(FAULTS_COLUMNS) and len(written) == 9
