@@ -144,3 +144,5 @@ def test_a_point_flies_as_cosim_run_flies_its_scenario_file(tmp_path: Path) -> N
     summary = json.loads((reference / "summary.json").read_text())
     assert table.loc[0, "total_energy_j"] == summary["energy_j"]["total_energy_j"]
     assert table.loc[0, "success_rate"] == summary["success_rate"]
+    per_step = pd.read_csv(reference / "steps.csv")["inference_energy_j"].mean()
+    assert table.loc[0, "inference_energy_per_step_j"] == pytest.approx(per_step, rel=1e-12)
