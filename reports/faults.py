@@ -87,7 +87,8 @@ FAULTS_COLUMNS = {
 FAULTS_NOTES = (
     "Each point is one chip instance (its seed: programming spread, stuck devices, read "
     "noise) flying one episode of the sweep's scenario; intervals are Student-t 95 % over "
-    "chips, N per row. With few chips per point the intervals are wide.",
+    "chips, N per row. With few chips per point the intervals are wide; on 0/1 successes the "
+    "t-interval is 0 when every chip agrees, which does not bound a rate near 0 or 1.",
     "Energies are modelled (ledger of the accelerator's per-operation figures); path length "
     "counts only chips that reached the goal.",
 )
@@ -184,14 +185,14 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     fig, axes = plt.subplots(1, 3, figsize=(12.0, 3.6))
     for ax, (prefix, label) in zip(axes, panels, strict=True):
         for name, rows in frame.groupby("mitigation", sort=True):
-            n = rows[f"{prefix}_n"]
+            lo, hi = int(rows[f"{prefix}_n"].min()), int(rows[f"{prefix}_n"].max())
             ax.errorbar(
                 rows["stuck_on_rate_pct"],
                 rows[prefix],
                 yerr=rows[f"{prefix}_ci95"].fillna(0.0),
                 marker="o",
                 capsize=3,
-                label=f"{name} (N={int(n.min())}–{int(n.max())})",
+                label=f"{name} (N={lo})" if lo == hi else f"{name} (N={lo}–{hi})",
             )
         ax.set_xlabel("stuck at Ron [%] (stuck at Roff scaled with it)")
         ax.set_ylabel(label)
