@@ -1,4 +1,5 @@
-"""Means with Student-t 95 % confidence intervals: the report tables' and the sweeps'.
+"""Means with Student-t 95 % confidence intervals (the report tables' and the sweeps'), and
+exact binomial intervals for success rates.
 
 A figure is the mean of n samples x_1..x_n (episodes pooled over chip instances, one value
 per chip instance, or one per sweep seed); its uncertainty is the half-width of the two-sided 95 %
@@ -70,3 +71,34 @@ def mean_ci95(samples: Iterable[float]) -> MeanCI:
         return MeanCI(mean, 0.0, n)  # identical samples (up to rounding): no spread
     sem = float(x.std(ddof=1)) / math.sqrt(n)
     return MeanCI(mean, float(stats.t.ppf(0.5 + CONFIDENCE / 2, n - 1)) * sem, n)
+
+
+def binomial_ci95(successes: int, n: int) -> tuple[float, float]:
+    """The exact (Clopper–Pearson) two-sided 95 % interval of a success probability after
+    ``successes`` of ``n`` independent trials:
+
+        lo = B⁻¹(α/2; k, n − k + 1),   hi = B⁻¹(1 − α/2; k + 1, n − k),   α = 0.05,
+
+    with B⁻¹ the beta distribution's quantile, lo = 0 for k = 0 and hi = 1 for k = n (Clopper
+    & Pearson, Biometrika 26, 1934). Unlike a t-interval on 0/1 outcomes it does not collapse
+    to zero width when every trial agrees: 8 of 8 bounds the rate only to [0.63, 1].
+
+    >>> [round(v, 3) for v in binomial_ci95(8, 8)]
+    [0.631, 1.0]
+    >>> [round(v, 3) for v in binomial_ci95(0, 4)]
+    [0.0, 0.602]
+    """
+    if (
+        isinstance(successes, bool)
+        or isinstance(n, bool)
+        or int(n) != n
+        or int(successes) != successes
+    ):
+        raise ValueError(f"successes and n must be integers, got {successes!r}, {n!r}")
+    k, n = int(successes), int(n)
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"need 0 <= successes <= n and n >= 1, got {k} of {n}")
+    alpha = 1.0 - CONFIDENCE
+    lo = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(stats.beta.ppf(1 - alpha / 2, k + 1, n - k))
+    return lo, hi

@@ -21,7 +21,10 @@ over the points whose status is ``ok``, with :func:`cosim.sweepreport.grouped` (
 summary page's own grouping):
 
 * success rate: mean of the per-chip success (0 or 1 with one episode) ± the Student-t 95 %
-  half-width t_{0.975, n−1}·s/√n over chips (:func:`accel.stats.mean_ci95`), N chips;
+  half-width t_{0.975, n−1}·s/√n over chips (:func:`accel.stats.mean_ci95`), N chips, and —
+  when every chip flew one episode — the exact Clopper–Pearson interval of the success
+  probability (:func:`accel.stats.binomial_ci95`), which the figure draws: the t half-width
+  is 0 whenever every chip agrees and then bounds nothing;
 * path length [m]: mean over the chips that reached the goal of their path, ± CI, N;
 * inference energy per step [µJ]: the accelerator's modelled energy per Q-network
   inference, mean over chips ± CI, N.
@@ -40,6 +43,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from accel.stats import binomial_ci95
 from cosim.sweepreport import grouped
 from reports.figures import Figure, _plt, save
 from reports.tables import Section
@@ -76,6 +80,9 @@ FAULTS_COLUMNS = {
     "success_rate": "mean success over chips (one episode each) [-]",
     "success_rate_ci95": "half-width of its 95 % Student-t interval over chips [-]",
     "success_rate_n": "chips averaged [-]",
+    "success_rate_lo95": "exact (Clopper–Pearson) 95 % interval of the success probability, "
+    "lower end, when every chip flew one episode (success 0 or 1) [-]",
+    "success_rate_hi95": "its upper end [-]",
     "path_m_success": "mean flown path of the chips that reached the goal [m]",
     "path_m_success_ci95": "half-width of its 95 % Student-t interval [m]",
     "path_m_success_n": "chips that reached the goal [-]",
@@ -86,9 +93,11 @@ FAULTS_COLUMNS = {
 #: Sentences under the section.
 FAULTS_NOTES = (
     "Each point is one chip instance (its seed: programming spread, stuck devices, read "
-    "noise) flying one episode of the sweep's scenario; intervals are Student-t 95 % over "
-    "chips, N per row. With few chips per point the intervals are wide; on 0/1 successes the "
-    "t-interval is 0 when every chip agrees, which does not bound a rate near 0 or 1.",
+    "noise) flying one episode of the sweep's scenario; N chips per row. Success rates carry "
+    "the exact (Clopper–Pearson) 95 % interval of the success probability (the figure's error "
+    "bars; the t half-width beside it is 0 when every chip agrees and bounds nothing then); "
+    "path and energy carry Student-t 95 % half-widths over chips. With few chips per point the "
+    "intervals are wide.",
     "Energies are modelled (ledger of the accelerator's per-operation figures); path length "
     "counts only chips that reached the goal.",
 )
@@ -169,8 +178,20 @@ def faults_frame(table: pd.DataFrame) -> pd.DataFrame:
                 row[prefix] = float(got.loc[rate, "mean"]) if have else np.nan
                 row[f"{prefix}_ci95"] = float(got.loc[rate, "ci95"]) if have else np.nan
                 row[f"{prefix}_n"] = int(got.loc[rate, "n"]) if have else 0
+            row["success_rate_lo95"], row["success_rate_hi95"] = _binomial(part, rate)
             rows.append(row)
     return pd.DataFrame(rows, columns=list(FAULTS_COLUMNS))
+
+
+def _binomial(part: pd.DataFrame, rate: float) -> tuple[float, float]:
+    """The Clopper–Pearson interval of the ok points' success at ``rate`` when each is one
+    episode's outcome (0 or 1); NaNs otherwise (a chip's mean over several episodes is not a
+    Bernoulli trial)."""
+    ok = part[(part[RATE_ON] == rate) & (part["status"] == "ok")]
+    success = pd.to_numeric(ok["success_rate"], errors="coerce").dropna().to_numpy(float)
+    if success.size == 0 or not np.isin(success, (0.0, 1.0)).all():
+        return np.nan, np.nan
+    return binomial_ci95(int(success.sum()), int(success.size))
 
 
 def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
@@ -186,10 +207,14 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     for ax, (prefix, label) in zip(axes, panels, strict=True):
         for name, rows in frame.groupby("mitigation", sort=True):
             lo, hi = int(rows[f"{prefix}_n"].min()), int(rows[f"{prefix}_n"].max())
+            yerr = rows[f"{prefix}_ci95"].fillna(0.0).to_numpy()
+            if prefix == "success_rate" and rows["success_rate_lo95"].notna().all():
+                yerr = np.vstack([rows[prefix] - rows["success_rate_lo95"],
+                                  rows["success_rate_hi95"] - rows[prefix]])  # fmt: skip
             ax.errorbar(
                 rows["stuck_on_rate_pct"],
                 rows[prefix],
-                yerr=rows[f"{prefix}_ci95"].fillna(0.0),
+                yerr=yerr,
                 marker="o",
                 capsize=3,
                 label=f"{name} (N={lo})" if lo == hi else f"{name} (N={lo}–{hi})",

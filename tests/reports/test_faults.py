@@ -159,3 +159,24 @@ def test_report_gets_the_section_only_with_sweep(tmp_path):
     assert "data:image/png;base64," in with_.split('<h2 id="faults_sweep"')[1]
     written = pd.read_csv(tmp_path / "with" / "faults_sweep.csv")
     assert list(written.columns) == list(FAULTS_COLUMNS) and len(written) == 9
+
+
+def test_success_rates_carry_the_exact_binomial_interval(tmp_path):
+    """Every chip agreeing gives a t half-width of 0 but a Clopper–Pearson interval that still
+    bounds the rate: k of n against scipy's beta quantiles, computed here independently."""
+    raw = _sweep_csv(tmp_path / "s")
+    frame = faults_frame(read_sweeps([tmp_path / "s"]))
+    for row in frame.to_dict("records"):
+        aware, repair = next(m for m in MITIGATIONS if mitigation(*m) == row["mitigation"])
+        mine = raw[
+            (raw["accelerator.fault_aware"] == aware)
+            & (raw["accelerator.repair"] == repair)
+            & np.isclose(100 * raw["accelerator.stuck_on_rate"], row["stuck_on_rate_pct"])
+            & (raw["status"] == "ok")
+        ]
+        k, n = int(mine["success_rate"].sum()), len(mine)
+        lo = 0.0 if k == 0 else stats.beta.ppf(0.025, k, n - k + 1)
+        hi = 1.0 if k == n else stats.beta.ppf(0.975, k + 1, n - k)
+        assert row["success_rate_lo95"] == pytest.approx(lo)
+        assert row["success_rate_hi95"] == pytest.approx(hi)
+        assert lo <= row["success_rate"] <= hi and hi - lo > 0.2  # a few chips bound little
