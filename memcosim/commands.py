@@ -51,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     module = COMMANDS[name][0]
     saved = sys.argv
-    sys.argv = [f"memcosim {name}", *rest]
+    sys.argv = [module, *rest]  # runpy replaces argv[0] with the module's path
     try:
         runpy.run_module(module, run_name="__main__", alter_sys=True)
     except SystemExit as done:

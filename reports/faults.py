@@ -188,6 +188,9 @@ def _binomial(part: pd.DataFrame, rate: float) -> tuple[float, float]:
     episode's outcome (0 or 1); NaNs otherwise (a chip's mean over several episodes is not a
     Bernoulli trial)."""
     ok = part[(part[RATE_ON] == rate) & (part["status"] == "ok")]
+    flown = ok.get("episodes_flown")
+    if flown is not None and not (pd.to_numeric(flown, errors="coerce") == 1).all():
+        return np.nan, np.nan  # a chip's success over several episodes is not one trial
     success = pd.to_numeric(ok["success_rate"], errors="coerce").dropna().to_numpy(float)
     if success.size == 0 or not np.isin(success, (0.0, 1.0)).all():
         return np.nan, np.nan
@@ -225,8 +228,9 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     axes[0].set_ylim(-0.05, 1.05)
     fig.tight_layout()
     caption = (
-        "M-DQN against stuck-at rate: mean ± 95 % Student-t interval over chip instances, "
-        "N per line (range over its points)."
+        "M-DQN against stuck-at rate over chip instances, N per line (range over its points): "
+        "success with its exact Clopper–Pearson 95 % interval when every chip flew one episode "
+        "(else the Student-t one); path and energy, mean ± 95 % Student-t interval."
     )
     return save(fig, "faults_sweep", caption, out_dir)
 

@@ -15,6 +15,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+import torch  # noqa: F401  (loaded before run_cli, which then holds its pool to one thread)
+
 from accel.device import IntegrationError
 from memcosim.cli import OneLineParser, nonnegative_int, run_cli
 from memcosim.outputs import output_folder, write_json

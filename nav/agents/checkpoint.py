@@ -318,5 +318,5 @@ def _check_versions(saved: Any, where: str) -> None:
                 f"checkpoint {where!r} was written with {lib} {saved.get(lib)}, "
                 f"this is {lib} {now[lib]}",
                 CheckpointVersionWarning,
-                stacklevel=3,
+                stacklevel=4,  # _check_versions <- read_checkpoint <- DQNAgent.load <- caller
             )

@@ -56,3 +56,18 @@ def test_help_lists_every_subcommand(capsys):
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
     assert all(name in out for name in COMMANDS)
+
+
+def test_the_tools_that_run_networks_load_torch_before_run_cli_holds_its_threads():
+    """run_cli holds torch's pool only if torch is loaded when it starts
+    (memcosim.cli.limited_threads): every tool that runs a network must import it at load."""
+    network_tools = ("accel.characterise", "nav.train", "nav.experiments", "cosim.run",
+                     "cosim.sweep", "reports.build")  # fmt: skip
+    code = (
+        "import importlib, sys\n"
+        f"for m in {network_tools!r}:\n"
+        "    importlib.import_module(m)\n"
+        "    assert 'torch' in sys.modules, m\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

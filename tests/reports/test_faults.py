@@ -180,3 +180,15 @@ def test_success_rates_carry_the_exact_binomial_interval(tmp_path):
         assert row["success_rate_lo95"] == pytest.approx(lo)
         assert row["success_rate_hi95"] == pytest.approx(hi)
         assert lo <= row["success_rate"] <= hi and hi - lo > 0.2  # a few chips bound little
+
+
+def test_several_episodes_per_chip_get_no_binomial_interval(tmp_path):
+    """A chip's success over several episodes is not one Bernoulli trial, even when it is 0
+    or 1: with ``episodes_flown`` > 1 the exact interval is left out (NaN)."""
+    _sweep_csv(tmp_path / "s")
+    table = pd.read_csv(tmp_path / "s" / "sweep.csv")
+    table.assign(episodes_flown=3).to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    frame = faults_frame(read_sweeps([tmp_path / "s"]))
+    assert frame["success_rate_lo95"].isna().all() and frame["success_rate_hi95"].isna().all()
+    table.assign(episodes_flown=1).to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    assert faults_frame(read_sweeps([tmp_path / "s"]))["success_rate_lo95"].notna().all()
