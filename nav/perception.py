@@ -499,30 +499,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--explore", type=unit_interval, default=0.2, help="random-move probability [0.2]"
     )
-    parser.add_argument(
-        "--occlusion",
-        type=nonnegative_int,
-        nargs=2,
-        default=(10, 40),
-        metavar=("K1", "K2"),
-        help="vision occluded for steps [K1, K2) [10 40]",
-    )
-    parser.add_argument(
-        "--drift",
-        type=nonnegative_int,
-        nargs=2,
-        default=(10, 40),
-        metavar=("K1", "K2"),
-        help="GPS drifting for steps [K1, K2) [10 40]",
-    )
-    parser.add_argument(
-        "--weather",
-        type=nonnegative_int,
-        nargs=2,
-        default=(10, 40),
-        metavar=("K1", "K2"),
-        help="realistic LiDAR in fog for steps [K1, K2) [10 40]",
-    )
+    for option, what in (
+        ("--occlusion", "vision occluded"),
+        ("--drift", "GPS drifting"),
+        ("--weather", "realistic LiDAR in fog"),
+    ):  # each degradation's window of steps
+        parser.add_argument(
+            option,
+            type=nonnegative_int,
+            nargs=2,
+            default=(10, 40),
+            metavar=("K1", "K2"),
+            help=f"{what} for steps [K1, K2) [10 40]",
+        )
     parser.add_argument(
         "--drift-rate", type=finite_float, default=0.1, help="GPS drift [m/step] along x [0.1]"
     )

@@ -62,18 +62,23 @@ def _t_ci(values: np.ndarray) -> tuple[float, float, int]:
     return float(values.mean()), float(half), n
 
 
+def _points_of(raw: pd.DataFrame, row: dict) -> pd.DataFrame:
+    """The hand-made sweep's points of a table row (its mitigation and stuck-at rate)."""
+    aware, repair = next(m for m in MITIGATIONS if mitigation(*m) == row["mitigation"])
+    return raw[
+        (raw["accelerator.fault_aware"] == aware)
+        & (raw["accelerator.repair"] == repair)
+        & np.isclose(100 * raw["accelerator.stuck_on_rate"], row["stuck_on_rate_pct"])
+    ]
+
+
 def test_means_and_intervals_equal_an_independent_computation(tmp_path):
     raw = _sweep_csv(tmp_path / "s")
     frame = faults_frame(read_sweeps([tmp_path / "s"]))
     assert list(frame.columns) == list(FAULTS_COLUMNS)
     assert len(frame) == len(RATES) * len(MITIGATIONS)
     for row in frame.to_dict("records"):
-        aware, repair = next(m for m in MITIGATIONS if mitigation(*m) == row["mitigation"])
-        mine = raw[
-            (raw["accelerator.fault_aware"] == aware)
-            & (raw["accelerator.repair"] == repair)
-            & np.isclose(100 * raw["accelerator.stuck_on_rate"], row["stuck_on_rate_pct"])
-        ]
+        mine = _points_of(raw, row)
         assert row["points"] == len(mine)
         assert row["points_not_ok"] == int((mine["status"] != "ok").sum())
         ok = mine[mine["status"] == "ok"]
@@ -167,13 +172,8 @@ def test_success_rates_carry_the_exact_binomial_interval(tmp_path):
     raw = _sweep_csv(tmp_path / "s")
     frame = faults_frame(read_sweeps([tmp_path / "s"]))
     for row in frame.to_dict("records"):
-        aware, repair = next(m for m in MITIGATIONS if mitigation(*m) == row["mitigation"])
-        mine = raw[
-            (raw["accelerator.fault_aware"] == aware)
-            & (raw["accelerator.repair"] == repair)
-            & np.isclose(100 * raw["accelerator.stuck_on_rate"], row["stuck_on_rate_pct"])
-            & (raw["status"] == "ok")
-        ]
+        mine = _points_of(raw, row)
+        mine = mine[mine["status"] == "ok"]
         k, n = int(mine["success_rate"].sum()), len(mine)
         lo = 0.0 if k == 0 else stats.beta.ppf(0.025, k, n - k + 1)
         hi = 1.0 if k == n else stats.beta.ppf(0.975, k + 1, n - k)
