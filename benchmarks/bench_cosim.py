@@ -58,7 +58,7 @@ from typing import Any
 
 import numpy as np
 
-from memcosim.outputs import cpu_model
+from memcosim.provenance import cpu_model
 
 TARGET_STEPS_PER_S = 1000.0
 #: The closed loop's floor: end-to-end steps/s at least this fraction of the environment's.

@@ -51,7 +51,7 @@ from accel.crossbar import TileConfig
 from accel.digital import measure_wall_time
 from accel.mapping import MappingConfig
 from accel.network import MemristiveMLP
-from memcosim.outputs import cpu_model
+from memcosim.provenance import cpu_model
 
 SIZES = (200, 128, 128, 6)
 READ_NOISE = 0.02

@@ -15,14 +15,14 @@ Targets: >= 100× over the per-device loop; the whole array in < 10 s.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
 
 from accel.device import DeviceArray, DeviceParams, Variation
 from accel.programming import WriteVerifyConfig, write_verify
-from memcosim.outputs import cpu_model
+from memcosim.outputs import write_benchmark_json
+from memcosim.provenance import cpu_model
 
 
 def timed(fn):
@@ -95,8 +95,7 @@ def main() -> None:
     print(f"  ratio fast / direct:     {figures['ratio_fast_vs_direct']:.1f}×")
     print(f"  whole array, fast mode:  {t_fast:.2f} s  (target < 10 s)")
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump(figures, handle, indent=2)
+        write_benchmark_json(args.json, "bench_device", figures)
 
 
 if __name__ == "__main__":

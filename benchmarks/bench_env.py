@@ -17,8 +17,6 @@ target (>= 5,000 steps/s for ``multi``) is checked and reported, not asserted.
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import statistics
 import sys
 import time
@@ -28,7 +26,8 @@ import gymnasium as gym
 import numpy as np
 
 import nav  # noqa: F401  (registers the environments)
-from memcosim.outputs import cpu_model
+from memcosim.outputs import write_benchmark_json
+from memcosim.provenance import cpu_model
 
 #: Configurations measured: (label, env kwargs).
 CONFIGS = (
@@ -110,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
     base = results[0]["best_steps_per_s"]
+    print(f"CPU: {cpu_model()} (absolute figures are this CPU's; ratios travel)")
     print(f"{args.env}: {args.steps} random steps x {args.repeats} repeats (best / median steps/s)")
     for r in results:
         r["ratio_to_sensing_off"] = r["best_steps_per_s"] / base
@@ -129,21 +129,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.json:
         payload = {
-            "benchmark": "bench_env",
             "env_id": args.env,
             "steps": args.steps,
             "repeats": args.repeats,
-            "python": platform.python_version(),
-            "numpy": np.__version__,
-            "gymnasium": gym.__version__,
-            "machine": platform.machine(),
             "target_steps_per_s": TARGET_STEPS_PER_S,
             "target_met": met,
-            "cpu": cpu_model(),
             "results": results,
         }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
+        write_benchmark_json(args.json, "bench_env", payload)
     return 0
 
 

@@ -20,8 +20,6 @@ programming energy per update.
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -29,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from memcosim.outputs import write_benchmark_json
+from memcosim.provenance import cpu_model
 from nav.train import REWARD_DESIGNS, TrainSpec, run_training
 
 TARGET_RATIO = 1.1
@@ -109,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1 or any(s < 0 for s in args.seeds) or args.in_situ_updates < 0:
         parser.error("--episodes must be >= 1, seeds >= 0, --in-situ-updates >= 0")
     torch.set_num_threads(1)
+    print(f"CPU: {cpu_model()} (absolute figures are this CPU's; ratios travel)")
     rows = []
     for seed in args.seeds:
         spec = TrainSpec(
@@ -141,7 +142,6 @@ def main(argv: list[str] | None = None) -> int:
         "height_map": args.height_map,
         "fraction_target_met": fraction,
         "seeds": rows,
-        "platform": platform.platform(),
         "command": " ".join(["python", "benchmarks/bench_learning.py", *(argv or sys.argv[1:])]),
     }
     if args.in_situ_updates:
@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{cost['programming_energy_j_per_update'] * 1e3:.2f} mJ per update"
         )
     if args.json:
-        args.json.write_text(json.dumps(out, indent=2))
+        write_benchmark_json(args.json, "bench_learning", out)
     return 0
 
 

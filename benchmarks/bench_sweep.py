@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import sys
@@ -33,7 +32,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from memcosim.outputs import cpu_model
+from memcosim.outputs import write_benchmark_json
+from memcosim.provenance import cpu_model
 
 TARGET_SPEEDUP = 1.8
 
@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         f"speed-up {out['speedup_with_startup']:.2f}x"
     )
     if args.json:
-        args.json.write_text(json.dumps(out, indent=2))
+        write_benchmark_json(args.json, "bench_sweep", out)
     return 0
 
 

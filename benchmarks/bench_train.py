@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import platform
 import statistics
 import sys
@@ -37,7 +36,8 @@ from pathlib import Path
 
 import torch
 
-from memcosim.outputs import cpu_model
+from memcosim.outputs import write_benchmark_json
+from memcosim.provenance import cpu_model
 from nav.agents import DQNAgent, DQNConfig, EpsilonSchedule
 from nav.train import TrainSpec
 
@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{out['best_ratio']:.2f}"
         )
     if args.json:
-        args.json.write_text(json.dumps(out, indent=2, default=float))
+        write_benchmark_json(args.json, "bench_train", out)
     return 0
 
 

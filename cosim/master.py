@@ -47,7 +47,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -575,16 +574,3 @@ class CoSimulation:
             "link_lost": stats["lost"] - stats_before["lost"],
             "link_rejected": stats["rejected"] - stats_before["rejected"],
         }
-
-
-def environment_versions() -> dict[str, str]:
-    """Versions of the packages a run depends on (for summary.json)."""
-    from importlib import metadata
-
-    names = ("memcosim", "numpy", "scipy", "torch", "gymnasium", "pymavlink", "fmpy")
-    out = {}
-    for name in names:
-        with contextlib.suppress(metadata.PackageNotFoundError):
-            out[name] = metadata.version(name)
-    out["python"] = sys.version.split()[0]
-    return out

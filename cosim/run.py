@@ -52,6 +52,10 @@ import torch  # noqa: F401  (loaded before run_cli, which then holds its pool to
 from cosim.scenario import ScenarioError, load_scenario
 from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
 from memcosim.outputs import atomic_write, output_folder, write_csv, write_json
+from memcosim.provenance import package_versions
+
+#: The packages ``summary.json`` names with their versions.
+RUN_PACKAGES = ("memcosim", "numpy", "scipy", "torch", "gymnasium", "pymavlink", "fmpy")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,8 +187,6 @@ def comparison_line(result: Any) -> str:
 
 
 def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
-    from cosim.master import environment_versions
-
     episodes = pd.DataFrame(result.episodes)
     steps = pd.DataFrame(result.steps)
     ok = episodes[episodes["success"]] if len(episodes) else episodes
@@ -241,7 +243,7 @@ def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
         "link": result.link_stats,
         "host_time_s_measured": result.host_time_s,
         "scenario_config": dataclasses.asdict(scenario),
-        "versions": environment_versions(),
+        "versions": package_versions(RUN_PACKAGES),
         "command": command,
     }
 

@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("cosim.sweep", "a sweep file or grid of co-simulations (Dask)"),
     "vehicle": ("cosim.vehicle", "the SITL-style vehicle as a MAVLink 2 endpoint"),
     "report": ("reports.build", "regenerate the paper's tables from our runs -> CSV + HTML"),
+    "bench-page": ("reports.benchmarks", "the benchmark results page from benchmark --json files"),
 }
 
 

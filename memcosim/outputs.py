@@ -1,4 +1,4 @@
-"""Atomic writing of run outputs (CSV, JSON, figures), and the machine a result came from.
+"""Atomic writing of run outputs: CSV, JSON, figures and benchmark records.
 
 Every file is written to a temporary sibling and renamed into place, so an interrupted run
 never leaves a half-written file behind: what it finished stays readable, the rest is absent.
@@ -11,7 +11,6 @@ import contextlib
 import json
 import math
 import os
-import platform
 import secrets
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
@@ -19,6 +18,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
+from memcosim.provenance import benchmark_record
 
 
 def prepare_out_dir(path: str | os.PathLike[str]) -> Path:
@@ -111,6 +112,15 @@ def write_json(path: str | os.PathLike[str], data: Mapping[str, Any]) -> Path:
     return atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
+def write_benchmark_json(
+    path: str | os.PathLike[str], benchmark: str, figures: Mapping[str, Any]
+) -> Path:
+    """Write a benchmark's ``--json`` record (:func:`memcosim.provenance.benchmark_record`:
+    its figures with name, date, commit, CPU, load and versions), creating the folder."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return write_json(path, benchmark_record(benchmark, figures))
+
+
 def write_figure(path: str | os.PathLike[str], figure: Any, dpi: int = 120) -> Path:
     """Save a matplotlib figure as PNG, atomically, and close it."""
     import matplotlib.pyplot as plt
@@ -119,16 +129,3 @@ def write_figure(path: str | os.PathLike[str], figure: Any, dpi: int = 120) -> P
         return atomic_write(path, lambda tmp: figure.savefig(tmp, dpi=dpi, format="png"))
     finally:
         plt.close(figure)
-
-
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``'s ``model name``; ``platform.processor()`` or
-    the machine type elsewhere): the label of every absolute timing, since machines of one
-    kind differ 2–4× in speed."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown"

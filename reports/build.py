@@ -61,7 +61,8 @@ from typing import Any
 import pandas as pd
 
 from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
-from memcosim.outputs import atomic_write, cpu_model, prepare_out_dir, write_csv, write_json
+from memcosim.outputs import atomic_write, prepare_out_dir, write_csv, write_json
+from memcosim.provenance import cpu_model, git_commit, package_versions
 from reports.faults import faults_section, read_sweeps
 from reports.paper import TABLE6, TABLE8
 from reports.tables import (
@@ -135,6 +136,9 @@ class Sizes:
         if not self.timeout_s > 0:
             raise ValueError(f"timeout_s: must be > 0 s, got {self.timeout_s}")
 
+
+#: The packages ``build.json`` names with their versions.
+REPORT_PACKAGES = ("memcosim", "numpy", "pandas", "torch", "jinja2", "matplotlib")
 
 #: Full sizes. 50 perception episodes per scheme: the sample variance of the episode IoU
 #: (Table 3's second row) then has a relative standard error of about sqrt(2/49) = 20 %
@@ -608,7 +612,7 @@ def build(
                        for t in tables},
             "producers": runs.to_dict("records"),
             "elapsed_s_measured": elapsed,
-            "versions": _versions(),
+            "versions": package_versions(REPORT_PACKAGES),
         },
     )  # fmt: skip
     return tables
@@ -693,32 +697,6 @@ def make_figures(
             add(slug, lambda s=slug, n=name: fg.learning(s, outcomes.get(n, none), out_dir),
                 "learning curves: no episodes.csv with greedy evaluations")  # fmt: skip
     return drawn, missing
-
-
-def git_commit() -> str:
-    """The checkout's commit of this code (``-dirty`` when it has uncommitted changes), or
-    ``"unknown"`` outside a git checkout."""
-    here = Path(__file__).resolve().parent
-    try:
-        git = ["git", "-C", str(here)]
-        run = {"capture_output": True, "text": True, "timeout": 10}
-        head = subprocess.run([*git, "rev-parse", "HEAD"], check=True, **run).stdout.strip()
-        dirty = subprocess.run([*git, "status", "--porcelain", "--", ".."], **run).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return f"{head}-dirty" if dirty else head or "unknown"
-
-
-def _versions() -> dict[str, str]:
-    from importlib import metadata
-
-    found = {"python": platform.python_version()}
-    for name in ("memcosim", "numpy", "pandas", "torch", "jinja2", "matplotlib"):
-        try:
-            found[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            continue
-    return found
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -35,20 +35,18 @@ import datetime as _dt
 import hashlib
 import json
 import os
-import platform
 import shlex
 import sys
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from memcosim.outputs import atomic_write, write_json
+from memcosim.provenance import package_versions
 
 #: ``format`` field of the sidecar.
 CHECKPOINT_FORMAT = "memcosim.dqn-checkpoint"
@@ -96,16 +94,7 @@ def _sha256(path: Path) -> str:
 
 def versions() -> dict[str, str]:
     """The library versions recorded in a sidecar."""
-    try:
-        ours = metadata.version("memcosim")
-    except metadata.PackageNotFoundError:
-        ours = "unknown"
-    return {
-        "memcosim": ours,
-        "torch": torch.__version__,
-        "numpy": np.__version__,
-        "python": platform.python_version(),
-    }
+    return {"memcosim": "unknown", **package_versions(("memcosim", "torch", "numpy"))}
 
 
 def default_command() -> str:

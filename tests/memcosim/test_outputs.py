@@ -65,7 +65,7 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask):
 def test_cpu_model_is_the_first_model_name_of_proc_cpuinfo():
     from pathlib import Path
 
-    from memcosim.outputs import cpu_model
+    from memcosim.provenance import cpu_model
 
     model = cpu_model()
     assert model and "\n" not in model
