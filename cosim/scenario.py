@@ -31,11 +31,9 @@ world.sensing: must be one of 'dual', 'multi', 'single'; got 'tri'
 from __future__ import annotations
 
 import ipaddress
-import math
 import re
 import socket
 import sys
-import types
 import typing
 from dataclasses import MISSING, dataclass, field, fields
 from importlib import resources
@@ -47,6 +45,7 @@ from accel.peripherals import DAC_SCHEMES
 from accel.repair import REPAIR_METHODS
 from fmu.multirotor.reference import DEFAULTS as FMU_DEFAULTS
 from fmu.multirotor.reference import G0
+from memcosim.checks import Bounds, whole_ms
 from nav.world import CrossingMovers, crossing_field_error
 
 if sys.version_info >= (3, 11):
@@ -90,16 +89,15 @@ def spec(
     hi_open: bool = False,
     choices: tuple[str, ...] | None = None,
 ) -> Any:
-    """A schema field: default, doc, and an allowed range [lo, hi] (open ends on request)."""
-    meta = {
-        "doc": doc,
-        "lo": lo,
-        "hi": hi,
-        "lo_open": lo_open,
-        "hi_open": hi_open,
-        "choices": choices,
-    }
-    return field(default=default, metadata=meta)
+    """A schema field: default, doc, and what is allowed (:class:`memcosim.checks.Bounds`:
+    a range [lo, hi], open ends on request, or choices; the kind is the field's type)."""
+    bounds = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "choices": choices}
+    return field(default=default, metadata={"doc": doc, "bounds": bounds})
+
+
+def _bounds(f: Any, kind: type) -> Bounds:
+    """The :class:`Bounds` of schema field ``f`` of type ``kind``."""
+    return Bounds(kind, **f.metadata["bounds"])
 
 
 @dataclass(frozen=True)
@@ -380,44 +378,6 @@ class Scenario:
     link: LinkSection = field(default_factory=LinkSection)
 
 
-def _describe_range(meta: dict[str, Any]) -> str:
-    lo, hi = meta["lo"], meta["hi"]
-    left = "(" if meta["lo_open"] else "["
-    right = ")" if meta["hi_open"] else "]"
-    if lo is not None and hi is not None:
-        return f"in {left}{lo:g}, {hi:g}{right}"
-    if lo is not None:
-        return f"{'>' if meta['lo_open'] else '>='} {lo:g}"
-    return f"{'<' if meta['hi_open'] else '<='} {hi:g}"
-
-
-def _check_scalar(value: Any, kind: type, meta: dict[str, Any], path: str) -> list[str]:
-    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
-    ok_type = (
-        isinstance(value, bool)
-        if kind is bool
-        else isinstance(value, int) and not isinstance(value, bool)
-        if kind is int
-        else isinstance(value, (int, float)) and not isinstance(value, bool)
-        if kind is float
-        else isinstance(value, kind)
-    )
-    if not ok_type:
-        return [f"{path}: must be {names[kind]}; got {value!r}"]
-    if kind is float and not math.isfinite(value):
-        return [f"{path}: must be finite; got {value!r}"]
-    if meta["choices"] is not None and value not in meta["choices"]:
-        allowed = ", ".join(repr(c) for c in sorted(meta["choices"]))
-        return [f"{path}: must be one of {allowed}; got {value!r}"]
-    lo, hi = meta["lo"], meta["hi"]
-    if kind in (int, float) and (lo is not None or hi is not None):
-        too_low = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
-        too_high = hi is not None and (value >= hi if meta["hi_open"] else value > hi)
-        if too_low or too_high:
-            return [f"{path}: must be {_describe_range(meta)}; got {value!r}"]
-    return []
-
-
 def _build(cls: type, data: Any, path: str, problems: list[str]) -> Any:
     """Instantiate the schema dataclass ``cls`` from ``data``, appending problems."""
     where = path or "scenario"
@@ -447,18 +407,12 @@ def _build(cls: type, data: Any, path: str, problems: list[str]) -> Any:
                 _build(item_cls, item, f"{sub_path}[{k}]", problems) for k, item in enumerate(value)
             )
         else:
-            found = _check_scalar(value, kind, f.metadata, sub_path)
-            problems.extend(found)
-            if not found:
+            found = _bounds(f, kind).problem(sub_path, value)
+            if found is not None:
+                problems.append(found)
+            else:
                 values[name] = float(value) if kind is float else value
     return cls(**values)
-
-
-def whole_ms(seconds: float) -> int | None:
-    """``seconds`` as a whole number of milliseconds (the unit of MAVLink's ``time_boot_ms``,
-    which identifies lockstep steps), or ``None`` if it is not one."""
-    ms = seconds * 1000
-    return round(ms) if abs(ms - round(ms)) <= 1e-9 else None
 
 
 def _cross_checks(scenario: Scenario) -> list[str]:
@@ -641,13 +595,13 @@ def schema_table(cls: type = Scenario, prefix: str = "") -> list[tuple[str, str,
         if typing.get_origin(kind) is tuple:
             rows.extend(schema_table(typing.get_args(kind)[0], f"{key}[]."))
             continue
-        meta = f.metadata
-        if meta.get("choices"):
-            allowed = " / ".join(meta["choices"])
-        elif meta.get("lo") is not None or meta.get("hi") is not None:
-            allowed = _describe_range(meta)
+        bounds = _bounds(f, kind)
+        if bounds.choices:
+            allowed = " / ".join(bounds.choices)
+        elif bounds.lo is not None or bounds.hi is not None:
+            allowed = bounds.describe()
         else:
-            allowed = kind.__name__ if not isinstance(kind, types.UnionType) else str(kind)
+            allowed = kind.__name__
         default = f.default if f.default is not MISSING else ""
-        rows.append((key, repr(default), allowed, meta.get("doc", "")))
+        rows.append((key, repr(default), allowed, f.metadata.get("doc", "")))
     return rows
