@@ -150,9 +150,9 @@ from pathlib import Path
 from typing import Any
 
 from cosim import mavlink as ml
-from cosim.scenario import whole_ms
 from cosim.signing import key_from_passphrase, load_key_file, parse_key_text, write_new_key
 from fmu.multirotor.reference import G0
+from memcosim.checks import FINITE, POSITIVE, check, whole_ms
 
 d = ml.dialect
 
@@ -206,20 +206,6 @@ _BUNDLE_IDS = (
 )
 
 
-def _finite(value: float, name: str) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return value
-
-
-def _positive(value: float, name: str) -> float:
-    value = _finite(value, name)
-    if value <= 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-    return value
-
-
 @dataclass(frozen=True)
 class VehicleConfig:
     """Everything that defines a vehicle (all SI units; yaw rate in rad/s).
@@ -231,7 +217,7 @@ class VehicleConfig:
     parameters by name (gains, power model).
     """
 
-    period_s: float = 0.1
+    period_s: float = 0.25  # 4 Hz: PX4 offboard needs > 2 Hz (cosim.scenario.VehicleSection)
     lockstep: bool = True
     system_id: int = 1
     component_id: int = 1
@@ -240,13 +226,13 @@ class VehicleConfig:
     failsafe_timeout_s: float = 1.0
     v_max_xy: float = 2.0
     v_max_z: float = 1.0
-    a_max_xy: float = 2.0
+    a_max_xy: float = 3.0  # PX4's MPC_ACC_HOR default [m/s²]
     a_max_z: float = 2.0
     yaw_rate_max: float = math.pi / 2
     fmu_params: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        period = _positive(self.period_s, "period_s")
+        period = check("period_s", self.period_s, POSITIVE)
         if whole_ms(period) is None or period > 60:
             raise ValueError(f"period_s must be a whole number of ms up to 60 s, got {period}")
         for name in ("system_id", "component_id"):
@@ -255,14 +241,14 @@ class VehicleConfig:
                 raise ValueError(f"{name} must be an integer in 1..255, got {value!r}")
         if len(self.home) != 3 or len(self.start) != 4:
             raise ValueError("home is (lat, lon, alt) and start is (x, y, z, yaw)")
-        lat, lon, _alt = (_finite(v, "home") for v in self.home)
+        lat, lon, _alt = (check("home", v, FINITE) for v in self.home)
         if not (-89.0 <= lat <= 89.0 and -180.0 <= lon <= 180.0):
             raise ValueError("home latitude must be in [-89, 89] and longitude in [-180, 180]")
         for v in self.start:
-            _finite(v, "start")
-        _positive(self.failsafe_timeout_s, "failsafe_timeout_s")
+            check("start", v, FINITE)
+        check("failsafe_timeout_s", self.failsafe_timeout_s, POSITIVE)
         for name in ("v_max_xy", "v_max_z", "a_max_xy", "a_max_z", "yaw_rate_max"):
-            _positive(getattr(self, name), name)
+            check(name, getattr(self, name), POSITIVE)
         if not self.a_max_z < G0:  # the thrust must be able to decelerate a descent
             raise ValueError(f"a_max_z must be below standard gravity ({G0} m/s²)")
         object.__setattr__(self, "home", tuple(float(v) for v in self.home))
@@ -344,10 +330,10 @@ class Battery:
         if not isinstance(self.cells, int) or self.cells < 1:
             raise ValueError(f"cells must be an integer >= 1, got {self.cells!r}")
         for name in ("capacity_ah", "v_cell_nominal", "v_cell_charged", "v_cell_empty"):
-            _positive(getattr(self, name), name)
+            check(name, getattr(self, name), POSITIVE)
         if not self.v_cell_empty < self.v_cell_charged:
             raise ValueError("v_cell_empty must be below v_cell_charged")
-        eta = _positive(self.drive_efficiency, "drive_efficiency")
+        eta = check("drive_efficiency", self.drive_efficiency, POSITIVE)
         if eta > 1.0:
             raise ValueError(f"drive_efficiency must be in (0, 1], got {eta}")
 
@@ -1362,7 +1348,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_false",
         help="advance with the wall clock (default; for a GCS)",
     )
-    p.add_argument("--period", type=positive_float, default=0.1, help="control period (s)")
+    p.add_argument(
+        "--period", type=positive_float, default=VehicleConfig.period_s, help="control period (s)"
+    )
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id")
     p.add_argument("--compid", type=int, default=1, help="MAVLink component id")
     p.add_argument(
@@ -1380,14 +1368,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--failsafe",
         type=positive_float,
-        default=1.0,
+        default=VehicleConfig.failsafe_timeout_s,
         help="offboard loss (PX4's COM_OF_LOSS_T): HOLD after this long without a setpoint (s)",
     )
-    p.add_argument("--vel-max-xy", type=positive_float, default=2.0, help="m/s")
-    p.add_argument("--vel-max-z", type=positive_float, default=1.0, help="m/s")
-    p.add_argument("--acc-max-xy", type=positive_float, default=2.0, help="m/s^2")
-    p.add_argument("--acc-max-z", type=positive_float, default=2.0, help="m/s^2 (below g)")
-    p.add_argument("--yaw-rate-max", type=positive_float, default=90.0, help="deg/s")
+    p.add_argument("--vel-max-xy", type=positive_float, default=VehicleConfig.v_max_xy, help="m/s")
+    p.add_argument("--vel-max-z", type=positive_float, default=VehicleConfig.v_max_z, help="m/s")
+    p.add_argument(
+        "--acc-max-xy", type=positive_float, default=VehicleConfig.a_max_xy, help="m/s^2"
+    )
+    p.add_argument(
+        "--acc-max-z", type=positive_float, default=VehicleConfig.a_max_z, help="m/s^2 (below g)"
+    )
+    p.add_argument(
+        "--yaw-rate-max",
+        type=positive_float,
+        default=math.degrees(VehicleConfig.yaw_rate_max),
+        help="deg/s",
+    )
     p.add_argument(
         "--fmu-param",
         type=_fmu_param,

@@ -34,6 +34,7 @@ def make_vehicle() -> Iterator[Any]:
     def make(key: bytes | None, **config: Any) -> Vehicle:
         clock = config.pop("clock", None)
         options = {"clock": clock} if clock is not None else {}
+        config.setdefault("period_s", 0.1)  # these tests count time in 100 ms steps
         vehicle = Vehicle(VehicleConfig(**config), key, **options)
         made.append(vehicle)
         return vehicle

@@ -47,7 +47,7 @@ def test_separate_process_matches_in_process(make_vehicle, key_file) -> None:
     with Link.in_process(make_vehicle(key), key) as link:
         local = fly(link, TARGETS)
     with (
-        spawn_vehicle(VehicleConfig(), path, idle_exit_s=30.0) as proc,
+        spawn_vehicle(VehicleConfig(period_s=0.1), path, idle_exit_s=30.0) as proc,
         Link.udp(proc.address, key) as link,
     ):
         remote = fly(link, TARGETS)
@@ -60,7 +60,7 @@ def test_ten_percent_loss_every_step_completes(make_vehicle, key_file) -> None:
     with Link.in_process(make_vehicle(key), key) as link:
         clean = fly(link, TARGETS * 2)
     with (
-        spawn_vehicle(VehicleConfig(), path, idle_exit_s=30.0) as proc,
+        spawn_vehicle(VehicleConfig(period_s=0.1), path, idle_exit_s=30.0) as proc,
         Link.udp(proc.address, key, loss=0.1, seed=7, timeout_s=0.05, retries=20) as link,
     ):
         lossy = fly(link, TARGETS * 2)
@@ -84,7 +84,7 @@ def test_split_step_over_udp_with_loss_matches_step(make_vehicle, key_file) -> N
     with Link.in_process(make_vehicle(key), key) as link:
         clean = fly(link, TARGETS)
     with (
-        spawn_vehicle(VehicleConfig(), path, idle_exit_s=30.0) as proc,
+        spawn_vehicle(VehicleConfig(period_s=0.1), path, idle_exit_s=30.0) as proc,
         Link.udp(proc.address, key, loss=0.2, seed=5, timeout_s=0.02, retries=30) as link,
     ):
         fly(link, [])

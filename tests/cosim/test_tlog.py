@@ -33,7 +33,7 @@ def test_tlog_round_trip_counts_match_the_steps(key_file, tmp_path: Path) -> Non
     path, key = key_file
     tlog = tmp_path / "flight.tlog"
     started = time.time()
-    with spawn_vehicle(VehicleConfig(), path, idle_exit_s=30.0) as proc:
+    with spawn_vehicle(VehicleConfig(period_s=0.1), path, idle_exit_s=30.0) as proc:
         link = Link.udp(proc.address, key, tlog=str(tlog), loss=0.05, seed=11, timeout_s=0.05)
         try:
             trace = record(link)

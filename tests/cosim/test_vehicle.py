@@ -610,7 +610,7 @@ def test_config_validation() -> None:
         VehicleConfig(period_s=0.1005)
     with pytest.raises(ValueError, match=r"system_id must be an integer in 1\.\.255"):
         VehicleConfig(system_id=0)
-    with pytest.raises(ValueError, match="v_max_xy must be > 0"):
+    with pytest.raises(ValueError, match="v_max_xy: must be > 0"):
         VehicleConfig(v_max_xy=-1.0)
     with pytest.raises(ValueError, match="home latitude"):
         VehicleConfig(home=(95.0, 0.0, 0.0))
