@@ -137,9 +137,8 @@ def sensing_latency_s(scenario: Scenario) -> float:
     return slowest + sensors.fusion_latency_s
 
 
-def make_env(scenario: Scenario, reward: str) -> Any:
-    """The gymnasium environment of a scenario (``nav.env.UAVGridEnv``)."""
-    from nav.env import UAVGridEnv
+def sensor_config(scenario: Scenario) -> Any:
+    """The :class:`nav.sensors.SensorConfig` of a scenario's ``[sensors]`` table."""
     from nav.sensors import (
         Degradations,
         GpsParams,
@@ -153,12 +152,13 @@ def make_env(scenario: Scenario, reward: str) -> Any:
     windows: dict[str, list[tuple[int, int]]] = {
         "vision_occlusion": [], "gps_drift": [], "imu_bias": [],
     }  # fmt: skip
-    drift, bias = 0.1, 1.0  # nav.sensors.Degradations' defaults [m/step], [m/s²]
+    defaults = Degradations()
+    drift, bias = defaults.gps_drift_m_per_step[0], defaults.imu_bias_m_s2[0]  # [m/step], [m/s²]
     for item in sensors.degradation:
         windows[item.kind].append((item.start_step, item.end_step + 1))
         drift = item.magnitude if item.kind == "gps_drift" else drift
         bias = item.magnitude if item.kind == "imu_bias" else bias
-    config = SensorConfig(
+    return SensorConfig(
         lidar=LidarParams(range_noise_rel=sensors.lidar_sigma),
         vision=VisionParams(flip_prob=sensors.vision_flip),
         imu=ImuParams(accel_noise_m_s2=sensors.imu_sigma, gyro_noise_rad_s=sensors.imu_sigma),
@@ -171,6 +171,12 @@ def make_env(scenario: Scenario, reward: str) -> Any:
             imu_bias_m_s2=(bias, 0.0, 0.0),
         ),
     )
+
+
+def make_env(scenario: Scenario, reward: str) -> Any:
+    """The gymnasium environment of a scenario (``nav.env.UAVGridEnv``)."""
+    from nav.env import UAVGridEnv
+
     return UAVGridEnv(
         height_map=None if scenario.world.map == "default" else scenario.world.map,
         dynamic=scenario.world.dynamic == "table7",
@@ -178,7 +184,7 @@ def make_env(scenario: Scenario, reward: str) -> Any:
         sensing=scenario.world.sensing,
         reward=reward,
         max_episode_steps=scenario.max_steps,
-        sensors=config,
+        sensors=sensor_config(scenario),
         step_s=scenario.vehicle.decision_period_s,
     )
 
@@ -202,6 +208,18 @@ def vehicle_config(scenario: Scenario, start: tuple[float, float, float]) -> Any
     )
 
 
+def link_options(scenario: Scenario) -> dict[str, Any]:
+    """The :class:`cosim.link.Link` keyword options of a scenario's ``[link]`` table."""
+    link = scenario.link
+    return {
+        "timeout_s": link.timeout_s,
+        "retries": link.retries,
+        "loss": link.loss,
+        "latency_s": link.latency_s,
+        "seed": scenario.seed,
+    }
+
+
 @contextlib.contextmanager
 def open_link(
     scenario: Scenario, start: tuple[float, float, float], tlog: Path, in_process: bool
@@ -212,14 +230,7 @@ def open_link(
     from cosim.vehicle import Vehicle, spawn_vehicle
 
     config = vehicle_config(scenario, start)
-    options = {
-        "timeout_s": scenario.link.timeout_s,
-        "retries": scenario.link.retries,
-        "loss": scenario.link.loss,
-        "latency_s": scenario.link.latency_s,
-        "seed": scenario.seed,
-        "tlog": str(tlog),
-    }
+    options = {**link_options(scenario), "tlog": str(tlog)}
     key_file = scenario.link.key_file
     key = load_key_file(key_file) if key_file else new_key()  # a fresh key lives in memory only
     process = link = None

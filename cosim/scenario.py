@@ -30,12 +30,15 @@ world.sensing: must be one of 'dual', 'multi', 'single'; got 'tri'
 
 from __future__ import annotations
 
+import importlib
+import inspect
 import ipaddress
 import re
 import socket
 import sys
 import typing
-from dataclasses import MISSING, dataclass, field, fields
+from collections.abc import Iterator, Mapping
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -88,11 +91,68 @@ def spec(
     lo_open: bool = False,
     hi_open: bool = False,
     choices: tuple[str, ...] | None = None,
+    overrides: tuple[str, ...] = (),
+    because: str = "",
 ) -> Any:
     """A schema field: default, doc, and what is allowed (:class:`memcosim.checks.Bounds`:
-    a range [lo, hi], open ends on request, or choices; the kind is the field's type)."""
+    a range [lo, hi], open ends on request, or choices; the kind is the field's type).
+
+    ``overrides`` names, by dotted path, the configuration fields the value is passed to; a
+    ``default`` different from theirs needs ``because`` (why the co-simulation flies another
+    value). :func:`overriding` is the usual form, which takes the default from the field.
+    """
     bounds = {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "choices": choices}
-    return field(default=default, metadata={"doc": doc, "bounds": bounds})
+    meta = {"doc": doc, "bounds": bounds, "overrides": overrides, "because": because}
+    return field(default=default, metadata=meta)
+
+
+def config_default(path: str) -> Any:
+    """The default of the configuration field at the dotted ``path``.
+
+    ``path`` is a module, then members: a dataclass's field (its default, or its default
+    factory's value), a keyword of a class's constructor (its default), a mapping's key, or
+    an attribute; e.g. ``accel.crossbar.TileConfig.crossbar.read_sigma_c2c``,
+    ``cosim.link.Link.retries``, ``fmu.multirotor.reference.DEFAULTS.k_pos``.
+
+    >>> config_default("accel.crossbar.TileConfig.adc.adc_bits")
+    8
+    """
+    parts = path.split(".")
+    for cut in range(len(parts) - 1, 0, -1):
+        try:
+            value: Any = importlib.import_module(".".join(parts[:cut]))
+        except ModuleNotFoundError:
+            continue
+        break
+    else:
+        raise ValueError(f"{path}: no module of that name")
+    for name in parts[cut:]:
+        value = _member_default(value, name, path)
+    return value
+
+
+def _member_default(owner: Any, name: str, path: str) -> Any:
+    if isinstance(owner, Mapping):
+        if name in owner:
+            return owner[name]
+    elif isinstance(owner, type) and is_dataclass(owner):
+        known = {f.name: f for f in fields(owner)}
+        if name in known:
+            f = known[name]
+            return f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
+    elif isinstance(owner, type):
+        parameter = inspect.signature(owner).parameters.get(name)
+        if parameter is not None and parameter.default is not inspect.Parameter.empty:
+            return parameter.default
+    elif hasattr(owner, name):
+        return getattr(owner, name)
+    raise ValueError(f"{path}: {name!r} is not a field of {owner!r}")
+
+
+def overriding(path: str, doc: str, *, also: tuple[str, ...] = (), **bounds: Any) -> Any:
+    """A schema field passed to the configuration field at the dotted ``path`` (and to those
+    in ``also``), with that field's default: one definition of the default."""
+    return spec(config_default(path), doc, overrides=(path, *also), **bounds)
 
 
 def _bounds(f: Any, kind: type) -> Bounds:
@@ -110,22 +170,28 @@ class WorldSection:
         "moving obstacles: none, Table 7's, or movers crossing the static optimum",
         choices=("none", "table7", "crossing"),
     )
-    sensing: str = spec("multi", "sensor set", choices=("single", "dual", "multi"))
+    sensing: str = overriding(
+        "nav.env.UAVGridEnv.sensing", "sensor set", choices=("single", "dual", "multi")
+    )
     # The crossing movers (nav.world.CrossingMovers, read with dynamic = "crossing").
-    crossing_count: int = spec(CrossingMovers.count, "crossing movers [-]", lo=1, hi=32)
-    crossing_every: int = spec(
-        CrossingMovers.every,
+    crossing_count: int = overriding(
+        "nav.world.CrossingMovers.count", "crossing movers [-]", lo=1, hi=32
+    )
+    crossing_every: int = overriding(
+        "nav.world.CrossingMovers.every",
         "steps per cell of a crossing mover (speed 1/every cells per decision step) [-]",
         lo=1,
         hi=100,
     )
-    crossing_phase: int = spec(
-        CrossingMovers.phase,
+    crossing_phase: int = overriding(
+        "nav.world.CrossingMovers.phase",
         "steps after the drone flying the static optimum passes that a mover is in its cell",
         lo=-100,
         hi=100,
     )
-    crossing_seed: int = spec(CrossingMovers.seed, "seeds the crossing movers' draw [-]", lo=0)
+    crossing_seed: int = overriding(
+        "nav.world.CrossingMovers.seed", "seeds the crossing movers' draw [-]", lo=0
+    )
 
     def movers(self) -> CrossingMovers | None:
         """The :class:`nav.world.CrossingMovers` of ``dynamic = "crossing"``, else ``None``."""
@@ -157,10 +223,24 @@ class Degradation:
 class SensorsSection:
     """``[sensors]``: noise levels (defaults: the paper's Table 1) and degradations."""
 
-    lidar_sigma: float = spec(0.05, "LiDAR relative range noise σ [-]", lo=0, hi=1)
-    vision_flip: float = spec(0.05, "vision label flip rate [-]", lo=0, hi=1)
-    imu_sigma: float = spec(0.01, "IMU noise σ [m/s²]", lo=0)
-    gps_sigma: float = spec(0.01, "GPS position noise σ per axis [m]", lo=0)
+    lidar_sigma: float = overriding(
+        "nav.sensors.SensorConfig.lidar.range_noise_rel",
+        "LiDAR relative range noise σ [-]",
+        lo=0,
+        hi=1,
+    )
+    vision_flip: float = overriding(
+        "nav.sensors.SensorConfig.vision.flip_prob", "vision label flip rate [-]", lo=0, hi=1
+    )
+    imu_sigma: float = overriding(
+        "nav.sensors.SensorConfig.imu.accel_noise_m_s2",
+        "IMU noise σ: accelerometer [m/s²] and gyroscope [rad/s]",
+        also=("nav.sensors.SensorConfig.imu.gyro_noise_rad_s",),
+        lo=0,
+    )
+    gps_sigma: float = overriding(
+        "nav.sensors.SensorConfig.gps.noise_m", "GPS position noise σ per axis [m]", lo=0
+    )
     degradation: tuple[Degradation, ...] = spec((), "sensor degradations")
     # Sensing latency of each pipeline: the time a fresh measurement takes to exist, one frame
     # at the sensor's datasheet rate; the pipelines run in parallel, so a decision waits for
@@ -187,31 +267,67 @@ class AcceleratorSection:
     """``[accelerator]``: where the Q-network runs and with which non-idealities."""
 
     mode: str = spec("memristive", "inference hardware", choices=("memristive", "digital"))
-    programming: str = spec(
-        "ideal", "how weights reach the devices", choices=("ideal", "write_verify")
+    programming: str = overriding(
+        "accel.crossbar.TileConfig.crossbar.programming",
+        "how weights reach the devices",
+        choices=("ideal", "write_verify"),
     )
-    adc_bits: int = spec(8, "ADC resolution [bits]", lo=1, hi=16)
-    dac_bits: int = spec(8, "DAC resolution [bits]", lo=1, hi=16)
-    dac_scheme: str = spec(
-        "multibit", "one multi-bit read, or one read per input bit", choices=DAC_SCHEMES
+    adc_bits: int = overriding(
+        "accel.crossbar.TileConfig.adc.adc_bits", "ADC resolution [bits]", lo=1, hi=16
     )
-    adc_range: str = spec(
-        "percentile",
+    dac_bits: int = overriding(
+        "accel.crossbar.TileConfig.dac.dac_bits", "DAC resolution [bits]", lo=1, hi=16
+    )
+    dac_scheme: str = overriding(
+        "accel.crossbar.TileConfig.dac.dac_scheme",
+        "one multi-bit read, or one read per input bit",
+        choices=DAC_SCHEMES,
+    )
+    adc_range: str = overriding(
+        "accel.crossbar.TileConfig.adc.adc_range",
         "ADC full scale: calibrated on observations, or the worst case of the weights",
         choices=("percentile", "worst_case"),
     )
     adc_calibration_steps: int = spec(
         1024, "observations of a seeded rollout that calibrate the ADC ranges", lo=1, hi=100_000
     )
-    read_noise: float = spec(0.0, "relative read noise σ per read [-]", lo=0, hi=1)
-    d2d: float = spec(0.0, "relative device-to-device spread [-]", lo=0, hi=1)
-    c2c: float = spec(
-        0.0, "cycle-to-cycle spread of each write-verify pulse's drift µv [-]", lo=0, hi=1
+    read_noise: float = overriding(
+        "accel.crossbar.TileConfig.crossbar.read_sigma_c2c",
+        "relative read noise σ per read [-]",
+        lo=0,
+        hi=1,
     )
-    stuck_on_rate: float = spec(0.0, "fraction of devices stuck at Ron [-]", lo=0, hi=1)
-    stuck_off_rate: float = spec(0.0, "fraction of devices stuck at Roff [-]", lo=0, hi=1)
-    fault_aware: bool = spec(
-        False, "program each stuck device's partner to restore the pair (known faults)"
+    d2d: float = overriding(
+        "accel.crossbar.TileConfig.crossbar.g_sigma_d2d",
+        "relative device-to-device spread [-]",
+        also=tuple(
+            f"accel.crossbar.TileConfig.crossbar.variation.{name}_d2d"
+            for name in ("r_on", "r_off", "x0", "v_th", "mu_v")
+        ),
+        lo=0,
+        hi=1,
+    )
+    c2c: float = overriding(
+        "accel.crossbar.TileConfig.crossbar.variation.mu_v_c2c",
+        "cycle-to-cycle spread of each write-verify pulse's drift µv [-]",
+        lo=0,
+        hi=1,
+    )
+    stuck_on_rate: float = overriding(
+        "accel.crossbar.TileConfig.crossbar.stuck_on_rate",
+        "fraction of devices stuck at Ron [-]",
+        lo=0,
+        hi=1,
+    )
+    stuck_off_rate: float = overriding(
+        "accel.crossbar.TileConfig.crossbar.stuck_off_rate",
+        "fraction of devices stuck at Roff [-]",
+        lo=0,
+        hi=1,
+    )
+    fault_aware: bool = overriding(
+        "accel.crossbar.TileConfig.crossbar.fault_aware",
+        "program each stuck device's partner to restore the pair (known faults)",
     )
     repair: str = spec(
         "none",
@@ -221,17 +337,36 @@ class AcceleratorSection:
     repair_observations: int = spec(
         2048, "observations of a seeded rollout the repair fits (20 % held out)", lo=10, hi=100_000
     )
-    repair_steps: int = spec(400, "Adam steps per repair round", lo=1, hi=100_000)
-    repair_rounds: int = spec(3, "repair rounds (fine-tune, re-program)", lo=1, hi=20)
-    repair_lr: float = spec(1e-3, "Adam learning rate of the repair [-]", lo=0, hi=1, lo_open=True)
-    r_line_ohm: float = spec(0.0, "wire resistance per cell segment (IR drop) [ohm]", lo=0, hi=100)
-    ir_drop: str = spec(
-        "exact",
+    repair_steps: int = overriding(
+        "accel.repair.RepairConfig.steps", "Adam steps per repair round", lo=1, hi=100_000
+    )
+    repair_rounds: int = overriding(
+        "accel.repair.RepairConfig.rounds", "repair rounds (fine-tune, re-program)", lo=1, hi=20
+    )
+    repair_lr: float = overriding(
+        "accel.repair.RepairConfig.lr",
+        "Adam learning rate of the repair [-]",
+        lo=0,
+        hi=1,
+        lo_open=True,
+    )
+    r_line_ohm: float = overriding(
+        "accel.crossbar.TileConfig.crossbar.r_line_ohm",
+        "wire resistance per cell segment (IR drop) [ohm]",
+        lo=0,
+        hi=100,
+    )
+    ir_drop: str = overriding(
+        "accel.crossbar.TileConfig.crossbar.ir_drop",
         "IR-drop solver when r_line_ohm > 0 (approx refuses first-order drops above 8 %)",
         choices=("exact", "approx"),
     )
-    tile_rows: int = spec(128, "crossbar tile rows", lo=2, hi=4096)
-    tile_cols: int = spec(128, "crossbar tile columns", lo=2, hi=4096)
+    tile_rows: int = overriding(
+        "accel.crossbar.TileConfig.crossbar.rows", "crossbar tile rows", lo=2, hi=4096
+    )
+    tile_cols: int = overriding(
+        "accel.crossbar.TileConfig.crossbar.cols", "crossbar tile columns", lo=2, hi=4096
+    )
     digital_platform: str = spec(
         DEFAULT_PLATFORM,
         "digital platform compared with (accel.digital.PLATFORMS)",
@@ -273,55 +408,158 @@ class VehicleSection:
 
     cell_size_m: float = spec(1.0, "edge of one grid cell [m]", lo=0, lo_open=True, hi=100)
     decision_period_s: float = spec(
-        1.0, "one decision step [s], a whole number of setpoint periods", lo=0.001, hi=60
+        1.0,
+        "one decision step [s], a whole number of setpoint periods",
+        lo=0.001,
+        hi=60,
+        overrides=("nav.env.UAVGridEnv.step_s",),
+        because="the vehicle needs cell_size_m / v_max_z_mps = 1 s to fly a cell; the "
+        "environment's own step is the training grid's",
     )
-    setpoint_period_s: float = spec(
-        0.25,
+    setpoint_period_s: float = overriding(
+        "cosim.vehicle.VehicleConfig.period_s",
         "setpoint stream period [s], whole ms, below 0.5 s (PX4's user guide: > 2 Hz)",
         lo=0.001,
         hi=0.5,
         hi_open=True,
     )
-    v_max_xy_mps: float = spec(2.0, "horizontal speed limit [m/s]", lo=0, lo_open=True, hi=50)
-    v_max_z_mps: float = spec(1.0, "vertical speed limit [m/s]", lo=0, lo_open=True, hi=50)
-    a_max_xy_mps2: float = spec(
-        3.0, "horizontal acceleration limit [m/s²]", lo=0, lo_open=True, hi=50
+    v_max_xy_mps: float = overriding(
+        "cosim.vehicle.VehicleConfig.v_max_xy",
+        "horizontal speed limit [m/s]",
+        lo=0,
+        lo_open=True,
+        hi=50,
     )
-    a_max_z_mps2: float = spec(
-        2.0, "vertical acceleration limit [m/s²]", lo=0, lo_open=True, hi=G0, hi_open=True
+    v_max_z_mps: float = overriding(
+        "cosim.vehicle.VehicleConfig.v_max_z",
+        "vertical speed limit [m/s]",
+        lo=0,
+        lo_open=True,
+        hi=50,
     )
-    yaw_rate_max_rps: float = spec(
-        1.5707963267948966, "yaw-rate limit [rad/s]", lo=0, lo_open=True, hi=20
+    a_max_xy_mps2: float = overriding(
+        "cosim.vehicle.VehicleConfig.a_max_xy",
+        "horizontal acceleration limit [m/s²]",
+        lo=0,
+        lo_open=True,
+        hi=50,
     )
-    k_pos: float = spec(2.0, "position-loop gain [1/s]", lo=0, lo_open=True, hi=100)
-    k_vel: float = spec(4.0, "velocity-loop gain [1/s]", lo=0, lo_open=True, hi=1000)
-    failsafe_s: float = spec(
-        1.0, "hold position after this long without a setpoint [s]", lo=0, lo_open=True
+    a_max_z_mps2: float = overriding(
+        "cosim.vehicle.VehicleConfig.a_max_z",
+        "vertical acceleration limit [m/s²]",
+        lo=0,
+        lo_open=True,
+        hi=G0,
+        hi_open=True,
+    )
+    yaw_rate_max_rps: float = overriding(
+        "cosim.vehicle.VehicleConfig.yaw_rate_max",
+        "yaw-rate limit [rad/s]",
+        lo=0,
+        lo_open=True,
+        hi=20,
+    )
+    k_pos: float = spec(
+        2.0,
+        "position-loop gain [1/s]",
+        lo=0,
+        lo_open=True,
+        hi=100,
+        overrides=("fmu.multirotor.reference.DEFAULTS.k_pos",),
+        because="the FMU's critically damped 1 s⁻¹ (with k_vel 4 s⁻¹) ends a one-cell move "
+        "nearly half a cell short after one decision period, where the flown voxel starts to "
+        "lag the commanded one",
+    )
+    k_vel: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.k_vel",
+        "velocity-loop gain [1/s]",
+        lo=0,
+        lo_open=True,
+        hi=1000,
+    )
+    failsafe_s: float = overriding(
+        "cosim.vehicle.VehicleConfig.failsafe_timeout_s",
+        "hold position after this long without a setpoint [s]",
+        lo=0,
+        lo_open=True,
     )
     # Disturbances (the FMU's parameters, fmu/multirotor/readme.md "Disturbances"), NED: the
     # air's velocity, not where the wind blows from. Speeds up to 50 m/s (hurricane force,
     # Beaufort 12, is 32.7 m/s and above).
-    wind_north_mps: float = spec(0.0, "steady wind, north component [m/s]", lo=-50, hi=50)
-    wind_east_mps: float = spec(0.0, "steady wind, east component [m/s]", lo=-50, hi=50)
-    wind_down_mps: float = spec(0.0, "steady wind, down component [m/s]", lo=-50, hi=50)
-    gust_north_mps: float = spec(0.0, "1-cosine gust amplitude, north [m/s]", lo=-50, hi=50)
-    gust_east_mps: float = spec(0.0, "1-cosine gust amplitude, east [m/s]", lo=-50, hi=50)
-    gust_down_mps: float = spec(0.0, "1-cosine gust amplitude, down [m/s]", lo=-50, hi=50)
-    gust_start_s: float = spec(0.0, "time the first gust starts [s]", lo=0)
-    gust_length_s: float = spec(
-        1.0, "gust gradient time: peak after it, over after twice it [s]", lo=0, lo_open=True
+    wind_north_mps: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.wind_n",
+        "steady wind, north component [m/s]",
+        lo=-50,
+        hi=50,
     )
-    gust_repeat_s: float = spec(0.0, "gust period [s]; 0 = one gust, else >= 2 gust_length_s", lo=0)
-    drag_coeff_per_s: float = spec(
-        0.4, "horizontal linear rotor drag per unit mass, on the airspeed [1/s]", lo=0, hi=1000
+    wind_east_mps: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.wind_e",
+        "steady wind, east component [m/s]",
+        lo=-50,
+        hi=50,
     )
-    drag_coeff_z_per_s: float = spec(
-        0.1, "vertical linear rotor drag per unit mass, on the airspeed [1/s]", lo=0, hi=1000
+    wind_down_mps: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.wind_d",
+        "steady wind, down component [m/s]",
+        lo=-50,
+        hi=50,
     )
-    thrust_loss: float = spec(
-        0.0, "fraction of the commanded thrust a motor fault loses [-]", lo=0, hi=1, hi_open=True
+    gust_north_mps: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.gust_n",
+        "1-cosine gust amplitude, north [m/s]",
+        lo=-50,
+        hi=50,
     )
-    thrust_loss_start_s: float = spec(0.0, "time the thrust loss starts [s]", lo=0)
+    gust_east_mps: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.gust_e",
+        "1-cosine gust amplitude, east [m/s]",
+        lo=-50,
+        hi=50,
+    )
+    gust_down_mps: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.gust_d",
+        "1-cosine gust amplitude, down [m/s]",
+        lo=-50,
+        hi=50,
+    )
+    gust_start_s: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.gust_start", "time the first gust starts [s]", lo=0
+    )
+    gust_length_s: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.gust_length",
+        "gust gradient time: peak after it, over after twice it [s]",
+        lo=0,
+        lo_open=True,
+    )
+    gust_repeat_s: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.gust_repeat",
+        "gust period [s]; 0 = one gust, else >= 2 gust_length_s",
+        lo=0,
+    )
+    drag_coeff_per_s: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.drag_coeff",
+        "horizontal linear rotor drag per unit mass, on the airspeed [1/s]",
+        lo=0,
+        hi=1000,
+    )
+    drag_coeff_z_per_s: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.drag_coeff_z",
+        "vertical linear rotor drag per unit mass, on the airspeed [1/s]",
+        lo=0,
+        hi=1000,
+    )
+    thrust_loss: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.thrust_loss",
+        "fraction of the commanded thrust a motor fault loses [-]",
+        lo=0,
+        hi=1,
+        hi_open=True,
+    )
+    thrust_loss_start_s: float = overriding(
+        "fmu.multirotor.reference.DEFAULTS.thrust_loss_start",
+        "time the thrust loss starts [s]",
+        lo=0,
+    )
 
     def disturbance_parameters(self) -> dict[str, float]:
         """The FMU parameters of the disturbances, by the FMU's names."""
@@ -349,16 +587,30 @@ class LinkSection:
     vehicle: str = spec("process", "vehicle placement", choices=("process", "in_process"))
     address: str = spec("127.0.0.1", "vehicle address (loopback unless asked otherwise)")
     key_file: str = spec("", "signing key file (64 hex chars, mode 0600); '' = a fresh key")
-    loss: float = spec(0.0, "injected datagram loss probability [-]", lo=0, hi=1, hi_open=True)
-    latency_s: float = spec(0.0, "injected one-way latency [s]", lo=0, hi=1)
-    timeout_s: float = spec(0.5, "telemetry wait before a resend [s]", lo=0, lo_open=True)
+    loss: float = overriding(
+        "cosim.link.Link.loss", "injected datagram loss probability [-]", lo=0, hi=1, hi_open=True
+    )
+    latency_s: float = overriding(
+        "cosim.link.Link.latency_s", "injected one-way latency [s]", lo=0, hi=1
+    )
+    timeout_s: float = spec(
+        0.5,
+        "telemetry wait before a resend [s]",
+        lo=0,
+        lo_open=True,
+        overrides=("cosim.link.Link.timeout_s",),
+        because="a resend draws the injected loss again, so a reply slower than the wait on a "
+        "loaded host would change a seeded run; 0.5 s keeps it rare",
+    )
     # A signed SET_POSITION_TARGET_LOCAL_NED is 78 bytes (10 header + 53 payload + 2 CRC + 13
     # signature); over the companion UART at PX4's TELEM2 rate of 921600 baud, 8N1 (PX4 user
     # guide, "Companion Computer Setup"): 78 × 10 bit / 921600 bit/s = 0.85 ms.
     setpoint_latency_s: float = spec(
         0.00085, "modelled one-way setpoint latency charged in simulated time [s]", lo=0, hi=60
     )
-    retries: int = spec(5, "resends before a step fails", lo=0, hi=100)
+    retries: int = overriding(
+        "cosim.link.Link.retries", "resends before a step fails", lo=0, hi=100
+    )
 
 
 @dataclass(frozen=True)
@@ -369,7 +621,12 @@ class Scenario:
     description: str = spec("", "one line on what it shows")
     episodes: int = spec(1, "episodes to fly", lo=1, hi=100_000)
     seed: int = spec(0, "master seed", lo=0)
-    max_steps: int = spec(300, "steps before an episode is truncated", lo=1, hi=100_000)
+    max_steps: int = overriding(
+        "nav.env.UAVGridEnv.max_episode_steps",
+        "steps before an episode is truncated",
+        lo=1,
+        hi=100_000,
+    )
     world: WorldSection = field(default_factory=WorldSection)
     sensors: SensorsSection = field(default_factory=SensorsSection)
     accelerator: AcceleratorSection = field(default_factory=AcceleratorSection)
@@ -582,19 +839,24 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     return parse(text, name)
 
 
-def schema_table(cls: type = Scenario, prefix: str = "") -> list[tuple[str, str, str, str]]:
-    """Rows (key, default, allowed, doc) documenting the schema, for the README and tests."""
-    rows = []
+def schema_fields(cls: type = Scenario, prefix: str = "") -> Iterator[tuple[str, Any, Any]]:
+    """Every scalar field of the schema as (dotted key, type, ``dataclasses.Field``); an array
+    of tables' fields as ``key[].field``."""
     hints = typing.get_type_hints(cls)
     for f in fields(cls):
-        key = f"{prefix}{f.name}"
-        kind = hints[f.name]
-        if isinstance(kind, type) and hasattr(kind, "__dataclass_fields__"):
-            rows.extend(schema_table(kind, f"{key}."))
-            continue
-        if typing.get_origin(kind) is tuple:
-            rows.extend(schema_table(typing.get_args(kind)[0], f"{key}[]."))
-            continue
+        key, kind = f"{prefix}{f.name}", hints[f.name]
+        if isinstance(kind, type) and is_dataclass(kind):
+            yield from schema_fields(kind, f"{key}.")
+        elif typing.get_origin(kind) is tuple:
+            yield from schema_fields(typing.get_args(kind)[0], f"{key}[].")
+        else:
+            yield key, kind, f
+
+
+def schema_table(cls: type = Scenario) -> list[tuple[str, str, str, str]]:
+    """Rows (key, default, allowed, doc) documenting the schema, for the README and tests."""
+    rows = []
+    for key, kind, f in schema_fields(cls):
         bounds = _bounds(f, kind)
         if bounds.choices:
             allowed = " / ".join(bounds.choices)
