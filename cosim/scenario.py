@@ -5,7 +5,10 @@ A scenario file has top-level keys ``name``, ``description``, ``episodes``, ``se
 entries), ``[accelerator]``, ``[policy]``, ``[vehicle]`` and ``[link]``. Every table and
 key is optional (defaults below); unknown keys are errors. The schema is the frozen
 dataclasses of this module: each field's type, default, range or choices and doc live in one
-place, and :func:`validate` walks them.
+place, and :func:`validate` walks them with :class:`memcosim.checks.Bounds`. A field passed on
+to a configuration class names that class's field by dotted path (:func:`overriding`,
+:func:`config_default`) and takes its default from it; a field that flies another value on
+purpose says why (``because``).
 
 Validation collects every problem, one line each with the field's path and what is allowed
 (``world.sensing: must be one of 'dual', 'multi', 'single'; got 'tri'``), and raises

@@ -298,3 +298,20 @@ def test_a_one_cell_move_ends_within_half_a_cell():
         start = model.s[axis]
         flown = abs(model.step(setpoint, v.decision_period_s)[axis] - start)
         assert 0.0 < cell - flown < cell / 2, axis
+
+
+def test_the_fmu_s_own_gain_would_end_a_move_nearly_half_a_cell_short():
+    """vehicle.k_pos's reason for differing from the FMU's default: with the FMU's k_pos a
+    one-cell move ends further short, nearly half a cell, on both axes."""
+    from fmu.multirotor.reference import DEFAULTS
+
+    for axis in ("x", "z"):
+        shortfalls = []
+        for params in ({}, {"k_pos": DEFAULTS["k_pos"]}):
+            v, model = _vehicle_reference(**params)
+            cell = v.cell_size_m
+            setpoint = (cell, 0.0, -10.0, 0.0) if axis == "x" else (0.0, 0.0, -10.0 - cell, 0.0)
+            start = model.s[axis]
+            shortfalls.append(cell - abs(model.step(setpoint, v.decision_period_s)[axis] - start))
+        ours, fmu = shortfalls
+        assert ours < fmu and 0.4 * cell < fmu < 0.5 * cell, (axis, shortfalls)
