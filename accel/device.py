@@ -32,17 +32,9 @@ from scipy.integrate import solve_ivp
 
 from accel.waveforms import PulseTrain, Sine, Waveform
 from accel.windows import get_window
+from memcosim.checks import NONNEGATIVE, POSITIVE, UNIT_INTERVAL, Bounds, check, require
 
 FloatArray = NDArray[np.float64]
-
-
-def _require(condition: bool, message: str) -> None:
-    if not condition:
-        raise ValueError(message)
-
-
-def _finite_positive(name: str, value: float) -> None:
-    _require(math.isfinite(value) and value > 0, f"{name} must be finite and > 0, got {value}")
 
 
 @dataclass(frozen=True)
@@ -86,17 +78,14 @@ class DeviceParams:
 
     def __post_init__(self) -> None:
         for name in ("r_on_ohm", "r_off_ohm", "mu_v_m2_per_vs", "d_m", "j"):
-            _finite_positive(name, getattr(self, name))
-        _require(
+            check(name, getattr(self, name), POSITIVE)
+        require(
             self.r_on_ohm < self.r_off_ohm,
             f"r_on_ohm must be < r_off_ohm, got {self.r_on_ohm} >= {self.r_off_ohm}",
         )
-        _require(0.0 <= self.x0 <= 1.0, f"x0 must be in [0, 1], got {self.x0}")
-        _require(
-            math.isfinite(self.v_th_v) and self.v_th_v >= 0,
-            f"v_th_v must be finite and >= 0, got {self.v_th_v}",
-        )
-        _require(math.isfinite(self.p) and self.p >= 1, f"p must be >= 1, got {self.p}")
+        check("x0", self.x0, UNIT_INTERVAL)
+        check("v_th_v", self.v_th_v, NONNEGATIVE)
+        check("p", self.p, Bounds(float, lo=1))
         get_window(self.window)
 
     @property
@@ -137,9 +126,7 @@ class Variation:
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
-            _require(
-                math.isfinite(value) and value >= 0, f"{name} must be finite and >= 0, got {value}"
-            )
+            check(name, value, NONNEGATIVE)
 
 
 def _readonly(values: ArrayLike, n: int) -> FloatArray:
@@ -166,25 +153,25 @@ class DeviceArray:
 
     def __post_init__(self) -> None:
         n = int(np.size(self.r_on_ohm))
-        _require(n >= 1, "a DeviceArray needs at least one device")
+        require(n >= 1, "a DeviceArray needs at least one device")
         if self.mu_v_m2_per_vs is None:
             object.__setattr__(self, "mu_v_m2_per_vs", self.params.mu_v_m2_per_vs)
         for name in ("r_on_ohm", "r_off_ohm", "x0", "v_th_v", "mu_v_m2_per_vs"):
             object.__setattr__(self, name, _readonly(getattr(self, name), n))
         object.__setattr__(self, "n", n)
-        _require(
+        require(
             bool(np.all(np.isfinite(self.r_on_ohm) & (self.r_on_ohm > 0))),
             "r_on_ohm must be finite and > 0",
         )
-        _require(bool(np.all(self.r_on_ohm < self.r_off_ohm)), "r_on_ohm must be < r_off_ohm")
-        _require(bool(np.all((self.x0 >= 0) & (self.x0 <= 1))), "x0 must be in [0, 1]")
-        _require(bool(np.all(self.v_th_v >= 0)), "v_th_v must be >= 0")
-        _require(bool(np.all(self.mu_v_m2_per_vs > 0)), "mu_v_m2_per_vs must be > 0")
+        require(bool(np.all(self.r_on_ohm < self.r_off_ohm)), "r_on_ohm must be < r_off_ohm")
+        require(bool(np.all((self.x0 >= 0) & (self.x0 <= 1))), "x0 must be in [0, 1]")
+        require(bool(np.all(self.v_th_v >= 0)), "v_th_v must be >= 0")
+        require(bool(np.all(self.mu_v_m2_per_vs > 0)), "mu_v_m2_per_vs must be > 0")
 
     @classmethod
     def nominal(cls, params: DeviceParams, n: int) -> DeviceArray:
         """``n`` identical devices with the nominal ``params``."""
-        _require(n >= 1, f"n must be >= 1, got {n}")
+        require(n >= 1, f"n must be >= 1, got {n}")
         return cls(params, *(np.full(n, v) for v in _nominal_values(params)))
 
     @classmethod
@@ -202,7 +189,7 @@ class DeviceArray:
         A draw with Ron_k >= Roff_k (possible only with spreads of order ln(Roff/Ron)) raises
         ValueError.
         """
-        _require(n >= 1, f"n must be >= 1, got {n}")
+        require(n >= 1, f"n must be >= 1, got {n}")
         variation = variation or Variation()
         rng = rng if rng is not None else np.random.default_rng(0)
         z = rng.standard_normal((5, n))
@@ -211,7 +198,7 @@ class DeviceArray:
         v_th = params.v_th_v * np.exp(variation.v_th_d2d * z[2])
         mu = params.mu_v_m2_per_vs * np.exp(variation.mu_v_d2d * z[3])
         x0 = np.clip(params.x0 * (1.0 + variation.x0_d2d * z[4]), 0.0, 1.0)
-        _require(
+        require(
             bool(np.all(r_on < r_off)), "variation too large: a device drew r_on_ohm >= r_off_ohm"
         )
         return cls(params, r_on, r_off, x0, v_th, mu)
@@ -252,7 +239,7 @@ class DeviceArray:
     def x_for_conductance(self, g_s: ArrayLike) -> FloatArray:
         """The state x whose conductance is ``g_s`` [S], clipped to the device's [0, 1]."""
         g = np.asarray(g_s, dtype=float)
-        _require(bool(np.all(np.isfinite(g) & (g > 0))), "g_s must be finite and > 0")
+        require(bool(np.all(np.isfinite(g) & (g > 0))), "g_s must be finite and > 0")
         x = (self.r_off_ohm - 1.0 / g) / (self.r_off_ohm - self.r_on_ohm)
         return np.clip(x, 0.0, 1.0)
 
@@ -311,8 +298,8 @@ def read(devices: DeviceArray, x: ArrayLike, v_v: ArrayLike, t_read_s: float) ->
     """
     x = np.broadcast_to(np.asarray(x, dtype=float), (devices.n,)).copy()
     v = np.broadcast_to(np.asarray(v_v, dtype=float), (devices.n,)).astype(float)
-    _require(bool(np.all(np.isfinite(v))), "v_v must be finite")
-    _require(math.isfinite(t_read_s) and t_read_s > 0, f"t_read_s must be > 0, got {t_read_s}")
+    require(bool(np.all(np.isfinite(v))), "v_v must be finite")
+    check("t_read_s", t_read_s, POSITIVE)
     resistance = devices.resistance(x)
     i = v / resistance
     energy = v * i * t_read_s
@@ -444,16 +431,16 @@ def integrate(
     0.2187
     """
     t0, t1 = (float(t) for t in t_span)
-    _require(math.isfinite(t0) and math.isfinite(t1) and t0 < t1, "t_span must be finite, t0 < t1")
-    _require(rtol > 0 and atol > 0, "rtol and atol must be > 0")
+    require(math.isfinite(t0) and math.isfinite(t1) and t0 < t1, "t_span must be finite, t0 < t1")
+    require(rtol > 0 and atol > 0, "rtol and atol must be > 0")
     n = devices.n
     x_start = devices.x0 if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float), (n,))
-    _require(bool(np.all((x_start >= 0) & (x_start <= 1))), "x0 must be in [0, 1]")
+    require(bool(np.all((x_start >= 0) & (x_start <= 1))), "x0 must be in [0, 1]")
     if t_eval is not None:
         t_eval = np.asarray(t_eval, dtype=float)
-        _require(t_eval.ndim == 1 and bool(np.all(np.isfinite(t_eval))), "t_eval must be finite")
-        _require(bool(np.all(np.diff(t_eval) > 0)), "t_eval must be strictly increasing")
-        _require(
+        require(t_eval.ndim == 1 and bool(np.all(np.isfinite(t_eval))), "t_eval must be finite")
+        require(bool(np.all(np.diff(t_eval) > 0)), "t_eval must be strictly increasing")
+        require(
             bool(t_eval.size == 0 or (t_eval[0] >= t0 and t_eval[-1] <= t1)),
             "t_eval must lie within t_span",
         )

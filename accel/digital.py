@@ -68,6 +68,8 @@ from typing import Any
 
 import numpy as np
 
+from memcosim.checks import NONNEGATIVE, POSITIVE, check
+
 #: Arithmetic precisions of a platform, and the bytes one value takes.
 PRECISION_BYTES = {"fp32": 4, "int8": 1}
 #: Horowitz's arithmetic energy of one MAC by precision [1] [J]: fp32 multiply 3.7 pJ + add
@@ -80,12 +82,6 @@ SRAM_WORD_J_BY_CAPACITY = {8 * 1024: 5e-12, 32 * 1024: 10e-12, 1024 * 1024: 50e-
 #: Horowitz's DRAM read energy [1] per 32-bit word [J] (1.3 nJ per 64 bits, halved).
 DRAM_WORD_J = 640e-12
 WORD_BYTES = 4
-
-
-def _check_finite(name: str, value: float, *, positive: bool = False) -> None:
-    ok = math.isfinite(value) and (value > 0 if positive else value >= 0)
-    if not ok:
-        raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}, got {value}")
 
 
 def sram_word_j(footprint_bytes: float) -> tuple[str, float]:
@@ -134,8 +130,8 @@ class DigitalConfig:
 
     def __post_init__(self) -> None:
         for name in ("add_fp32_j", "mult_fp32_j", "add_int32_j", "sram_word_j"):
-            _check_finite(name, getattr(self, name))
-        _check_finite("clock_s", self.clock_s, positive=True)
+            check(name, getattr(self, name), NONNEGATIVE)
+        check("clock_s", self.clock_s, POSITIVE)
         width = self.bus_bytes_per_cycle
         if int(width) != width or width < 1:
             raise ValueError(f"bus_bytes_per_cycle must be an integer >= 1, got {width}")
@@ -216,7 +212,7 @@ class DigitalPlatform:
                 f"weight_memory must be one of {WEIGHT_MEMORIES}, got {self.weight_memory!r}"
             )
         for name in ("mac_j", "overhead_j_per_mac"):
-            _check_finite(name, getattr(self, name))
+            check(name, getattr(self, name), NONNEGATIVE)
         for name in (
             "macs_per_cycle",
             "clock_hz",
@@ -224,7 +220,7 @@ class DigitalPlatform:
             "weight_bytes_per_cycle",
             "dram_bytes_per_s",
         ):
-            _check_finite(name, getattr(self, name), positive=True)
+            check(name, getattr(self, name), POSITIVE)
 
     @property
     def bytes_per_value(self) -> int:

@@ -91,6 +91,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from memcosim.checks import NONNEGATIVE, POSITIVE, Bounds, check
+
 FloatArray = NDArray[np.float64]
 
 #: How an input is applied: one multi-bit conversion, or one bit per read (ISAAC).
@@ -108,23 +110,8 @@ _ISAAC_ADC_8BIT_J = 2e-3 / 1.2e9
 _ISAAC_ADC_8BIT_S = 1.0 / 1.2e9
 
 
-def _check_bits(name: str, bits: int | None, low: int = 1, high: int = 24) -> None:
-    if bits is not None and (int(bits) != bits or not low <= bits <= high):
-        raise ValueError(f"{name} must be an integer in [{low}, {high}] or None, got {bits}")
-
-
-def _check_nonnegative(name: str, value: float | None, *, allow_none: bool = False) -> None:
-    if value is None and allow_none:
-        return
-    if value is None or not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be finite and >= 0, got {value}")
-
-
-def _check_positive(name: str, value: float | None, *, allow_none: bool = False) -> None:
-    if value is None and allow_none:
-        return
-    if value is None or not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be finite and > 0, got {value}")
+#: Converter resolutions accepted [bits] (``None``: an ideal converter).
+BITS = Bounds(int, lo=1, hi=24)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -173,8 +160,8 @@ class DACConfig:
     dac_time_s: float = 1e-9
 
     def __post_init__(self) -> None:
-        _check_bits("dac_bits", self.dac_bits)
-        _check_positive("dac_v_max", self.dac_v_max)
+        check("dac_bits", self.dac_bits, BITS, allow_none=True)
+        check("dac_v_max", self.dac_v_max, POSITIVE)
         if self.dac_scheme not in DAC_SCHEMES:
             raise ValueError(f"dac_scheme must be one of {DAC_SCHEMES}, got {self.dac_scheme!r}")
         if self.dac_scheme == "bit_serial" and self.dac_bits is None:
@@ -183,8 +170,8 @@ class DACConfig:
             raise ValueError(
                 f"dac_signed must be one of {DAC_SIGNED_SCHEMES}, got {self.dac_signed!r}"
             )
-        _check_nonnegative("dac_energy_j", self.dac_energy_j, allow_none=True)
-        _check_nonnegative("dac_time_s", self.dac_time_s)
+        check("dac_energy_j", self.dac_energy_j, NONNEGATIVE, allow_none=True)
+        check("dac_time_s", self.dac_time_s, NONNEGATIVE)
 
     @property
     def energy_per_conversion_j(self) -> float:
@@ -269,10 +256,10 @@ class TIAConfig:
     tia_power_w: float = 1e-4
 
     def __post_init__(self) -> None:
-        _check_positive("tia_r_f_ohm", self.tia_r_f_ohm, allow_none=True)
-        _check_positive("tia_v_swing", self.tia_v_swing)
-        _check_nonnegative("tia_time_s", self.tia_time_s)
-        _check_nonnegative("tia_power_w", self.tia_power_w)
+        check("tia_r_f_ohm", self.tia_r_f_ohm, POSITIVE, allow_none=True)
+        check("tia_v_swing", self.tia_v_swing, POSITIVE)
+        check("tia_time_s", self.tia_time_s, NONNEGATIVE)
+        check("tia_power_w", self.tia_power_w, NONNEGATIVE)
 
 
 class Converted(NamedTuple):
@@ -351,7 +338,7 @@ class ADCConfig:
     adc_cols_per_adc: int = 128
 
     def __post_init__(self) -> None:
-        _check_bits("adc_bits", self.adc_bits)
+        check("adc_bits", self.adc_bits, BITS, allow_none=True)
         if self.adc_range not in ADC_RANGES:
             raise ValueError(f"adc_range must be one of {ADC_RANGES}, got {self.adc_range!r}")
         if not (math.isfinite(self.adc_range_fraction) and 0 < self.adc_range_fraction <= 1):
@@ -359,9 +346,9 @@ class ADCConfig:
         p = self.adc_range_percentile
         if not (math.isfinite(p) and 0 < p <= 100):
             raise ValueError(f"adc_range_percentile must be in (0, 100], got {p}")
-        _check_positive("adc_v_fs", self.adc_v_fs, allow_none=True)
-        _check_nonnegative("adc_energy_j", self.adc_energy_j, allow_none=True)
-        _check_nonnegative("adc_time_s", self.adc_time_s, allow_none=True)
+        check("adc_v_fs", self.adc_v_fs, POSITIVE, allow_none=True)
+        check("adc_energy_j", self.adc_energy_j, NONNEGATIVE, allow_none=True)
+        check("adc_time_s", self.adc_time_s, NONNEGATIVE, allow_none=True)
         if int(self.adc_cols_per_adc) != self.adc_cols_per_adc or self.adc_cols_per_adc < 1:
             raise ValueError(
                 f"adc_cols_per_adc must be an integer >= 1, got {self.adc_cols_per_adc}"

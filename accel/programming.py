@@ -29,7 +29,6 @@ the tens-to-hundreds of pulses the write-verify schemes of the literature use.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
@@ -40,14 +39,10 @@ from numpy.typing import ArrayLike, NDArray
 from accel.device import DeviceArray, IntegrationError, integrate, read
 from accel.flowmap import pulse_response
 from accel.waveforms import PulseTrain
+from memcosim.checks import NONNEGATIVE, POSITIVE, Bounds, check, require
 
 FloatArray = NDArray[np.float64]
 PulseMethod = Literal["direct", "fast"]
-
-
-def _require(condition: bool, message: str) -> None:
-    if not condition:
-        raise ValueError(message)
 
 
 def apply_pulse(
@@ -90,11 +85,11 @@ def apply_pulse(
     x = np.broadcast_to(np.asarray(x, dtype=float), (n,)).astype(float)
     v = np.broadcast_to(np.asarray(v_v, dtype=float), (n,)).astype(float)
     width = np.broadcast_to(np.asarray(width_s, dtype=float), (n,)).astype(float)
-    _require(bool(np.all(np.isfinite(v))), "v_v must be finite")
-    _require(bool(np.all(np.isfinite(width) & (width > 0))), "width_s must be finite and > 0")
-    _require(method in ("fast", "direct"), f"method must be 'fast' or 'direct', got {method!r}")
-    _require(mu_v_c2c >= 0 and math.isfinite(mu_v_c2c), f"mu_v_c2c must be >= 0, got {mu_v_c2c}")
-    _require(mu_v_c2c == 0 or rng is not None, "rng is required when mu_v_c2c > 0")
+    require(bool(np.all(np.isfinite(v))), "v_v must be finite")
+    require(bool(np.all(np.isfinite(width) & (width > 0))), "width_s must be finite and > 0")
+    require(method in ("fast", "direct"), f"method must be 'fast' or 'direct', got {method!r}")
+    check("mu_v_c2c", mu_v_c2c, NONNEGATIVE)
+    require(mu_v_c2c == 0 or rng is not None, "rng is required when mu_v_c2c > 0")
 
     # Below threshold: no motion, energy v²/R·t in closed form (shared by both methods).
     x_new = x.copy()
@@ -192,16 +187,14 @@ class WriteVerifyConfig:
 
     def __post_init__(self) -> None:
         for name in ("amplitude_v", "width_s", "t_read_s", "rel_tol", "min_width_s", "v_max_v"):
-            value = getattr(self, name)
-            _require(math.isfinite(value) and value > 0, f"{name} must be finite and > 0")
+            check(name, getattr(self, name), POSITIVE)
         for name in ("gap_s", "ispp_step_v", "v_read_v"):
-            value = getattr(self, name)
-            _require(math.isfinite(value) and value >= 0, f"{name} must be finite and >= 0")
-        _require(self.v_read_v > 0, "v_read_v must be > 0")
-        _require(0 < self.width_shrink < 1, "width_shrink must be in (0, 1)")
-        _require(self.max_pulses >= 1, "max_pulses must be >= 1")
-        _require(self.amplitude_v <= self.v_max_v, "amplitude_v must be <= v_max_v")
-        _require(self.method in ("fast", "direct"), "method must be 'fast' or 'direct'")
+            check(name, getattr(self, name), NONNEGATIVE)
+        check("v_read_v", self.v_read_v, POSITIVE)
+        check("width_shrink", self.width_shrink, Bounds(lo=0, hi=1, lo_open=True, hi_open=True))
+        check("max_pulses", self.max_pulses, Bounds(int, lo=1))
+        require(self.amplitude_v <= self.v_max_v, "amplitude_v must be <= v_max_v")
+        require(self.method in ("fast", "direct"), "method must be 'fast' or 'direct'")
 
 
 class WriteVerifyResult(NamedTuple):
@@ -275,14 +268,14 @@ def write_verify(
     config = config or WriteVerifyConfig()
     n = devices.n
     target = np.broadcast_to(np.asarray(g_target_s, dtype=float), (n,)).astype(float)
-    _require(bool(np.all(np.isfinite(target) & (target > 0))), "g_target_s must be finite and > 0")
+    require(bool(np.all(np.isfinite(target) & (target > 0))), "g_target_s must be finite and > 0")
     x = (
         devices.x0.copy()
         if x_start is None
         else np.broadcast_to(np.asarray(x_start, dtype=float), (n,)).astype(float)
     )
-    _require(bool(np.all((x >= 0) & (x <= 1))), "x_start must be in [0, 1]")
-    _require(
+    require(bool(np.all((x >= 0) & (x <= 1))), "x_start must be in [0, 1]")
+    require(
         bool(np.all(config.v_read_v <= devices.v_th_v)),
         f"v_read_v ({config.v_read_v:g} V) must not exceed any device's v_th_v (lowest "
         f"{float(np.min(devices.v_th_v)):g} V): the verify read would disturb",

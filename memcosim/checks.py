@@ -23,6 +23,7 @@ Examples
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +36,7 @@ class Bounds:
     (either end open on request, ``None`` for unbounded) or a tuple of ``choices``.
 
     A float must be finite; an int is accepted where a float is asked for (TOML's ``1``
-    for ``1.0``); a bool is never a number.
+    for ``1.0``), numpy's scalars as Python's; a bool is never a number.
     """
 
     kind: type = float
@@ -65,9 +66,9 @@ class Bounds:
         if isinstance(value, bool):
             return False
         if self.kind is int:
-            return isinstance(value, int)
+            return isinstance(value, numbers.Integral)
         if self.kind is float:
-            return isinstance(value, (int, float))
+            return isinstance(value, numbers.Real)
         return isinstance(value, self.kind)
 
     def problem(self, name: str, value: Any) -> str | None:
@@ -102,11 +103,15 @@ NONNEGATIVE = Bounds(float, lo=0)
 UNIT_INTERVAL = Bounds(float, lo=0, hi=1)
 #: Any finite number.
 FINITE = Bounds(float)
+#: An integer >= 1 (a count of things or steps).
+COUNT = Bounds(int, lo=1)
 
 
-def check(name: str, value: Any, bounds: Bounds = FINITE) -> Any:
-    """``value`` if ``bounds`` allow it (a float kind returns ``float(value)``), else a
-    ``ValueError`` with the one line of :meth:`Bounds.problem`."""
+def check(name: str, value: Any, bounds: Bounds = FINITE, *, allow_none: bool = False) -> Any:
+    """``value`` if ``bounds`` allow it (a float kind returns ``float(value)``; ``None`` passes
+    with ``allow_none``), else a ``ValueError`` with the one line of :meth:`Bounds.problem`."""
+    if value is None and allow_none:
+        return None
     found = bounds.problem(name, value)
     if found is not None:
         raise ValueError(found)

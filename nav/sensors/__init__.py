@@ -45,6 +45,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from memcosim.checks import COUNT, NONNEGATIVE, POSITIVE, UNIT_INTERVAL, Bounds, check, require
+
 #: Entries kept by each sensor's geometry cache before it is emptied.
 _CACHE_SIZE = 8192
 
@@ -203,11 +205,6 @@ def beam_directions(n_azimuth: int, elevations_deg: Sequence[float]) -> np.ndarr
 
 
 # ============================================================================ parameters
-def _check(condition: bool, message: str) -> None:
-    if not condition:
-        raise ValueError(message)
-
-
 @dataclass(frozen=True)
 class LidarParams:
     """Spinning LiDAR.
@@ -236,15 +233,15 @@ class LidarParams:
     dropout_prob: float = 0.02
 
     def __post_init__(self) -> None:
-        _check(self.n_azimuth >= 1, f"lidar n_azimuth must be >= 1, got {self.n_azimuth}")
-        _check(len(self.elevations_deg) >= 1, "lidar elevations_deg must not be empty")
-        _check(
+        check("lidar n_azimuth", self.n_azimuth, COUNT)
+        require(len(self.elevations_deg) >= 1, "lidar elevations_deg must not be empty")
+        require(
             all(-90 < e < 90 for e in self.elevations_deg),
             f"lidar elevations_deg must be in (-90, 90), got {self.elevations_deg}",
         )
-        _check(self.max_range_m > 0, f"lidar max_range_m must be > 0, got {self.max_range_m}")
-        _check(self.range_noise_rel >= 0, "lidar range_noise_rel must be >= 0")
-        _check(0 <= self.dropout_prob <= 1, "lidar dropout_prob must be in [0, 1]")
+        check("lidar max_range_m", self.max_range_m, POSITIVE)
+        check("lidar range_noise_rel", self.range_noise_rel, NONNEGATIVE)
+        check("lidar dropout_prob", self.dropout_prob, UNIT_INTERVAL)
 
 
 @dataclass(frozen=True)
@@ -282,11 +279,11 @@ class VisionParams:
     occlusion_steps: int = 10
 
     def __post_init__(self) -> None:
-        _check(self.radius_cells >= 1, "vision radius_cells must be >= 1")
-        _check(self.levels >= 0, "vision levels must be >= 0")
-        _check(0 <= self.flip_prob <= 1, "vision flip_prob must be in [0, 1]")
-        _check(0 <= self.occlusion_rate <= 1, "vision occlusion_rate must be in [0, 1]")
-        _check(self.occlusion_steps >= 1, "vision occlusion_steps must be >= 1")
+        check("vision radius_cells", self.radius_cells, COUNT)
+        check("vision levels", self.levels, Bounds(int, lo=0))
+        check("vision flip_prob", self.flip_prob, UNIT_INTERVAL)
+        check("vision occlusion_rate", self.occlusion_rate, UNIT_INTERVAL)
+        check("vision occlusion_steps", self.occlusion_steps, COUNT)
 
 
 @dataclass(frozen=True)
@@ -336,7 +333,7 @@ class ImuParams:
             "accel_bias_walk_m_s2",
             "gyro_bias_walk_rad_s",
         ):
-            _check(getattr(self, name) >= 0, f"imu {name} must be >= 0")
+            check(f"imu {name}", getattr(self, name), NONNEGATIVE)
 
 
 @dataclass(frozen=True)
@@ -359,9 +356,9 @@ class GpsParams:
     outage_steps: int = 10
 
     def __post_init__(self) -> None:
-        _check(self.noise_m >= 0, "gps noise_m must be >= 0")
-        _check(0 <= self.outage_rate <= 1, "gps outage_rate must be in [0, 1]")
-        _check(self.outage_steps >= 1, "gps outage_steps must be >= 1")
+        check("gps noise_m", self.noise_m, NONNEGATIVE)
+        check("gps outage_rate", self.outage_rate, UNIT_INTERVAL)
+        check("gps outage_steps", self.outage_steps, COUNT)
 
 
 Window = tuple[int, int]
@@ -371,7 +368,7 @@ def _windows(value: Sequence[Sequence[int]], name: str) -> tuple[Window, ...]:
     out = []
     for w in value:
         k1, k2 = (int(v) for v in w)
-        _check(0 <= k1 <= k2, f"degradations {name} window {tuple(w)} must satisfy 0 <= k1 <= k2")
+        require(0 <= k1 <= k2, f"degradations {name} window {tuple(w)} must satisfy 0 <= k1 <= k2")
         out.append((k1, k2))
     return tuple(out)
 
@@ -414,7 +411,7 @@ class Degradations:
             object.__setattr__(self, name, _windows(getattr(self, name), name))
         for name in ("gps_drift_m_per_step", "imu_bias_m_s2"):
             vec = tuple(float(v) for v in getattr(self, name))
-            _check(
+            require(
                 len(vec) == 3 and all(map(math.isfinite, vec)),
                 f"degradations {name} must be 3 finite numbers",
             )
@@ -775,7 +772,7 @@ class Vision:
     def __init__(self, params: VisionParams, window: LocalWindow, strides: np.ndarray) -> None:
         self.params = params
         r, lv = params.radius_cells, params.levels
-        _check(
+        require(
             r <= window.half[0] and r <= window.half[1] and lv <= window.half[2],
             f"vision reach ({r}, {r}, {lv}) exceeds the window {window.half}",
         )

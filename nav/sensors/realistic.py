@@ -69,6 +69,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import erf
 
+from memcosim.checks import require
 from nav.sensors import (
     _CACHE_SIZE,
     DYNAMIC,
@@ -80,7 +81,6 @@ from nav.sensors import (
     ImuParams,
     LabelGrid,
     LocalWindow,
-    _check,
     beam_directions,
     ray_segments,
 )
@@ -112,11 +112,11 @@ class InverseSensorModel:
     p_miss: float = 0.4
 
     def __post_init__(self) -> None:
-        _check(
+        require(
             0.5 < self.p_hit < 1,
             f"inverse sensor model p_hit must be in (0.5, 1), got {self.p_hit}",
         )
-        _check(
+        require(
             0 < self.p_miss < 0.5,
             f"inverse sensor model p_miss must be in (0, 0.5), got {self.p_miss}",
         )
@@ -164,21 +164,21 @@ class SpinningLidarParams:
     ism: InverseSensorModel = field(default_factory=InverseSensorModel)
 
     def __post_init__(self) -> None:
-        _check(self.n_azimuth >= 1, f"lidar n_azimuth must be >= 1, got {self.n_azimuth}")
-        _check(len(self.elevations_deg) >= 1, "lidar elevations_deg must not be empty")
-        _check(
+        require(self.n_azimuth >= 1, f"lidar n_azimuth must be >= 1, got {self.n_azimuth}")
+        require(len(self.elevations_deg) >= 1, "lidar elevations_deg must not be empty")
+        require(
             all(-90 < e < 90 for e in self.elevations_deg),
             f"lidar elevations_deg must be in (-90, 90), got {self.elevations_deg}",
         )
-        _check(self.max_range_m > 0, f"lidar max_range_m must be > 0, got {self.max_range_m}")
-        _check(
+        require(self.max_range_m > 0, f"lidar max_range_m must be > 0, got {self.max_range_m}")
+        require(
             self.range_noise_m >= 0, f"lidar range_noise_m must be >= 0, got {self.range_noise_m}"
         )
-        _check(
+        require(
             0 <= self.dropout_prob <= 1,
             f"lidar dropout_prob must be in [0, 1], got {self.dropout_prob}",
         )
-        _check(
+        require(
             self.weather_range_m > 0,
             f"lidar weather_range_m must be > 0, got {self.weather_range_m}",
         )
@@ -226,19 +226,23 @@ class StereoCameraParams:
     ism: InverseSensorModel = field(default_factory=InverseSensorModel)
 
     def __post_init__(self) -> None:
-        _check(0 < self.hfov_deg < 180, f"camera hfov_deg must be in (0, 180), got {self.hfov_deg}")
-        _check(0 < self.vfov_deg < 180, f"camera vfov_deg must be in (0, 180), got {self.vfov_deg}")
-        _check(self.n_u >= 1 and self.n_v >= 1, "camera n_u and n_v must be >= 1")
-        _check(self.image_width_px >= 1, "camera image_width_px must be >= 1")
-        _check(self.baseline_m > 0, f"camera baseline_m must be > 0, got {self.baseline_m}")
-        _check(self.subpixel_px >= 0, f"camera subpixel_px must be >= 0, got {self.subpixel_px}")
-        _check(self.max_range_m > 0, f"camera max_range_m must be > 0, got {self.max_range_m}")
+        require(
+            0 < self.hfov_deg < 180, f"camera hfov_deg must be in (0, 180), got {self.hfov_deg}"
+        )
+        require(
+            0 < self.vfov_deg < 180, f"camera vfov_deg must be in (0, 180), got {self.vfov_deg}"
+        )
+        require(self.n_u >= 1 and self.n_v >= 1, "camera n_u and n_v must be >= 1")
+        require(self.image_width_px >= 1, "camera image_width_px must be >= 1")
+        require(self.baseline_m > 0, f"camera baseline_m must be > 0, got {self.baseline_m}")
+        require(self.subpixel_px >= 0, f"camera subpixel_px must be >= 0, got {self.subpixel_px}")
+        require(self.max_range_m > 0, f"camera max_range_m must be > 0, got {self.max_range_m}")
         conf = np.asarray(self.label_confusion, dtype=float)
-        _check(
+        require(
             conf.shape == (2, 2) and np.all(conf >= 0) and np.allclose(conf.sum(axis=1), 1.0),
             "camera label_confusion must be a 2 x 2 row-stochastic matrix",
         )
-        _check(
+        require(
             0 <= self.frame_failure_prob <= 1,
             f"camera frame_failure_prob must be in [0, 1], got {self.frame_failure_prob}",
         )
@@ -284,11 +288,11 @@ class GnssParams:
     def __post_init__(self) -> None:
         for name in ("white_noise_m", "bias_sigma_m"):
             vec = tuple(float(v) for v in getattr(self, name))
-            _check(len(vec) == 3 and min(vec) >= 0, f"gnss {name} must be 3 numbers >= 0")
+            require(len(vec) == 3 and min(vec) >= 0, f"gnss {name} must be 3 numbers >= 0")
             object.__setattr__(self, name, vec)
-        _check(self.bias_tau_s > 0, f"gnss bias_tau_s must be > 0, got {self.bias_tau_s}")
-        _check(0 <= self.outage_rate <= 1, "gnss outage_rate must be in [0, 1]")
-        _check(self.outage_steps >= 1, "gnss outage_steps must be >= 1")
+        require(self.bias_tau_s > 0, f"gnss bias_tau_s must be > 0, got {self.bias_tau_s}")
+        require(0 <= self.outage_rate <= 1, "gnss outage_rate must be in [0, 1]")
+        require(self.outage_steps >= 1, "gnss outage_steps must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -311,15 +315,15 @@ class MaterialParams:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        _check(0 <= self.glass_fraction <= 1, "materials glass_fraction must be in [0, 1]")
-        _check(
+        require(0 <= self.glass_fraction <= 1, "materials glass_fraction must be in [0, 1]")
+        require(
             0 <= self.textureless_fraction <= 1, "materials textureless_fraction must be in [0, 1]"
         )
-        _check(
+        require(
             self.glass_fraction + self.textureless_fraction <= 1,
             "materials glass_fraction + textureless_fraction must be <= 1",
         )
-        _check(self.seed >= 0, f"materials seed must be >= 0, got {self.seed}")
+        require(self.seed >= 0, f"materials seed must be >= 0, got {self.seed}")
 
 
 def _bmi088(step_s: float) -> ImuParams:
@@ -390,7 +394,7 @@ class _RayTable:
     ) -> None:
         seg = ray_segments((0.5, 0.5, 0.5), directions, max_range_cells)
         reach = np.abs(seg.cells[seg.valid]).max(axis=0)
-        _check(
+        require(
             bool(np.all(reach <= np.array(window.half))),
             f"ray reach {tuple(reach)} exceeds the window {window.half}",
         )
