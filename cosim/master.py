@@ -156,8 +156,9 @@ def sensor_config(scenario: Scenario) -> Any:
     drift, bias = defaults.gps_drift_m_per_step[0], defaults.imu_bias_m_s2[0]  # [m/step], [m/s²]
     for item in sensors.degradation:
         windows[item.kind].append((item.start_step, item.end_step + 1))
-        drift = item.magnitude if item.kind == "gps_drift" else drift
-        bias = item.magnitude if item.kind == "imu_bias" else bias
+        if item.magnitude is not None:
+            drift = item.magnitude if item.kind == "gps_drift" else drift
+            bias = item.magnitude if item.kind == "imu_bias" else bias
     return SensorConfig(
         lidar=LidarParams(range_noise_rel=sensors.lidar_sigma),
         vision=VisionParams(flip_prob=sensors.vision_flip),

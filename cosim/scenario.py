@@ -39,6 +39,7 @@ import ipaddress
 import re
 import socket
 import sys
+import types
 import typing
 from collections.abc import Iterator, Mapping
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
@@ -158,6 +159,15 @@ def overriding(path: str, doc: str, *, also: tuple[str, ...] = (), **bounds: Any
     return spec(config_default(path), doc, overrides=(path, *also), **bounds)
 
 
+def _scalar_kind(hint: Any) -> Any:
+    """``T`` of an optional field ``T | None`` (unset by default: TOML has no null), else
+    ``hint``."""
+    if isinstance(hint, types.UnionType):
+        (kind,) = (arg for arg in typing.get_args(hint) if arg is not type(None))
+        return kind
+    return hint
+
+
 def _bounds(f: Any, kind: type) -> Bounds:
     """The :class:`Bounds` of schema field ``f`` of type ``kind``."""
     return Bounds(kind, **f.metadata["bounds"])
@@ -219,7 +229,12 @@ class Degradation:
     )
     start_step: int = spec(0, "first affected step", lo=0)
     end_step: int = spec(0, "last affected step (>= start_step)", lo=0)
-    magnitude: float = spec(1.0, "GPS drift [m/step] or accelerometer bias [m/s²]", lo=0)
+    magnitude: float | None = spec(
+        None,
+        "GPS drift [m/step] or accelerometer bias [m/s²]; unset: nav.sensors.Degradations' "
+        "default of the kind",
+        lo=0,
+    )
 
 
 @dataclass(frozen=True)
@@ -655,7 +670,7 @@ def _build(cls: type, data: Any, path: str, problems: list[str]) -> Any:
         if name not in data:
             continue
         sub_path = f"{path}.{name}" if path else name
-        kind, value = hints[name], data[name]
+        kind, value = _scalar_kind(hints[name]), data[name]
         if isinstance(kind, type) and hasattr(kind, "__dataclass_fields__"):
             values[name] = _build(kind, value, sub_path, problems)
         elif typing.get_origin(kind) is tuple:
@@ -847,7 +862,7 @@ def schema_fields(cls: type = Scenario, prefix: str = "") -> Iterator[tuple[str,
     of tables' fields as ``key[].field``."""
     hints = typing.get_type_hints(cls)
     for f in fields(cls):
-        key, kind = f"{prefix}{f.name}", hints[f.name]
+        key, kind = f"{prefix}{f.name}", _scalar_kind(hints[f.name])
         if isinstance(kind, type) and is_dataclass(kind):
             yield from schema_fields(kind, f"{key}.")
         elif typing.get_origin(kind) is tuple:

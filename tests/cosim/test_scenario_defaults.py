@@ -16,7 +16,7 @@ from accel.crossbar import CrossbarConfig, TileConfig
 from cosim import master
 from cosim.inference import tile_config
 from cosim.link import Link
-from cosim.scenario import AcceleratorSection, Scenario, config_default, schema_fields
+from cosim.scenario import AcceleratorSection, Scenario, config_default, parse, schema_fields
 from cosim.vehicle import VehicleConfig
 from fmu.multirotor.reference import DEFAULTS as FMU_DEFAULTS
 from nav.env import UAVGridEnv
@@ -93,3 +93,17 @@ def test_the_default_link_is_the_link_s_defaults():
     for name, value in master.link_options(Scenario()).items():
         if name != "timeout_s":  # DELIBERATE
             assert value == link_defaults[name].default, name
+
+
+def test_a_degradation_without_magnitude_takes_the_sensors_default_of_its_kind():
+    from nav.sensors import Degradations
+
+    text = "".join(
+        f'[[sensors.degradation]]\nkind = "{kind}"\nstart_step = 1\nend_step = 2\n'
+        for kind in ("gps_drift", "imu_bias")
+    )
+    config = master.sensor_config(parse(text)).degradations
+    assert config.gps_drift_m_per_step == Degradations().gps_drift_m_per_step
+    assert config.imu_bias_m_s2 == Degradations().imu_bias_m_s2
+    given = master.sensor_config(parse(text.replace("end_step = 2", "end_step = 2\nmagnitude = 3")))
+    assert given.degradations.gps_drift_m_per_step[0] == given.degradations.imu_bias_m_s2[0] == 3.0
