@@ -48,6 +48,13 @@ def test_the_page_has_no_nan_and_no_raw_float_notation(page):
     assert "http://" not in text and "https://" not in text
 
 
+@pytest.mark.browser
+def test_the_page_reads_in_a_1400_px_browser_window(page, chromium):
+    shown = chromium(page / "report.html")
+    assert len(shown.tables) == 3 and len(shown.images) == 2
+    assert shown.problems() == []
+
+
 def test_the_episodes_table_is_narrow_and_keeps_the_csv_whole(page):
     episodes = pd.read_csv(page / "episodes.csv")
     html = episodes_html(episodes)

@@ -170,6 +170,14 @@ def test_the_page_is_self_contained(built):
     assert build["tables"]["table3_perception"]["available"] is True
 
 
+@pytest.mark.browser
+def test_the_page_reads_in_a_1400_px_browser_window(built, chromium):
+    out, _, _ = built
+    page = chromium(out / "report.html")
+    assert page.tables and page.images  # the checks below have something to fail on
+    assert page.problems() == []
+
+
 def test_digital_scenarios_differ_only_in_mode(built):
     out, _, _ = built
     for env in ("static", "dynamic"):
