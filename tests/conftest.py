@@ -11,6 +11,8 @@ chromedriver, no WebDriver library, no network port.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import re
@@ -131,21 +133,30 @@ class PageCheck:
         return found
 
 
+def _pipe_above_4() -> tuple[int, int]:
+    """``os.pipe()`` with both ends on fds above 4, so that neither is Chromium's 3 or 4."""
+    ends = []
+    for end in os.pipe():
+        ends.append(fcntl.fcntl(end, fcntl.F_DUPFD_CLOEXEC, 5))
+        os.close(end)
+    return ends[0], ends[1]
+
+
 class DevToolsPipe:
     """A Chromium process driven over its DevTools pipe (one message at a time)."""
 
     def __init__(self, executable: str, profile: Path) -> None:
-        commands_r, self._commands = os.pipe()
-        self._replies, replies_w = os.pipe()
-
-        def onto_3_and_4() -> None:  # in the child: Chromium reads fd 3 and writes fd 4
-            ours_r, ours_w = os.dup(commands_r), os.dup(replies_w)  # never 3 or 4 already
-            os.dup2(ours_r, 3)  # a dup2 onto another number is inheritable
-            os.dup2(ours_w, 4)
-
+        commands_r, self._commands = _pipe_above_4()
+        self._replies, replies_w = _pipe_above_4()
         self._stderr = (profile / "stderr.txt").open("wb")
+        # bash puts the pipe's ends on fds 3 and 4 and execs Chromium (no preexec_fn,
+        # which is unsafe in a process with threads, as torch's).
+        onto_3_and_4 = (
+            f'exec "$0" "$@" 3<&{commands_r} 4>&{replies_w} {commands_r}<&- {replies_w}>&-'
+        )
         self.process = subprocess.Popen(
             [
+                "bash", "-c", onto_3_and_4,  # dash takes fds 0-9 only
                 executable, "--headless", "--remote-debugging-pipe", "--no-sandbox",
                 "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
                 "--disable-extensions", "--disable-background-networking",
@@ -154,7 +165,7 @@ class DevToolsPipe:
                 "about:blank",
             ],
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self._stderr,
-            preexec_fn=onto_3_and_4, close_fds=False,
+            pass_fds=(commands_r, replies_w),
         )  # fmt: skip
         os.close(commands_r)
         os.close(replies_w)
@@ -199,8 +210,14 @@ class DevToolsPipe:
             self.events.append(self._receive(deadline))
 
     def close(self) -> None:
-        self.process.kill()
-        self.process.wait()
+        """Ask the browser to quit; kill it if it has not within 10 s."""
+        with contextlib.suppress(RuntimeError, OSError):  # it may close the pipe first
+            self.send("Browser.close")
+        try:
+            self.process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
         os.close(self._commands)
         os.close(self._replies)
         self._stderr.close()
