@@ -19,7 +19,6 @@ import re
 import select
 import shutil
 import subprocess
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -67,7 +66,7 @@ MEASURE_JS = """(() => {
   const images = [...document.images].map(img => ({
     alt: img.alt.slice(0, 60), complete: img.complete,
     width: img.naturalWidth, height: img.naturalHeight}));
-  return {viewport, inner: window.innerWidth, document: root.scrollWidth,
+  return {viewport, document: root.scrollWidth,
           body: document.body.scrollWidth, tables, scrolling, images};
 })()"""
 
@@ -251,9 +250,8 @@ def check_page(browser: DevToolsPipe, page: Path) -> PageCheck:
     browser.events.clear()
     browser.send("Page.navigate", session, url=page.resolve().as_uri())
     browser.wait_for("Page.loadEventFired", session)
-    measured = browser.send("Runtime.evaluate", session, expression=MEASURE_JS, returnByValue=True)[
-        "result"
-    ]["value"]
+    evaluated = browser.send("Runtime.evaluate", session, expression=MEASURE_JS, returnByValue=True)
+    measured = evaluated["result"]["value"]
     browser.send("Target.closeTarget", targetId=target)
     ours = [e for e in browser.events if e.get("sessionId") == session]
     source = page.read_text(encoding="utf-8")
@@ -285,8 +283,7 @@ def chromium(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Callable[[Pat
         pytest.skip(
             "headless Chromium not found: apt-get install chromium, or set MEMCOSIM_CHROMIUM"
         )
-    profile = Path(tempfile.mkdtemp(dir=tmp_path_factory.getbasetemp(), prefix="chromium"))
-    browser = DevToolsPipe(executable, profile)
+    browser = DevToolsPipe(executable, tmp_path_factory.mktemp("chromium"))
     try:
         browser.send("Browser.getVersion")
         yield lambda page: check_page(browser, page)
