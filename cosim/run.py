@@ -199,6 +199,7 @@ def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
         "accelerator": scenario.accelerator.mode,
         "seed": scenario.seed,
         "episodes": len(episodes),
+        "steps": len(steps),
         "interrupted": result.interrupted,
         "status": "failed"
         if getattr(result, "error", None)
@@ -207,8 +208,10 @@ def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
         "success_rate": mean(episodes, "success"),
         "mean_path_cells_success": mean(ok, "path_cells"),
         "mean_path_m_success": mean(ok, "path_m"),
+        "mean_steps_success": mean(ok, "steps"),
         "collisions": int(episodes["collisions"].sum()) if len(episodes) else 0,
         "deadline_misses": int(episodes["deadline_misses"].sum()) if len(episodes) else 0,
+        "tracking_violations": int(episodes["tracking_violations"].sum()) if len(episodes) else 0,
         "constraint_violations": int(episodes["constraint_violations"].sum())
         if len(episodes)
         else 0,
@@ -225,6 +228,8 @@ def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
         "per_step": {
             key: mean(steps, key)
             for key in (
+                "decision_latency_s",
+                "setpoint_delay_s",
                 "inference_energy_j",
                 "inference_latency_s",
                 "digital_inference_energy_j",

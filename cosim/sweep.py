@@ -80,6 +80,13 @@ SUMMARY_COLUMNS = (
     ("digital_inference_energy_j", ("energy_j", "digital_inference_energy_j")),
     ("programming_energy_j", ("programming_energy_j",)),
     ("mean_path_m_success", ("mean_path_m_success",)),
+    ("steps", ("steps",)),
+    ("mean_steps_success", ("mean_steps_success",)),
+    ("deadline_misses", ("deadline_misses",)),
+    ("tracking_violations", ("tracking_violations",)),
+    ("decision_latency_per_step_s", ("per_step", "decision_latency_s")),
+    ("setpoint_delay_per_step_s", ("per_step", "setpoint_delay_s")),
+    ("inference_latency_per_step_s", ("per_step", "inference_latency_s")),
 )
 #: For ``train_fly`` sweeps, figures of the training's summary.json (``<id>-train/``).
 TRAIN_COLUMNS = (

@@ -108,7 +108,13 @@ TRAIN = "train."
 #: Largest number of points one sweep file may ask for.
 MAX_POINTS = 100_000
 #: Bundled sweep names (``cosim/sweeps/NAME.toml``).
-BUNDLED_SWEEPS = ("mdqn-stuck-at", "mdqn-stuck-at-small", "table9-lr", "sensing-modes")
+BUNDLED_SWEEPS = (
+    "mdqn-stuck-at",
+    "mdqn-stuck-at-small",
+    "table9-lr",
+    "sensing-modes",
+    "decision-period",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -250,6 +256,17 @@ def _check_values(
         problems.append(f"{where}: {bad[0]}{more}")
 
 
+def _shared(base: Scenario, settings: dict[str, Any]) -> Scenario:
+    """``base`` with the fixed ``settings`` every point shares (``[set]``, ``sweep.episodes``),
+    the context a swept value is checked in (a cross-field rule such as the shortest decision
+    period may hold only with them); ``base`` itself when they are not valid together (then
+    their own checks report it)."""
+    try:
+        return apply_settings(base, None, settings)
+    except ScenarioError:
+        return base
+
+
 def train_defaults(base: Scenario, seed: int, options: dict[str, Any]) -> dict[str, Any]:
     """TrainSpec options of a point: the env, sensing mode and seed follow the scenario and
     the point unless ``options`` set them."""
@@ -388,11 +405,11 @@ def build_spec(data: dict[str, Any], source: str = "<string>") -> SweepSpec:
         else:
             train_base[key] = value
 
-    def check(where: str, field: str, values: list[Any]) -> None:
+    def check(where: str, field: str, values: list[Any], context: Scenario | None = None) -> None:
         if field.startswith(TRAIN) and action != "train_fly":
             problems.append(f"{where}: training options need sweep.action = 'train_fly'")
             return
-        _check_values(base, where, field, values, problems, train_base)
+        _check_values(context or base, where, field, values, problems, train_base)
 
     seen: dict[str, str] = {"episodes": "sweep.episodes"} if "episodes" in head else {}
 
@@ -411,10 +428,12 @@ def build_spec(data: dict[str, Any], source: str = "<string>") -> SweepSpec:
     if not isinstance(set_table, dict):
         problems.append(f"set: must be a table; got {set_table!r}")
         set_table = {}
-    for field, value in _flatten(set_table).items():
-        if claim(field, f"set.{field}"):
-            check(f"set.{field}", field, [value])
-            fixed[field] = value
+    set_values = {f: v for f, v in _flatten(set_table).items() if claim(f, f"set.{f}")}
+    for field, value in set_values.items():  # each in the context of the others
+        others = {f: v for f, v in {**fixed, **set_values}.items() if f != field}
+        check(f"set.{field}", field, [value], _shared(base, others))
+    fixed.update(set_values)
+    shared = _shared(base, fixed)  # what every point has: the context of swept values
 
     grid_table = data.get("grid", {})
     if not isinstance(grid_table, dict):
@@ -430,7 +449,7 @@ def build_spec(data: dict[str, Any], source: str = "<string>") -> SweepSpec:
             problems.append(f"{where}: repeats a value; got {values!r}")
             continue
         if claim(field, where):
-            check(where, field, values)
+            check(where, field, values, shared)
             grid_fields[field] = values
 
     list_rows = data.get("list", [])
@@ -448,7 +467,7 @@ def build_spec(data: dict[str, Any], source: str = "<string>") -> SweepSpec:
                 if not claim(field, where):
                     continue
                 list_fields.append(field)
-            check(where, field, [value])
+            check(where, field, [value], shared)
     missing = [
         f"list[{k}]: must give every field of the list ({', '.join(list_fields)})"
         for k, row in enumerate(rows)
@@ -459,7 +478,7 @@ def build_spec(data: dict[str, Any], source: str = "<string>") -> SweepSpec:
     random_fields: dict[str, dict[str, Any]] = {}
     samples = seed = 0
     if "random" in data:
-        random_fields, samples, seed = _parse_random(base, data["random"], problems, train_base)
+        random_fields, samples, seed = _parse_random(shared, data["random"], problems, train_base)
         for field in list(random_fields):
             if not claim(field, f"random.{field}"):
                 del random_fields[field]

@@ -146,3 +146,41 @@ def test_a_point_flies_as_cosim_run_flies_its_scenario_file(tmp_path: Path) -> N
     assert table.loc[0, "success_rate"] == summary["success_rate"]
     per_step = pd.read_csv(reference / "steps.csv")["inference_energy_j"].mean()
     assert table.loc[0, "inference_energy_per_step_j"] == pytest.approx(per_step, rel=1e-12)
+
+
+@pytest.mark.parametrize("period", [0.12, 0.08])
+def test_a_decision_period_sweep_point_flies_and_misses_only_below_its_latency(
+    tmp_path: Path, period: float
+) -> None:
+    """Three steps of a bundled decision-period point: its row of sweep.csv carries the
+    decisions, misses and modelled latencies of its steps.csv; every decision misses at a
+    period below the latency (0.08 s), none above it (0.12 s)."""
+    from cosim.sweepfile import load_sweep
+
+    spec = load_sweep("decision-period")
+    (point,) = [
+        p
+        for p in spec.points
+        if p.seed == 0
+        and p.scenario.vehicle.decision_period_s == period
+        and p.scenario.accelerator.mode == "digital"
+        and p.scenario.accelerator.digital_platform == "mcu_fp32"
+    ]
+    task = sweep.PointTask(
+        point.id,
+        dataclasses.replace(point.scenario, max_steps=3),
+        str(tmp_path / "points" / point.id),
+        "test",
+        True,
+    )
+    assert sweep.run_point(task)["status"] == "ok"
+    steps = pd.read_csv(tmp_path / "points" / point.id / "steps.csv")
+    row = sweep.sweep_table(dataclasses.replace(spec, points=(point,)), tmp_path).iloc[0]
+    assert row["steps"] == len(steps) == 3
+    assert row["deadline_misses"] == steps["deadline_miss"].sum()
+    assert row["decision_latency_per_step_s"] == pytest.approx(steps["decision_latency_s"].mean())
+    assert row["inference_latency_per_step_s"] == pytest.approx(steps["inference_latency_s"].mean())
+    assert row["setpoint_delay_per_step_s"] == pytest.approx(steps["setpoint_delay_s"].mean())
+    below = steps["decision_latency_s"] > period
+    assert steps["deadline_miss"].tolist() == below.tolist()
+    assert below.all() if period < 0.1 else not below.any()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -295,15 +296,42 @@ def test_sweep_file_errors_are_one_line(text: str, message: str) -> None:
 
 
 def test_cross_field_problems_are_reported_per_point() -> None:
-    """Values each valid alone but not together (a named policy and a checkpoint)."""
+    """Swept values each valid alone but not together (a named policy and a checkpoint)."""
     text = (
         "[sweep]\nscenario = 'ideal'\n[grid]\npolicy.name = ['auto', 'static']\n"
-        "[set]\npolicy.checkpoint = 'x.pt'\n"
+        "[[list]]\npolicy.checkpoint = 'x.pt'\n"
     )
     with pytest.raises(ScenarioError) as caught:
         parse_sweep(text)
     assert caught.value.problems == [
-        "point 1 (seed 0; policy.name='static'): policy.name: give a name or a checkpoint, not both"
+        "point 1 (seed 0; policy.name='static', policy.checkpoint='x.pt'): policy.name: give a "
+        "name or a checkpoint, not both"
+    ]
+
+
+def test_swept_values_are_checked_with_the_set_table() -> None:
+    """A swept value is checked in the context of [set]: a decision period the base vehicle
+    cannot fly is valid with the faster vehicle [set] gives every point, and a value that
+    conflicts with [set] is named by its own field."""
+    fast = (
+        "[sweep]\nscenario = 'ideal'\n[set]\nvehicle.v_max_xy_mps = 10.0\n"
+        "vehicle.v_max_z_mps = 10.0\nvehicle.setpoint_period_s = 0.05\n"
+    )
+    spec = parse_sweep(fast + "[grid]\nvehicle.decision_period_s = [0.1, 0.2]\n")
+    assert [p.scenario.vehicle.decision_period_s for p in spec.points] == [0.1, 0.2]
+    with pytest.raises(ScenarioError) as caught:
+        parse_sweep(fast + "[grid]\nvehicle.decision_period_s = [0.05, 0.2]\n")
+    assert caught.value.problems[0].startswith(
+        "grid.vehicle.decision_period_s: vehicle.decision_period_s: must be >= cell_size_m / "
+        "min(v_max_xy_mps, v_max_z_mps) = 0.1 s"
+    )
+    with pytest.raises(ScenarioError) as caught:
+        parse_sweep(
+            "[sweep]\nscenario = 'ideal'\n[grid]\npolicy.name = ['auto', 'static']\n"
+            "[set]\npolicy.checkpoint = 'x.pt'\n"
+        )
+    assert caught.value.problems == [
+        "grid.policy.name: policy.name: give a name or a checkpoint, not both"
     ]
 
 
@@ -389,3 +417,31 @@ def test_mdqn_stuck_at_small_is_the_big_study_cut_down() -> None:
     assert 2 <= len(seeds) < 100
     assert {p.scenario.name for p in small.points} == {p.scenario.name for p in big.points}
     assert len(small.points) == len({p.id for p in small.points}) == len(seeds) * 5 * 3
+
+
+def test_decision_period_sweep_is_the_study_it_claims() -> None:
+    """Every hardware option at every period, one vehicle and stream for all points, the ideal
+    chip, and periods on both sides of the modelled decision latency of every option."""
+    from accel.digital import PLATFORMS, digital_baseline
+    from cosim.master import sensing_latency_s
+
+    spec = load_sweep("decision-period")
+    options = {
+        "memristive" if p.scenario.accelerator.mode == "memristive" else
+        p.scenario.accelerator.digital_platform
+        for p in spec.points
+    }  # fmt: skip
+    assert options == {"memristive", *PLATFORMS}
+    periods = sorted({p.scenario.vehicle.decision_period_s for p in spec.points})
+    assert len(spec.points) == len(periods) * len(options) * len({p.seed for p in spec.points})
+    vehicles = {dataclasses.replace(p.scenario.vehicle, decision_period_s=1.0) for p in spec.points}
+    assert len(vehicles) == 1  # only the period changes
+    (vehicle,) = vehicles
+    assert periods[0] == pytest.approx(vehicle.cell_size_m / vehicle.v_max_z_mps)  # the shortest
+    assert all(p.scenario.accelerator.programming == "ideal" for p in spec.points)
+    assert all(p.scenario.world.dynamic == "crossing" for p in spec.points)
+    base = spec.points[0].scenario
+    fixed = sensing_latency_s(base) + base.link.setpoint_latency_s
+    slowest = max(digital_baseline([331, 64, 64, 6], name).latency_s["total"] for name in PLATFORMS)
+    assert periods[0] < fixed  # every option misses at the shortest period
+    assert periods[-1] > fixed + slowest  # and none at the longest
