@@ -17,6 +17,8 @@ file                          producer(s)                                       
 ``host_times.csv``            every ``cosim.run``: host wall time (the simulator's cost)
 ``faults_sweep.csv``          with ``--sweep DIR``: :mod:`reports.faults`, from a
                               ``cosim.sweep`` stuck-at folder's ``sweep.csv``
+``deadlines_sweep.csv``       with ``--sweep DIR``: :mod:`reports.deadlines`, from a
+                              decision-period sweep folder's ``sweep.csv``
 ``producers.csv``             every producer run: command, exit status, time, reason
 ``report.html``               all of the above, with figures inlined as base64 PNG
 ``build.json``                sizes, seed, versions, the producer runs
@@ -62,8 +64,10 @@ import pandas as pd
 
 from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
 from memcosim.outputs import atomic_write, cpu_model, prepare_out_dir, write_csv, write_json
+from reports.deadlines import deadlines_section, read_deadline_sweeps
 from reports.faults import faults_section, read_sweeps
 from reports.paper import TABLE6, TABLE8
+from reports.sweeps import sections_of
 from reports.tables import (
     HOST_TIME_COLUMNS,
     HOST_TIME_NOTES,
@@ -491,8 +495,11 @@ def build(
         Re-render from an earlier build's producer outputs (``FROM/work/``, or ``FROM``
         itself when it holds the producer folders) instead of running producers.
     sweeps : sequence of path
-        ``cosim.sweep`` folders of a stuck-at sweep: adds the section "M-DQN against stuck-at
-        rate" and ``faults_sweep.csv`` (:mod:`reports.faults`); none: no such section.
+        ``cosim.sweep`` folders, each feeding the section of the field it sweeps
+        (:mod:`reports.sweeps`): a stuck-at sweep adds "M-DQN against stuck-at rate" and
+        ``faults_sweep.csv`` (:mod:`reports.faults`), a decision-period sweep "Deadlines and
+        success against the decision period" and ``deadlines_sweep.csv``
+        (:mod:`reports.deadlines`); none: no such sections.
 
     Returns
     -------
@@ -506,7 +513,15 @@ def build(
         if bad:
             raise ValueError(f"--only: unknown part(s) {', '.join(bad)}; choose from "
                              f"{', '.join(PARTS)}")  # fmt: skip
-    faults = read_sweeps(sweeps) if sweeps else None
+    by_section = sections_of(sweeps)
+    swept = [
+        (make, read(by_section[name]))
+        for name, read, make in (
+            ("faults", read_sweeps, faults_section),
+            ("deadlines", read_deadline_sweeps, deadlines_section),
+        )
+        if name in by_section
+    ]
     out_dir = prepare_out_dir(out)
     began = time.perf_counter()
     if from_dir is not None:
@@ -571,8 +586,8 @@ def build(
     for section in sections:
         write_csv(out_dir / f"{section.slug}.csv", section.frame)
     figures, missing = make_figures(tables, outcomes, out_dir)
-    if faults is not None:
-        section, figure = faults_section(faults, out_dir)
+    for make_section, table in swept:
+        section, figure = make_section(table, out_dir)
         write_csv(out_dir / f"{section.slug}.csv", section.frame)
         sections.append(section)
         figures[section.slug] = [figure]
@@ -745,7 +760,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument(
         "--sweep", dest="sweeps", action="append", default=[], metavar="DIR",
-        help="a cosim.sweep stuck-at folder (repeatable): adds 'M-DQN against stuck-at rate'",
+        help="a cosim.sweep folder (repeatable): a stuck-at or decision-period sweep adds its "
+        "section",
     )  # fmt: skip
     return parser
 

@@ -46,6 +46,7 @@ import pandas as pd
 from accel.stats import binomial_ci95
 from cosim.sweepreport import grouped
 from reports.figures import Figure, _plt, save
+from reports.sweeps import read_sweep_csv
 from reports.tables import Section
 
 #: sweep.csv columns read here.
@@ -124,19 +125,7 @@ def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
         One line naming ``--sweep`` and the folder: no ``sweep.csv``, unreadable, a column
         missing, or a stuck-off rate that does not move with the stuck-on rate.
     """
-    frames = []
-    for folder in folders:
-        path = Path(folder) / "sweep.csv"
-        if not path.is_file():
-            raise ValueError(f"--sweep: {folder} has no sweep.csv (a cosim.sweep --out folder)")
-        try:
-            frame = pd.read_csv(path)
-        except (OSError, ValueError, pd.errors.ParserError) as exc:
-            raise ValueError(f"--sweep: {path} is unreadable ({type(exc).__name__})") from None
-        missing = [c for c in REQUIRED if c not in frame.columns]
-        if missing:
-            raise ValueError(f"--sweep: {path} lacks column(s) {', '.join(missing)}")
-        frames.append(frame)
+    frames = [read_sweep_csv(folder, REQUIRED) for folder in folders]
     table = pd.concat(frames, ignore_index=True)
     table = table.drop_duplicates(subset=["seed", RATE_ON, RATE_OFF, FAULT_AWARE, REPAIR])
     table["mitigation"] = [

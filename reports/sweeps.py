@@ -1,0 +1,65 @@
+"""Sweep folders of ``reports.build --sweep DIR``: reading their ``sweep.csv``, and which
+section each one feeds.
+
+A ``python -m cosim.sweep`` folder holds ``sweep.csv``, one row per point with a column per
+swept field. The section a folder feeds is decided by its content, by the field it sweeps
+(:data:`SECTION_FIELDS`): the stuck-at rate (:mod:`reports.faults`) or the decision period
+(:mod:`reports.deadlines`). Each folder feeds one section.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+#: Section name -> the swept sweep.csv column that marks a folder as its input.
+SECTION_FIELDS = {
+    "faults": "accelerator.stuck_on_rate",
+    "deadlines": "vehicle.decision_period_s",
+}
+
+
+def read_sweep_csv(folder: str | os.PathLike[str], required: Sequence[str] = ()) -> pd.DataFrame:
+    """``FOLDER/sweep.csv``, checked to hold the ``required`` columns.
+
+    Raises
+    ------
+    ValueError
+        One line naming ``--sweep`` and the folder: no ``sweep.csv``, unreadable, or a
+        required column missing.
+    """
+    path = Path(folder) / "sweep.csv"
+    if not path.is_file():
+        raise ValueError(f"--sweep: {folder} has no sweep.csv (a cosim.sweep --out folder)")
+    try:
+        frame = pd.read_csv(path)
+    except (OSError, ValueError, pd.errors.ParserError) as exc:
+        raise ValueError(f"--sweep: {path} is unreadable ({type(exc).__name__})") from None
+    missing = [c for c in required if c not in frame.columns]
+    if missing:
+        raise ValueError(f"--sweep: {path} lacks column(s) {', '.join(missing)}")
+    return frame
+
+
+def sections_of(folders: Sequence[str | os.PathLike[str]]) -> dict[str, list[str]]:
+    """The folders grouped by the section they feed (:data:`SECTION_FIELDS`), in order.
+
+    Raises
+    ------
+    ValueError
+        One line naming ``--sweep`` and the folder: unreadable (:func:`read_sweep_csv`), or
+        sweeping none or more than one of the sections' fields.
+    """
+    grouped: dict[str, list[str]] = {}
+    for folder in folders:
+        columns = read_sweep_csv(folder).columns
+        kinds = [k for k, field in SECTION_FIELDS.items() if field in columns]
+        if len(kinds) != 1:
+            fields = " or ".join(SECTION_FIELDS.values())
+            what = "sweeps none" if not kinds else "sweeps more than one"
+            raise ValueError(f"--sweep: {folder} {what} of {fields} (one section per sweep)")
+        grouped.setdefault(kinds[0], []).append(str(folder))
+    return grouped
