@@ -210,19 +210,24 @@ def _binomial(ok: pd.DataFrame) -> tuple[float, float]:
 
 
 def crossover_notes(frame: pd.DataFrame) -> tuple[str, ...]:
-    """Sentences drawn from :func:`deadlines_frame`'s rows: per option its modelled L and the
-    share of it that is not inference, where it starts to miss among the swept periods, and
-    the factor between the shortest swept period and its inference latency alone."""
+    """Sentences drawn from :func:`deadlines_frame`'s rows that have ok points: per option its
+    modelled L split into sensing, fusion and link and inference (with inference's share),
+    where it starts to miss among the swept periods, and the factor between the shortest
+    swept period and its inference latency alone."""
     notes = []
-    shortest = float(frame["decision_period_s"].min())
-    for name, rows in frame.groupby("hardware", sort=True):
+    flown = frame[frame["deadline_miss_rate"].notna()]  # rows with ok points
+    if flown.empty:
+        return ("No point of the sweep finished: no crossover to state.",)
+    shortest = float(flown["decision_period_s"].min())
+    for name, rows in flown.groupby("hardware", sort=True):
         latency_ms = float(rows["decision_latency_ms"].mean())
+        fixed_ms = float(rows["fixed_latency_ms"].mean())
         inference_us = float(rows["inference_latency_us"].mean())
-        share = 100.0 * float(rows["fixed_latency_ms"].mean()) / latency_ms
+        share = 100.0 * inference_us * 1e-3 / latency_ms
         missed = rows.loc[rows["deadline_miss_rate"] > 0, "decision_period_s"]
         clean = rows.loc[rows["deadline_miss_rate"] == 0, "decision_period_s"]
         if missed.empty:
-            where = f"no deadline missed down to {rows['decision_period_s'].min():g} s"
+            where = f"no deadline missed down to {clean.min():g} s"
         elif clean.empty:
             where = f"deadlines missed at every swept period (up to {missed.max():g} s)"
         else:
@@ -232,10 +237,11 @@ def crossover_notes(frame: pd.DataFrame) -> tuple[str, ...]:
                 f"deadlines missed at {', '.join(f'{v:g}' for v in sorted(missed))} s"
             )  # fmt: skip
         notes.append(
-            f"{name}: L = {latency_ms:.3f} ms, {share:.3f} % of it sensing, fusion and link, "
-            f"inference {inference_us:.3g} µs; {where}. Inference alone would miss only below "
-            f"T = {inference_us:.3g} µs, {shortest / (inference_us * 1e-6):,.0f}× shorter than "
-            f"the shortest swept period ({shortest:g} s)."
+            f"{name}: L = {latency_ms:.3f} ms = sensing, fusion and link {fixed_ms:.3f} ms + "
+            f"inference {inference_us:.3g} µs ({share:.2g} % of L); {where}. Inference alone "
+            f"would miss only below T = {inference_us:.3g} µs, "
+            f"{shortest / (inference_us * 1e-6):,.0f}× shorter than the shortest swept period "
+            f"({shortest:g} s)."
         )
     return tuple(notes)
 

@@ -144,10 +144,31 @@ def test_crossover_notes_name_where_each_option_starts_to_miss(tmp_path):
     assert [n.split(":")[0] for n in notes] == sorted(hardware(m, p) for m, p, _ in OPTIONS)
     slowest = next(n for n in notes if n.startswith("mcu_fp32"))
     assert "deadlines missed from 0.1 s down, none at 0.12 s and above" in slowest
-    assert f"L = {1e3 * (FIXED_S + 5.4e-5):.3f} ms" in slowest
+    share = 100 * 5.4e-5 / (FIXED_S + 5.4e-5)
+    assert (
+        f"L = {1e3 * (FIXED_S + 5.4e-5):.3f} ms = sensing, fusion and link "
+        f"{1e3 * FIXED_S:.3f} ms + inference 54 µs ({share:.2g} % of L)"
+    ) in slowest
     assert f"{0.08 / 5.4e-5:,.0f}× shorter than the shortest swept period (0.08 s)" in slowest
-    share = 100 * FIXED_S / (FIXED_S + 5.4e-5)
-    assert f"{share:.3f} % of it sensing, fusion and link" in slowest
+
+
+def test_crossover_notes_read_only_periods_that_were_flown(tmp_path):
+    """Periods whose points all failed or are missing neither end a range nor set the
+    shortest period."""
+    raw = _sweep_csv(tmp_path / "s")
+    raw.loc[raw["vehicle.decision_period_s"] == 0.08, "status"] = "missing"
+    raw.to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    frame = deadlines_frame(read_deadline_sweeps([tmp_path / "s"]))
+    assert frame.loc[frame["decision_period_s"] == 0.08, "success_rate_n"].eq(0).all()
+    notes = crossover_notes(frame)
+    slowest = next(n for n in notes if n.startswith("mcu_fp32"))
+    assert "deadlines missed from 0.1 s down, none at 0.12 s and above" in slowest
+    assert "shortest swept period (0.1 s)" in slowest
+    raw["status"] = "failed"
+    raw.to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    assert crossover_notes(deadlines_frame(read_deadline_sweeps([tmp_path / "s"]))) == (
+        "No point of the sweep finished: no crossover to state.",
+    )
 
 
 def test_crossover_notes_say_when_no_or_every_period_misses(tmp_path):
