@@ -122,6 +122,10 @@ DEADLINES_NOTES = (
     "scenario at one decision period on one hardware option; N points per row. Latencies "
     "are modelled (sensor frame times and the fusion assumption of [sensors], the hardware's "
     "per-operation model, the setpoint's UART time), not measured.",
+    "The deciding assumption of L is its sensing term: one frame time of the slowest sensor "
+    "the sensing mode waits for ([sensors] *_latency_s, datasheet frame rates), the "
+    "pipelines running in parallel. A decision made on a partial scan or a predicted pose "
+    "would shorten it; the inference term is the hardware's modelled latency.",
     "The period changes the flight as well as the deadlines: the tracking-violation rate is "
     "the vehicle's lag behind one cell per period, and where it rises success can fall with "
     "no deadline missed. Hardware options also differ in their numerics (int8 or fp32 "
@@ -248,7 +252,8 @@ def crossover_notes(frame: pd.DataFrame) -> tuple[str, ...]:
 
 def deadlines_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     """``deadlines_sweep``: deadline-miss rate, success and tracking-violation rate against
-    the decision period, one line per hardware option, each option's L a dashed line."""
+    the decision period (ticks at the swept periods), one line per hardware option, each
+    option's L a dashed line."""
     plt = _plt()
     panels = (
         ("deadline_miss_rate", "deadline-miss rate [-]"),
@@ -278,7 +283,8 @@ def deadlines_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
             latency_s = float(rows["decision_latency_ms"].mean()) / 1e3
             ax.axvline(latency_s, color=line.lines[0].get_color(), ls="--", lw=0.8,
                        dashes=(2 + k, 2 + k))  # fmt: skip
-        ax.set_xscale("log")
+        periods = sorted(frame["decision_period_s"].unique())
+        ax.set_xticks(periods, [f"{v:g}" for v in periods], fontsize=7)
         ax.set_xlabel("decision period T [s] (dashed: modelled latency L)")
         ax.set_ylabel(label)
         ax.set_ylim(-0.05, 1.05)
