@@ -47,8 +47,10 @@ instance (programming spread, stuck devices, read noise), so ``seeds = {count = 
 Monte-Carlo over 100 chips. A field may appear in one table only.
 
 :func:`load_sweep` validates everything before anything runs: the file's own keys, every
-value of every field against the scenario schema, then every whole point (cross-field
-checks). Problems are collected, one line per bad field, and raised as
+value of every field against the scenario schema (a swept value with ``[set]`` applied, a
+``[set]`` value with the other ``[set]`` values, so that a cross-field rule such as the
+shortest decision period sees the vehicle every point flies), then every whole point
+(cross-field checks). Problems are collected, one line per bad field, and raised as
 :class:`cosim.scenario.ScenarioError`.
 
 Examples
