@@ -15,7 +15,7 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -212,6 +212,24 @@ class _Sensing:
     occluded: bool = False
 
 
+@dataclass(frozen=True)
+class Table1Sensing:
+    """The ``table1`` preset's sensors, map fusion and pose fusion (one object per role)."""
+
+    suite: SensorSuite
+    occupancy: OccupancyFusion
+    pose_fusion: PoseFusion
+
+
+@dataclass(frozen=True)
+class RealisticSensing:
+    """The ``realistic`` preset's sensors, evidence fusion and pose filter."""
+
+    suite: RealisticSuite
+    occupancy: EvidenceFusion
+    pose_fusion: ErrorStateEkf
+
+
 class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
     """A UAV navigating a 3-D voxel grid from start to goal, perceiving it through noisy sensors.
 
@@ -358,7 +376,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
     - v0: Initial version.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {
+    metadata: dict[str, Any] = {  # noqa: RUF012 (gymnasium.Env declares an instance variable)
         "render_modes": ["ansi", "rgb_array"],
         "render_fps": round(1 / DEFAULT_STEP_S),
     }
@@ -373,7 +391,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         fusion: str = "adaptive",
         reward: RewardFunction | str | None = None,
         max_episode_steps: int | None = DEFAULT_MAX_EPISODE_STEPS,
-        sensors: SensorConfig | None = None,
+        sensors: SensorConfig | RealisticSensorConfig | None = None,
         degradations: Degradations | None = None,
         occupancy: OccupancyParams | None = None,
         patch_half: Sequence[int] = (4, 4, 1),
@@ -439,27 +457,28 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         if realistic:
             self._init_realistic(sensors, degradations, half)
             return
-        config = sensors or SensorConfig()
+        config = sensors if isinstance(sensors, SensorConfig) else SensorConfig()
         if degradations is not None:
             config = SensorConfig(config.lidar, config.vision, config.imu, config.gps, degradations)
-        self.suite = SensorSuite(
-            self.world.occupancy, self.world.cell_size_m, self.world.step_s, config
-        )
-        window = self.suite.window
+        suite = SensorSuite(self.world.occupancy, self.world.cell_size_m, self.world.step_s, config)
+        window = suite.window
         self._init_observation(half, window)
         shape = self.world.shape
-        vision_index = self.suite.vision.window_index if sensing in ("dual", "multi") else None
-        self.occupancy = OccupancyFusion(shape, window, occupancy, fusion, vision_index)
+        vision_index = suite.vision.window_index if sensing in ("dual", "multi") else None
+        occupancy_fusion = OccupancyFusion(shape, window, occupancy, fusion, vision_index)
         c = self.world.cell_size_m
-        self.pose_fusion = PoseFusion(
+        pose_fusion = PoseFusion(
             config.gps.noise_m,
-            self.suite.imu.model_step_variance,
+            suite.imu.model_step_variance,
             np.array(shape) * c,
             fusion,
-            self.occupancy.params.smoothing,
+            occupancy_fusion.params.smoothing,
+        )
+        self._preset: Table1Sensing | RealisticSensing = Table1Sensing(
+            suite, occupancy_fusion, pose_fusion
         )
         # vision targets at the drone's level inside the patch -> dynamic-flag index
-        off = self.suite.vision.offsets
+        off = suite.vision.offsets
         rx, ry, _ = half
         sel = (off[:, 2] == 0) & (np.abs(off[:, 0]) <= rx) & (np.abs(off[:, 1]) <= ry)
         self._flag_targets = sel
@@ -468,24 +487,24 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
 
     def _init_realistic(
         self,
-        sensors: RealisticSensorConfig | None,
+        sensors: SensorConfig | RealisticSensorConfig | None,
         degradations: Degradations | None,
         half: tuple[int, ...],
     ) -> None:
-        """Sensors, evidence fusion and pose filter of the ``realistic`` preset."""
-        config = sensors or RealisticSensorConfig()
+        """Sensors, evidence fusion and pose filter of the ``realistic`` preset (``sensors``
+        validated by ``__init__``: a :class:`RealisticSensorConfig` or ``None``)."""
+        config = sensors if isinstance(sensors, RealisticSensorConfig) else RealisticSensorConfig()
         if degradations is not None:
             config = dataclasses.replace(config, degradations=degradations)
         w = self.world
-        self.suite = RealisticSuite(w.occupancy, w.cell_size_m, w.step_s, config)
-        window = self.suite.window
+        suite = RealisticSuite(w.occupancy, w.cell_size_m, w.step_s, config)
+        window = suite.window
         self._init_observation(half, window)
         used = ("lidar",) if self.sensing in ("truth", "single") else ("lidar", "vision")
-        self.occupancy = EvidenceFusion(w.shape, window, used)
         imu, gps = config.imu, config.gps
-        self.pose_fusion = ErrorStateEkf(
+        ekf = ErrorStateEkf(
             w.step_s,
-            self.suite.imu.model_step_variance,
+            suite.imu.model_step_variance,
             imu.accel_noise_m_s2,
             imu.accel_bias_walk_m_s2,
             imu.accel_bias_init_m_s2,
@@ -493,6 +512,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             gps.bias_sigma_m,
             gps.bias_tau_s,
         )
+        self._preset = RealisticSensing(suite, EvidenceFusion(w.shape, window, used), ekf)
         self._heading = 0
         self._gps_used = False
         self.last_evidence: list[Any] = []
@@ -536,6 +556,21 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._events = StepEvents()
         self._obs = np.zeros(self.obs_dim, dtype=np.float32)
 
+    @property
+    def suite(self) -> SensorSuite | RealisticSuite:
+        """The preset's sensor suite."""
+        return self._preset.suite
+
+    @property
+    def occupancy(self) -> OccupancyFusion | EvidenceFusion:
+        """The preset's map fusion (data- and feature-level)."""
+        return self._preset.occupancy
+
+    @property
+    def pose_fusion(self) -> PoseFusion | ErrorStateEkf:
+        """The preset's pose fusion of IMU and GPS."""
+        return self._preset.pose_fusion
+
     # ------------------------------------------------------------------ gym API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -550,21 +585,22 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._state = self.world.initial_state()
         self._events = StepEvents()
         start_m = (np.array(self.world.start, dtype=float) + 0.5) * self.world.cell_size_m
-        if self.sensor_preset == "realistic":
+        preset = self._preset
+        if isinstance(preset, RealisticSensing):
             # one stream per sensor, spawned from np_random: a degradation that changes how
             # many numbers one sensor draws leaves the others' noise as it was
             streams = self.np_random.spawn(4)
             self._sensor_rngs = dict(zip(("lidar", "camera", "imu", "gps"), streams, strict=True))
-            self.suite.reset(start_m, self._sensor_rngs["gps"], self._sensor_rngs["imu"])
+            preset.suite.reset(start_m, self._sensor_rngs["gps"], self._sensor_rngs["imu"])
             to_goal = np.subtract(self.world.goal[:2], self.world.start[:2])
             axis = int(np.argmax(np.abs(to_goal)))
             plan = [0, 0]
             plan[axis] = 1 if to_goal[axis] >= 0 else -1
             self._heading = HEADINGS.index(tuple(plan))
         else:
-            self.suite.reset(start_m)
-        self.pose_fusion.reset(start_m)
-        self.occupancy.reset()
+            preset.suite.reset(start_m)
+        preset.pose_fusion.reset(start_m)
+        preset.occupancy.reset()
         self._sense_state = _Sensing(cell=self.world.start, position_m=start_m)
         self._flown_m = start_m.copy()
         reset_hook = getattr(self.reward_fn, "reset", None)
@@ -640,15 +676,15 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
     # ------------------------------------------------------------------ sensing
     def _sense(
         self,
-        moved_m: Sequence[float],
-        command_m: Sequence[float],
-        true_m: np.ndarray | None = None,
+        moved_m: np.ndarray | Sequence[float],
+        command_m: np.ndarray | Sequence[float],
+        true_m: np.ndarray | Sequence[float] | None = None,
     ) -> None:
         """Update sensors, fusion and the belief after the world moved; ``true_m`` is the true
         position [m] (default: the centre of the drone's voxel)."""
         state, s, rng = self._state, self._sense_state, self.np_random
-        suite = self.suite
-        suite.set_dynamic(state.dynamic)
+        preset = self._preset
+        preset.suite.set_dynamic(state.dynamic)
         c = self.world.cell_size_m
         if true_m is None:
             true_m = [(v + 0.5) * c for v in state.pos]
@@ -656,9 +692,10 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             s.cell = state.pos
             s.position_m = np.array(true_m, dtype=float)
             return
-        if self.sensor_preset == "realistic":
-            self._sense_realistic(command_m, moved_m, np.asarray(true_m, dtype=float))
+        if isinstance(preset, RealisticSensing):
+            self._sense_realistic(preset, command_m, moved_m, np.asarray(true_m, dtype=float))
             return
+        suite = preset.suite
         scan = suite.lidar.measure(suite.grid, state.pos, rng)
         s.frame = None
         s.occluded = False
@@ -670,20 +707,26 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             gps = suite.gps.measure(
                 true_m, suite.gps_drift(state.t), suite.gps_outage(state.t), rng
             )
-            s.position_m = self.pose_fusion.update(gps.position_m, imu.delta_m, command_m, state.t)
+            s.position_m = preset.pose_fusion.update(
+                gps.position_m, imu.delta_m, command_m, state.t
+            )
             s.cell = tuple(
                 min(max(math.floor(v / c), 0), n - 1)
                 for v, n in zip(s.position_m.tolist(), self.world.shape, strict=True)
             )
         elif self.sensing != "multi":
             s.position_m, s.cell = np.array(true_m), state.pos
-        self.occupancy.update(s.cell, scan, s.frame)
+        preset.occupancy.update(s.cell, scan, s.frame)
 
     def _sense_realistic(
-        self, command_m: Sequence[float], moved_m: Sequence[float], true_m: np.ndarray
+        self,
+        preset: RealisticSensing,
+        command_m: np.ndarray | Sequence[float],
+        moved_m: np.ndarray | Sequence[float],
+        true_m: np.ndarray,
     ) -> None:
         """:meth:`_sense` for the ``realistic`` preset (the class doc's "Realistic preset")."""
-        state, s, suite = self._state, self._sense_state, self.suite
+        state, s, suite, ekf = self._state, self._sense_state, preset.suite, preset.pose_fusion
         rngs = self._sensor_rngs
         t = state.t
         cx, cy = float(command_m[0]), float(command_m[1])
@@ -694,9 +737,9 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             if t > 0:
                 imu = suite.imu.measure(moved_m, suite.imu_bias(t), rngs["imu"])
                 move = abs(cx) + abs(cy) + abs(float(command_m[2]))
-                self.pose_fusion.predict(imu.delta_m, t, move)
-            self.pose_fusion.update(fix.position_m)
-            s.position_m = self.pose_fusion.position_m
+                ekf.predict(imu.delta_m, t, move)
+            ekf.update(fix.position_m)
+            s.position_m = ekf.position_m
         else:
             self._gps_used = not np.isnan(fix.position_m).any()
             if self._gps_used:
@@ -724,7 +767,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
                     rngs["camera"],
                 )
             )
-        self.occupancy.update(s.cell, evidence)
+        preset.occupancy.update(s.cell, evidence)
         self.last_evidence = evidence
 
     def visible_voxels(self) -> dict[str, np.ndarray]:
@@ -737,14 +780,16 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         the camera along the current heading). Used to score every sensing mode on the same
         voxels (``nav.perception``).
         """
-        suite, pos = self.suite, self._state.pos
-        size = suite.window.size
-        if self.sensor_preset == "realistic":
+        preset, pos = self._preset, self._state.pos
+        size = preset.suite.window.size
+        if isinstance(preset, RealisticSensing):
+            real = preset.suite
             masks = {
-                "lidar": suite.lidar.visible(suite.grid, suite.materials, pos),
-                "vision": suite.camera.visible(suite.grid, suite.materials, pos, self._heading),
+                "lidar": real.lidar.visible(real.grid, real.materials, pos),
+                "vision": real.camera.visible(real.grid, real.materials, pos, self._heading),
             }
         else:
+            suite = preset.suite
             lidar = suite.lidar
             first, returned, _ = lidar._geometry(suite.grid, pos)
             slot, stop = lidar._slot_flat, first[:, None]
@@ -797,10 +842,11 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
                 x + m[0] - rx : x + m[0] + rx + 1, y + m[1] - ry : y + m[1] + ry + 1, z + m[2]
             ]
             return (plane == DYNAMIC).ravel().astype(float)
-        if self.sensor_preset == "realistic":
+        occupancy = self._preset.occupancy
+        if isinstance(occupancy, EvidenceFusion):
             if self.sensing == "single":
                 return flags
-            return self.occupancy.dynamic_flags(self._sense_state.cell, self.patch_half)
+            return occupancy.dynamic_flags(self._sense_state.cell, self.patch_half)
         frame = self._sense_state.frame
         if frame is not None:
             dyn = frame.labels[self._flag_targets] == DYNAMIC
@@ -831,14 +877,15 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         """
         if self.sensing in ("truth", "single"):
             return np.array([1.0, 0.0, 0.0])
-        if self.sensor_preset == "realistic":
-            w = self.occupancy.weights
+        preset = self._preset
+        if isinstance(preset, RealisticSensing):
+            w = preset.occupancy.weights
             return np.array([w[0], w[1], 0.0]) if w.sum() > 0 else np.array([1.0, 0.0, 0.0])
-        var_l, var_v = self.occupancy.variances().tolist()
+        var_l, var_v = preset.occupancy.variances().tolist()
         if self.sensing == "dual":
             return inverse_variance_weights([var_l, var_v, math.inf])
         fused_var = 1.0 / (1.0 / var_l + 1.0 / var_v)
-        pose_var = self.pose_fusion.variance() / self.world.cell_size_m**2
+        pose_var = preset.pose_fusion.variance() / self.world.cell_size_m**2
         return inverse_variance_weights([var_l, var_v, fused_var + pose_var])
 
     def modality_states(self) -> np.ndarray:
@@ -851,7 +898,8 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         modalities the sensing mode lacks are 0 (``single`` and ``truth``: only lidar, which is
         then the observation). A new array each call.
         """
-        if self.sensor_preset == "realistic":
+        occupancy = self._preset.occupancy
+        if isinstance(occupancy, EvidenceFusion):
             raise ValueError("modality_states: defined for sensor_preset='table1' only")
         states = np.zeros((len(MODALITIES), self.obs_dim), dtype=np.float32)
         if self.sensing in ("truth", "single"):
@@ -859,8 +907,8 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             return states
         occ = self._fields["occupancy"].slice
         states[:] = self._obs
-        states[0, occ] = self.occupancy.sensor_occupancy("lidar", self._patch_in_window)
-        states[1, occ] = self.occupancy.sensor_occupancy("vision", self._patch_in_window)
+        states[0, occ] = occupancy.sensor_occupancy("lidar", self._patch_in_window)
+        states[1, occ] = occupancy.sensor_occupancy("vision", self._patch_in_window)
         states[0, self._fields["dynamic_flags"].slice] = 0.0  # LiDAR has no semantics
         if self.sensing == "dual":
             states[2] = 0.0
@@ -874,14 +922,15 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             weights["lidar"] = float(w[0])
             if len(w) > 1:
                 weights["vision"] = float(w[1])
-        if self.sensor_preset == "realistic" and self.sensing != "truth":
+        pose = self._preset.pose_fusion
+        if isinstance(pose, ErrorStateEkf) and self.sensing != "truth":
             if self.sensing == "multi":
-                gain = self.pose_fusion.gain
+                gain = pose.gain
                 weights["gps"], weights["imu"] = gain, 1.0 - gain
             else:
                 weights["gps"] = 1.0 if self._gps_used else 0.0
-        elif self.sensing == "multi":
-            weights["gps"], weights["imu"] = (float(v) for v in self.pose_fusion.weights)
+        elif isinstance(pose, PoseFusion) and self.sensing == "multi":
+            weights["gps"], weights["imu"] = (float(v) for v in pose.weights)
         info = {
             "t": self._state.t,
             "pose": self._state.pos,
@@ -989,6 +1038,15 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
 
 
 #: Keys of the ``info`` dict (the table in :class:`UAVGridEnv`'s docstring).
+def grid_env(env: gym.Env) -> UAVGridEnv:
+    """The :class:`UAVGridEnv` under ``env``'s wrappers (``env`` itself if unwrapped);
+    ``TypeError`` if ``env`` is another environment."""
+    base = env.unwrapped
+    if not isinstance(base, UAVGridEnv):
+        raise TypeError(f"env: expected a UAVGridEnv (nav/UAVGrid-*), got {type(base).__name__}")
+    return base
+
+
 INFO_KEYS = (
     "t",
     "pose",

@@ -103,6 +103,8 @@ from memcosim.cli import (
 )
 from memcosim.outputs import prepare_out_dir, write_csv, write_figure, write_json
 from nav.agents import DQNAgent, DQNConfig, EpisodeStats, EpsilonSchedule, run_episode
+from nav.agents.dqn import LossName
+from nav.env import grid_env
 from nav.rewards import REWARDS
 from nav.sensors import SENSOR_PRESETS
 
@@ -210,7 +212,7 @@ class TrainSpec:
     lr: float = 5e-4
     epsilon_episodes: int = 100
     hidden: tuple[int, ...] = (64, 64)
-    loss: str = "huber"
+    loss: LossName = "huber"
     train_max_steps: int = 256
     eval_max_steps: int = 128
     eval_every: int = 25
@@ -331,7 +333,7 @@ def optimal_path_length(env: gym.Env, max_time: int = 512) -> int | None:
     dynamic obstacles' known trajectories (dynamic); ``None`` if unreachable."""
     from nav.planners import astar, path_length, spacetime_astar
 
-    world = env.unwrapped.world
+    world = grid_env(env).world
     if len(world.dynamic_positions(0)) == 0:
         return path_length(astar(world.occupancy, world.start, world.goal))
     static = np.asarray(world.occupancy, dtype=bool)
@@ -395,7 +397,7 @@ def greedy_stats(
                     act_input=modality_act_input if decision_fusion else None,
                 )
             )
-            minima.append(int(getattr(env.unwrapped.reward_fn, "local_minima", 0)))
+            minima.append(int(getattr(grid_env(env).reward_fn, "local_minima", 0)))
     finally:
         agent.q_function = previous
     wins = [r.length for r in runs if r.info.get("events", {}).get("goal", False)]
@@ -471,7 +473,7 @@ def run_training(
             "truncated": stats.truncated,
             "epsilon": stats.epsilon,
             "mean_loss": stats.mean_loss,
-            "local_minima": int(getattr(env.unwrapped.reward_fn, "local_minima", 0)),
+            "local_minima": int(getattr(grid_env(env).reward_fn, "local_minima", 0)),
             "env_steps": agent.env_steps,
             "greedy_success": math.nan,
             "greedy_path_length": math.nan,

@@ -18,10 +18,14 @@ from nav.env import (
     MODALITIES,
     SENSING_MODES,
     DefaultReward,
+    RealisticSensing,
+    Table1Sensing,
     UAVGridEnv,
+    grid_env,
     observation_layout,
 )
-from nav.sensors import Degradations
+from nav.fusion import ErrorStateEkf, EvidenceFusion, OccupancyFusion, PoseFusion
+from nav.sensors import Degradations, RealisticSensorConfig, RealisticSuite, SensorSuite
 from nav.world import ACTION_DELTAS, bfs_path
 
 
@@ -332,3 +336,34 @@ def test_named_rewards_come_from_nav_rewards():
     env = UAVGridEnv(sensing="truth", reward="sparse")
     env.reset(seed=0)
     assert env.step(3)[1] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("preset", "parts", "types"),
+    [
+        ("table1", Table1Sensing, (SensorSuite, OccupancyFusion, PoseFusion)),
+        ("realistic", RealisticSensing, (RealisticSuite, EvidenceFusion, ErrorStateEkf)),
+    ],
+)
+def test_each_preset_has_its_own_sensors_and_fusion(preset, parts, types):
+    env = UAVGridEnv(sensor_preset=preset)
+    env.reset(seed=0)
+    assert isinstance(env._preset, parts)
+    assert tuple(map(type, (env.suite, env.occupancy, env.pose_fusion))) == types
+
+
+def test_a_preset_refuses_the_other_presets_sensor_config():
+    with pytest.raises(ValueError, match="sensors: sensor_preset='table1' takes a SensorConfig"):
+        UAVGridEnv(sensors=RealisticSensorConfig())
+
+
+def test_grid_env_finds_the_grid_env_under_wrappers_and_refuses_others():
+    env = gym.make("nav/UAVGrid-v0")
+    assert isinstance(grid_env(env), UAVGridEnv) and grid_env(env) is env.unwrapped
+
+    class Other(gym.Env):
+        observation_space = gym.spaces.Discrete(1)
+        action_space = gym.spaces.Discrete(1)
+
+    with pytest.raises(TypeError, match="env: expected a UAVGridEnv"):
+        grid_env(Other())
