@@ -19,6 +19,8 @@ loaded only when an environment is made):
 ((331,), (0, 31, 2))
 """
 
+from typing import Any
+
 import gymnasium
 
 #: The registered environment ids.
@@ -38,7 +40,7 @@ RANDOM_PHASE_JITTER = 3
 
 def _register() -> None:
     # Movers as CrossingMovers' keyword arguments: importing nav imports no submodule.
-    kwargs = (
+    kwargs: tuple[dict[str, Any], ...] = (
         {"dynamic": False},
         {"dynamic": True},
         {"movers": {}},

@@ -45,7 +45,7 @@ ABLATION_DESIGNS = REWARD_DESIGNS
 #: Learning rates of Table 9.
 LEARNING_RATES = (1e-3, 1e-2, 1e-1)
 #: Run sizes: full and ``--quick``.
-SIZES = {
+SIZES: dict[str, dict[str, Any]] = {  # TrainSpec overrides
     "full": {"episodes": 300, "eval_every": 25, "eval_episodes": 3},
     "quick": {"episodes": 12, "eval_every": 6, "eval_episodes": 1, "train_max_steps": 64},
 }
@@ -223,18 +223,19 @@ def run_experiment(
     else:
         raise ValueError(f"experiment must be 'ablation' or 'lr', got {name!r}")
     size = SIZES["quick" if quick else "full"]
+    run_settings = {**TrainSpec().to_dict(), **size, "seed": None}
+    if name == "ablation":
+        run_settings.update(scenario="static", algo="dqn", reward=None)
+    else:
+        run_settings.update(algo="mdqn", lr=None, scenario=None)
     summary = {
         "experiment": name,
         "quick": quick,
         "seeds": list(seeds),
-        "run_settings": {**TrainSpec().to_dict(), **size, "seed": None},
+        "run_settings": run_settings,
         "table": [{k: _none_if_nan(v) for k, v in row.items()} for row in table.to_dict("records")],
         "command": command,
     }
-    if name == "ablation":
-        summary["run_settings"].update(scenario="static", algo="dqn", reward=None)
-    else:
-        summary["run_settings"].update(algo="mdqn", lr=None, scenario=None)
     write_csv(out_dir / "runs.csv", runs)
     write_csv(out_dir / "episodes.csv", pd.concat(history, ignore_index=True))
     write_csv(out_dir / "table.csv", table)

@@ -138,7 +138,10 @@ class ResidualVariance:
     """
 
     def __init__(
-        self, initial: Sequence[float], smoothing: float, floor: Sequence[float] | None = None
+        self,
+        initial: np.ndarray | Sequence[float],
+        smoothing: float,
+        floor: np.ndarray | Sequence[float] | None = None,
     ) -> None:
         if not 0 < smoothing <= 1:
             raise ValueError(f"smoothing must be in (0, 1], got {smoothing}")
@@ -231,7 +234,7 @@ class PoseFusion:
         self,
         gps_noise_m: float,
         imu_step_variance: Any,
-        bounds_m: Sequence[float],
+        bounds_m: np.ndarray | Sequence[float],
         method: str = "adaptive",
         smoothing: float = 0.2,
     ) -> None:
@@ -250,7 +253,7 @@ class PoseFusion:
         self._last_gps: tuple[float, float, float] | None = None
         self._consistent_steps = 0
 
-    def reset(self, position_m: Sequence[float]) -> None:
+    def reset(self, position_m: np.ndarray | Sequence[float]) -> None:
         """Start from a known pose (the take-off point, variance 0)."""
         self.position_m = np.array(position_m, dtype=float)
         self.tracker.reset()
@@ -272,7 +275,11 @@ class PoseFusion:
         return self._pose_var
 
     def update(
-        self, gps_m: np.ndarray, imu_delta_m: np.ndarray, command_delta_m: Sequence[float], t: int
+        self,
+        gps_m: np.ndarray,
+        imu_delta_m: np.ndarray,
+        command_delta_m: np.ndarray | Sequence[float],
+        t: int,
     ) -> np.ndarray:
         """Fuse one step; returns the fused position [m] (a new array)."""
         # plain-float arithmetic on the three axes: this runs every step
@@ -611,6 +618,8 @@ class OccupancyFusion:
             occ = scan.occupied_counts.take(window_index)
             total = occ + scan.free_counts.take(window_index)
             return np.where(total > 0, occ / np.maximum(total, 1), 0.5)
+        if code is None:  # the step had no vision frame
+            return np.full(len(window_index), 0.5)
         target = self._target_of_voxel.take(window_index)
         z = _Z_OR_UNKNOWN.take(code.take(np.maximum(target, 0)))
         return np.where(target >= 0, z, 0.5)
@@ -653,7 +662,7 @@ class OccupancyFusion:
                 prob = 1.0 / (1.0 + np.exp(-self.fused.log_odds_flat.take(flat_v)))
                 d_l = occ.take(self.vision_index) / np.maximum(total_v, 1) - prob
                 d_v = z_v - prob
-                var = self.tracker.update(
+                var: np.ndarray | list[float] = self.tracker.update(
                     (float((d_l * d_l) @ both) / n, float((d_v * d_v) @ both) / n)
                 )
             else:
@@ -908,7 +917,7 @@ class ErrorStateEkf:
         self._Q[9:12, 9:12] = np.diag(self.sigma_g2 * (1.0 - self.phi**2))
         self.reset(np.zeros(3))
 
-    def reset(self, position_m: Sequence[float]) -> None:
+    def reset(self, position_m: np.ndarray | Sequence[float]) -> None:
         """Known position and zero velocity error (variance 0), zero bias estimates with their
         priors."""
         self.x = np.concatenate([np.asarray(position_m, dtype=float), np.zeros(9)])
@@ -925,7 +934,7 @@ class ErrorStateEkf:
         """Mean position variance per axis [m^2]."""
         return float(np.trace(self.P[:3, :3]) / 3.0)
 
-    def predict(self, imu_delta_m: Sequence[float], t: int, move_m: float) -> None:
+    def predict(self, imu_delta_m: np.ndarray | Sequence[float], t: int, move_m: float) -> None:
         """Propagate over one step with the IMU displacement ``imu_delta_m`` [m] (``t`` and
         ``move_m`` [m] for the IMU's noise model)."""
         self.x = self.F @ self.x
@@ -934,7 +943,7 @@ class ErrorStateEkf:
         q[0:3, 0:3] = float(self._imu_var(t, move_m)) * np.eye(3)
         self.P = self.F @ self.P @ self.F.T + q
 
-    def update(self, gps_m: Sequence[float]) -> bool:
+    def update(self, gps_m: np.ndarray | Sequence[float]) -> bool:
         """Fold in a GNSS fix (``nan``: none); returns whether it was accepted."""
         z = np.asarray(gps_m, dtype=float)
         self.gain, self.rejected = 0.0, False

@@ -445,7 +445,8 @@ class HardwareAwareAgent(DQNAgent):
         h = obs
         for module in self.online:
             if isinstance(module, nn.Linear):
-                w, b = module.weight, module.bias
+                w: torch.Tensor = module.weight
+                b: torch.Tensor = module.bias
                 both = torch.cat([w.detach(), b.detach()[:, None]], dim=1)
                 states = next(chip, None)
                 if states is not None:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -52,6 +52,8 @@ class FeatureGate(nn.Module):
 
     Shapes: input (B, obs_dim), output (B, obs_dim), the flags block replaced by f.
     """
+
+    plane_index: torch.Tensor  # a buffer: the level plane's indices in the observation
 
     def __init__(self, layout: Sequence[ObservationField]) -> None:
         super().__init__()
@@ -120,12 +122,16 @@ class MultiModalAgent(DQNAgent):
     @property
     def feature_gate(self) -> FeatureGate:
         """The online network's gate."""
-        return self.online[0]
+        gate = self.online[0]
+        if not isinstance(gate, FeatureGate):
+            raise TypeError(f"online network starts with {type(gate).__name__}, not FeatureGate")
+        return gate
 
     @property
     def mlp(self) -> nn.Sequential:
         """The online Linear/ReLU stack after the gate."""
-        return self.online[1:]
+        # a Sequential's slice is a Sequential; torch types __getitem__ as Sequential | Module
+        return cast(nn.Sequential, self.online[1:])
 
     def linear_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """``(weight, bias)`` of the MLP's Linear layers (the gate's excluded)."""

@@ -64,6 +64,7 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -233,7 +234,7 @@ def _degradations(kind: str, args: argparse.Namespace) -> Degradations:
 
 def run_episode(
     env: UAVGridEnv, pilot: Pilot, seed: int
-) -> tuple[dict[str, float], list[dict[str, float]]]:
+) -> tuple[dict[str, Any], list[dict[str, float]]]:
     """Fly one episode; returns its summary row and its step rows (without run labels)."""
     _, info = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -300,7 +301,7 @@ def run_episode(
     occupied_in_mask = static & mask
     n_occ = int(occupied_in_mask.sum())
     n_mask = int(mask.sum())
-    summary = {
+    summary: dict[str, Any] = {
         "steps": int(env.state.t),
         "reached_goal": reached,
         "iou": _pooled(frame["intersection"], frame["union"]),
@@ -359,14 +360,15 @@ def _common_scores(e: pd.DataFrame) -> dict[str, float | int]:
 def _contract(per_run: dict, episodes: pd.DataFrame) -> dict:
     """``modes`` (clean runs of single, dual, multi on the first map) and ``sensors`` (the
     unique-voxel fractions over those runs' episodes)."""
-    keys = ("iou_common", "iou_common_ci95", "coverage", "coverage_ci95", "pose_error_m")
+    keys: tuple[str, ...] = ("iou_common", "iou_common_ci95", "coverage", "coverage_ci95")
+    keys += ("pose_error_m",)
     keys += ("pose_error_m_ci95", "dynamic_iou", "dynamic_iou_ci95", "n_episodes")
     keys += ("iou_common_true_pose", "iou_common_true_pose_ci95", "coverage_true_pose")
     keys += ("coverage_true_pose_ci95",)
     out: dict = {}
     clean = [r for r in per_run.values() if r["degradation"] == "none"]
     first_map = clean[0]["map"] if clean else None
-    modes = {}
+    modes: dict[str, dict[str, Any]] = {}
     for name, r in per_run.items():
         if r["degradation"] == "none" and r["map"] == first_map and r["fusion"] == "adaptive":
             modes.setdefault(r["sensing"], {"run": name, **{k: r[k] for k in keys}})
@@ -406,7 +408,7 @@ def _variance(values: pd.Series) -> float:
     return float(values.var(ddof=1)) if len(values) > 1 else 0.0
 
 
-def _figure(episodes: pd.DataFrame, steps: pd.DataFrame, args: argparse.Namespace):
+def _figure(episodes: pd.DataFrame, steps: pd.DataFrame, args: argparse.Namespace) -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -549,7 +551,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from tqdm import tqdm
 
     bar = tqdm(total=len(runs) * args.episodes, disable=not show, desc="perception", unit="ep")
-    episode_rows, step_rows = [], []
+    episode_rows: list[dict[str, Any]] = []
+    step_rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     for run in runs:
         env = UAVGridEnv(
@@ -564,14 +567,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         pilot = Pilot(env, args.explore)
         for k in range(args.episodes):
             seed = args.seed + k
-            summary, rows = run_episode(env, pilot, seed)
+            scores, rows = run_episode(env, pilot, seed)
             labels = {
                 "run": run.name,
                 "sensing": run.sensing,
                 "fusion": run.fusion,
                 "degradation": run.degradation,
             }
-            episode_rows.append({**labels, "episode": k, "seed": seed, **summary})
+            episode_rows.append({**labels, "episode": k, "seed": seed, **scores})
             step_rows.extend({"run": run.name, "episode": k, **r} for r in rows)
             bar.update()
     bar.close()
@@ -581,7 +584,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_csv(out / "steps.csv", steps)
     write_figure(out / "perception.png", _figure(episodes, steps, args))
 
-    per_run = {}
+    per_run: dict[str, dict[str, Any]] = {}
     for run in runs:
         e = episodes[episodes["run"] == run.name]
         per_run[run.name] = {

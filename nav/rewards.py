@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt
@@ -171,8 +171,7 @@ class _Base:
         if self.window < 2 or self.revisits < 2 or not self.min_progress > 0:
             raise ValueError("window and revisits must be >= 2 and min_progress > 0")
         self._monitor = _ProgressMonitor(self.window, self.min_progress, self.revisits)
-        self._geometry: _Geometry | None = None
-        self._world: World | None = None
+        self._geometry: _Geometry | None = None  # of the world of the last reset
 
     @property
     def local_minima(self) -> int:
@@ -180,8 +179,8 @@ class _Base:
         return self._monitor.count
 
     def reset(self, world: World, state: WorldState, rng: np.random.Generator) -> None:
-        if self._world is not world:
-            self._world, self._geometry = world, _Geometry(world)
+        if self._geometry is None or self._geometry.world is not world:
+            self._geometry = _Geometry(world)
         self._rng = rng
         self._monitor.reset()
         self._on_reset(state)
@@ -190,10 +189,14 @@ class _Base:
         """Design-specific episode start."""
 
     @property
-    def world(self) -> World:
-        if self._world is None:
+    def _geo(self) -> _Geometry:
+        if self._geometry is None:
             raise RuntimeError("call reset(world, state, rng) before the first step")
-        return self._world
+        return self._geometry
+
+    @property
+    def world(self) -> World:
+        return self._geo.world
 
     def __call__(
         self, prev: WorldState, action: int, state: WorldState, events: StepEvents
@@ -237,7 +240,7 @@ class Basic(_Base):
     def _dense(self, prev: WorldState, state: WorldState, in_minimum: bool) -> float:
         goal = self.world.goal
         approach = _dist(prev.pos, goal) - _dist(state.pos, goal)
-        d_obs, _ = self._geometry.obstacle(state)
+        d_obs, _ = self._geo.obstacle(state)
         near = self.obstacle_penalty if d_obs < self.d_safe else 0.0
         return self.eta_progress * approach - near - self.step_penalty
 
@@ -260,7 +263,7 @@ class APF(_Base):
 
     def _dense(self, prev: WorldState, state: WorldState, in_minimum: bool) -> float:
         d_goal = _dist(state.pos, self._attraction_target())
-        d_obs, _ = self._geometry.obstacle(state)
+        d_obs, _ = self._geo.obstacle(state)
         repulsion = self.eta_rep * math.exp(-self.kappa * d_obs) if d_obs <= self.d0 else 0.0
         return -self.eta_att * d_goal - repulsion
 
@@ -339,7 +342,7 @@ class ImprovedAPF(APF):
                 self._virtual = None
         target = self._attraction_target()
         d_goal = _dist(state.pos, target)
-        d_obs, away = self._geometry.obstacle(state)
+        d_obs, away = self._geo.obstacle(state)
         repulsion = smoothed_repulsion(d_obs, self.d0, self.rho_s, self.k_smooth, self.lambda_rep)
         if repulsion > 0:
             to_goal = np.asarray(self.world.goal, dtype=float) - np.asarray(state.pos, dtype=float)
@@ -370,7 +373,7 @@ class PotentialShaped(_Base):
     def potential(self, state: WorldState) -> float:
         """Φ(s) = −(½·λ_att·d(q, q_g)² + U_rep(q)) for a non-terminal state."""
         d_goal = _dist(state.pos, self.world.goal)
-        d_obs, _ = self._geometry.obstacle(state)
+        d_obs, _ = self._geo.obstacle(state)
         u_rep = 0.0
         if d_obs <= self.d0:
             u_rep = 0.5 * self.lambda_rep * (1.0 / max(d_obs, 0.5) - 1.0 / self.d0) ** 2
@@ -423,7 +426,7 @@ REWARDS: dict[str, type[_Base]] = {
 }
 
 
-def make_reward(name: str, **params: float) -> _Base:
+def make_reward(name: str, **params: Any) -> _Base:
     """A reward design by name, with parameters overriding its defaults."""
     try:
         cls = REWARDS[name]

@@ -71,7 +71,7 @@ import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import NamedTuple
+from typing import NamedTuple, TypedDict
 
 import numpy as np
 
@@ -253,7 +253,8 @@ class World:
         self.heights.setflags(write=False)
         self.occupancy = hm.occupancy()
         self.occupancy.setflags(write=False)
-        self.shape: Cell = tuple(int(n) for n in self.occupancy.shape)  # type: ignore[assignment]
+        nx, ny, nz = self.occupancy.shape
+        self.shape: Cell = (int(nx), int(ny), int(nz))
         default_start = (*hm.start, hm.flight_level)
         default_goal = (*hm.goal, hm.flight_level)
         self.start: Cell = self._free_cell(default_start if start is None else start, "start")
@@ -411,7 +412,7 @@ class World:
         collision_dynamic = inside or swap
         goal = new == self.goal and not (collision_static or collision_dynamic)
         events = StepEvents(collision_static, collision_dynamic, swap, boundary, goal)
-        return WorldState(state.t + 1, new, after), events  # type: ignore[arg-type]
+        return WorldState(state.t + 1, new, after), events
 
 
 # ------------------------------------------------------------------ crossing movers
@@ -486,7 +487,7 @@ class CrossingMovers:
         rng = np.random.default_rng(self.seed) if rng is None else rng
         path = astar(world.occupancy, world.start, world.goal)
         n = 0 if path is None else len(path) - 1
-        if n - self.margin < self.margin + self.count - 1:
+        if path is None or n - self.margin < self.margin + self.count - 1:
             raise ValueError(
                 f"movers.count: the static optimum ({n} steps) is too short for {self.count} "
                 f"movers {self.margin} steps from its ends"
@@ -629,7 +630,21 @@ def bfs_path(occupancy: np.ndarray, start: Sequence[int], goal: Sequence[int]) -
 
 
 # ------------------------------------------------------------------- command line
-def map_summary(map_: HeightMap | str | os.PathLike[str] | None = None) -> dict[str, object]:
+class MapSummary(TypedDict):
+    """What :func:`map_summary` returns (JSON-ready): shape [voxels], cell size [m], cells."""
+
+    map: str
+    shape: list[int]
+    cell_size_m: float
+    flight_level: int
+    start: list[int]
+    goal: list[int]
+    manhattan_steps: int
+    optimal_path_steps: int | None
+    static_voxels: int
+
+
+def map_summary(map_: HeightMap | str | os.PathLike[str] | None = None) -> MapSummary:
     """Size, start, goal and BFS optimal path length of a map (the bundled default if ``None``)."""
     world = World(map_)
     length = bfs_path_length(world.occupancy, world.start, world.goal)
@@ -790,11 +805,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
-    nx, ny, nz = summary["shape"]  # type: ignore[misc]
+    nx, ny, nz = summary["shape"]
     length = summary["optimal_path_steps"]
     print(
         f"map {summary['map']}: {nx} x {ny} x {nz} voxels of {summary['cell_size_m']:g} m, "
-        f"start {tuple(summary['start'])}, goal {tuple(summary['goal'])}"  # type: ignore[arg-type]
+        f"start {tuple(summary['start'])}, goal {tuple(summary['goal'])}"
     )
     if length is None:
         print("optimal path length: none (goal unreachable)")

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import importlib.util
 import os
 import platform
@@ -627,12 +628,11 @@ def _planned(
         plan = producers(sizes, seed, work)
     else:
         plan = [Producer(n, "", ()) for n in ("perception", "ablation", "lr")]
-        for config in (
-            f"{e}_{m}" for e in ("static", "dynamic") for m in ("memristive", "digital")
-        ):
+        for env, mode in ((e, m) for e in ("static", "dynamic") for m in ("memristive", "digital")):
+            config = f"{env}_{mode}"
             flown = re.compile(rf"^{config}_(p\d+_)?chip\d+$")
             found = sorted(d.name for d in work.iterdir() if d.is_dir() and flown.match(d.name))
-            names = found or [chip_producer(*config.split("_"), 0)]
+            names = found or [chip_producer(env, mode, 0)]
             plan.extend(Producer(n, "", ()) for n in names)
     if only is None:
         return plan
@@ -681,20 +681,20 @@ def make_figures(
     none = Outcome("none", out_dir / "none", "absent")
     for table in tables:
         slug = table.slug
-        add(slug, lambda t=table: fg.bars(t, out_dir), "")
+        add(slug, functools.partial(fg.bars, table, out_dir), "")
         if slug == "table3_perception":
             add(slug, lambda: fg.iou_episodes(outcomes.get("perception", none), out_dir),
                 "IoU per episode: no nav.perception episodes.csv")  # fmt: skip
         if slug in ("table6_static", "table8_dynamic"):
             env = "static" if slug == "table6_static" else "dynamic"
             runs = _flights(env)(outcomes)
-            add(slug, lambda s=slug, r=runs: fg.energy_components(s, r, out_dir),
+            add(slug, functools.partial(fg.energy_components, slug, runs, out_dir),
                 "energy by component: no memristive ledger.csv")  # fmt: skip
-            add(slug, lambda s=slug, r=runs: fg.flight(s, r, out_dir),
+            add(slug, functools.partial(fg.flight, slug, runs, out_dir),
                 "trajectory: no cosim.run steps.csv")  # fmt: skip
         if slug in ("table4_ablation", "table9_learning_rate"):
             name = "ablation" if slug == "table4_ablation" else "lr"
-            add(slug, lambda s=slug, n=name: fg.learning(s, outcomes.get(n, none), out_dir),
+            add(slug, functools.partial(fg.learning, slug, outcomes.get(name, none), out_dir),
                 "learning curves: no episodes.csv with greedy evaluations")  # fmt: skip
     return drawn, missing
 

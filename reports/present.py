@@ -340,10 +340,10 @@ def view_html(slug: str, frame: pd.DataFrame) -> str:
         for record in records:
             if not any(_finite(record.get(q.ours)) for q in extra):
                 continue
-            cells = "".join(
+            tds = "".join(
                 f'<td class="ours">{escape(_value(record, q, q.ours, True))}</td>' for q in extra
             )
-            rows.append(f'<tr><td class="key">{escape(_row_label(record, key))}</td>{cells}</tr>')
+            rows.append(f'<tr><td class="key">{escape(_row_label(record, key))}</td>{tds}</tr>')
         if rows:
             parts.append(
                 '<p class="small">Further figures of ours (no column in the paper):</p>'

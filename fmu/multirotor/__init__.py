@@ -20,10 +20,11 @@ from __future__ import annotations
 import contextlib
 import math
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 INPUTS = ("x_sp", "y_sp", "z_sp", "yaw_sp")
 OUTPUTS = (
@@ -120,7 +121,9 @@ class Multirotor:
         self._initialized = False
         self._fresh = True
 
-        def _log(_env, _name, status, _category, message):  # C callback: never raise
+        def _log(  # C callback: never raise
+            _env: Any, _name: bytes, status: int, _category: bytes, message: bytes
+        ) -> None:
             try:
                 self._messages.append(message.decode("utf-8", "replace"))
                 del self._messages[:-20]
@@ -146,7 +149,7 @@ class Multirotor:
 
     # -- FMI calls ------------------------------------------------------------------------
 
-    def _call(self, function, *args, **kwargs):
+    def _call(self, function: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
         from fmpy.fmi1 import FMICallException
 
         self._messages.clear()
@@ -180,8 +183,7 @@ class Multirotor:
 
         ``params`` (if given) update the parameters kept from earlier calls.
         """
-        if self._slave is None:
-            raise FMUError("the FMU has been closed")
+        slave = self._open_slave()
         merged = dict(self.params)
         if params:
             merged.update(self._check_params(params))
@@ -191,7 +193,6 @@ class Multirotor:
                 raise ValueError(f"start pose must be finite, got {tuple(start)}")
             merged.update(x0=x, y0=y, z0=z, yaw0=yaw)
         pose = [merged.get(n, self.defaults[n]) for n in ("x0", "y0", "z0", "yaw0")]
-        slave = self._slave
         if not self._fresh:
             self._call(slave.reset)
         self._fresh = False
@@ -211,8 +212,14 @@ class Multirotor:
         self.state = self._read()
         return self.state
 
+    def _open_slave(self) -> Any:
+        """The FMU instance (fmpy's FMU2Slave); ``FMUError`` once :meth:`close` ran."""
+        if self._slave is None:
+            raise FMUError("the FMU has been closed")
+        return self._slave
+
     def _read(self) -> MultirotorState:
-        values = self._call(self._slave.getReal, self._out_vr)
+        values = self._call(self._open_slave().getReal, self._out_vr)
         return MultirotorState(self.time, *values)
 
     def step(self, setpoint: Sequence[float], dt: float) -> MultirotorState:
@@ -220,15 +227,13 @@ class Multirotor:
 
         ``dt`` must be a whole number of internal sub-steps (``h_internal``, 1 ms by default).
         """
-        if self._slave is None:
-            raise FMUError("the FMU has been closed")
+        slave = self._open_slave()
         sp = [float(v) for v in setpoint]
         if len(sp) != 4 or not all(math.isfinite(v) for v in sp):
             raise ValueError(f"setpoint must be 4 finite numbers (x, y, z, yaw), got {setpoint}")
         n = round(dt / self.h)
         if n < 1 or abs(n * self.h - dt) > 1e-9 * max(1.0, dt):
             raise ValueError(f"dt must be a positive multiple of h_internal={self.h}, got {dt}")
-        slave = self._slave
         self._call(slave.setReal, self._in_vr, sp)
         self._call(slave.doStep, self.time, dt)
         self._substeps += n
@@ -238,7 +243,7 @@ class Multirotor:
 
     def get_fmu_state(self) -> bytes:
         """The FMU's complete state, serialized (restore with :meth:`set_fmu_state`)."""
-        slave = self._slave
+        slave = self._open_slave()
         handle = self._call(slave.getFMUstate)
         try:
             return bytes(self._call(slave.serializeFMUstate, handle))
@@ -247,7 +252,7 @@ class Multirotor:
 
     def set_fmu_state(self, data: bytes, time: float) -> MultirotorState:
         """Restore a state from :meth:`get_fmu_state` taken at model time ``time``."""
-        slave = self._slave
+        slave = self._open_slave()
         handle = self._call(slave.deSerializeFMUstate, bytes(data))
         try:
             self._call(slave.setFMUstate, handle)

@@ -695,7 +695,7 @@ def clip_gradients(params: Iterable[nn.Parameter], max_norm: float | None) -> fl
     training step).
     """
     params = [p for p in params if p.grad is not None]
-    total = nn.utils.get_total_norm([p.grad for p in params], foreach=True)
+    total = nn.utils.get_total_norm([p.grad for p in params if p.grad is not None], foreach=True)
     norm = float(total)
     if max_norm is not None and norm + 1e-6 > max_norm:
         nn.utils.clip_grads_with_norm_(params, max_norm, total, foreach=True)

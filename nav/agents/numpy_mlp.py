@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator, Sequence
+from typing import TypeGuard
 
 import numpy as np
 import torch
@@ -73,10 +74,11 @@ def plain_linears(net: nn.Module) -> list[nn.Linear] | None:
     on), else ``None``."""
     if not isinstance(net, nn.Sequential) or len(net) % 2 == 0:
         return None
-    linears = list(net[::2])
-    if not all(type(m) is nn.Linear and m.bias is not None for m in linears):
+    modules = list(net)
+    linears = [m for m in modules[::2] if type(m) is nn.Linear and m.bias is not None]
+    if len(linears) != len(modules[::2]):
         return None
-    if not all(type(m) is nn.ReLU for m in net[1::2]):
+    if not all(type(m) is nn.ReLU for m in modules[1::2]):
         return None
     params = [p for m in linears for p in (m.weight, m.bias)]
     if any(p.dtype != torch.float32 or p.device.type != "cpu" for p in params):
@@ -97,7 +99,7 @@ class LayerViews:
     def __init__(self) -> None:
         self._key: tuple[int, ...] = ()
         self._held: list[object] = []  # keeps the objects behind the key's ids alive
-        self._params: list[nn.Parameter] = []
+        self._params: list[torch.Tensor] = []
         self._layers: list[Layer] | None = None
 
     def of(self, net: nn.Module) -> list[Layer] | None:
@@ -116,7 +118,7 @@ class LayerViews:
         return self._layers
 
     @property
-    def parameters(self) -> list[nn.Parameter]:
+    def parameters(self) -> list[torch.Tensor]:
         """The parameters behind the current views (``[W₁, b₁, W₂, …]``; empty for ``None``)."""
         return self._params
 
@@ -177,7 +179,7 @@ class FlatAdam:
     parameter group of plain Adam (no weight decay, AMSGrad, maximisation or a tensor lr).
     """
 
-    def __init__(self, optimizer: torch.optim.Adam, params: Sequence[nn.Parameter]) -> None:
+    def __init__(self, optimizer: torch.optim.Adam, params: Sequence[torch.Tensor]) -> None:
         self.optimizer = optimizer
         self.params = list(params)
         self._numpy_params = [p.detach().numpy().reshape(-1) for p in self.params]
@@ -194,7 +196,9 @@ class FlatAdam:
         self._flatten_state()
 
     @staticmethod
-    def fits(optimizer: torch.optim.Optimizer, params: Sequence[nn.Parameter]) -> bool:
+    def fits(
+        optimizer: torch.optim.Optimizer, params: Sequence[torch.Tensor]
+    ) -> TypeGuard[torch.optim.Adam]:
         """True when ``optimizer`` is plain single-group Adam over exactly ``params``."""
         if type(optimizer) is not torch.optim.Adam or len(optimizer.param_groups) != 1:
             return False

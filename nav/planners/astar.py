@@ -151,7 +151,10 @@ def bfs_distances(occupancy: np.ndarray, source: Sequence[int]) -> np.ndarray:
 
 
 def is_valid_path(
-    occupancy: np.ndarray, path: Sequence[Sequence[int]], start=None, goal=None
+    occupancy: np.ndarray,
+    path: Sequence[Sequence[int]],
+    start: Sequence[int] | None = None,
+    goal: Sequence[int] | None = None,
 ) -> bool:
     """True if ``path`` is 6-connected, in bounds, free of obstacles, and (when given) runs
     from ``start`` to ``goal``."""

@@ -227,17 +227,17 @@ def first_collision(
     dyn = (
         dynamic
         if isinstance(dynamic, DynamicOccupancy)
-        else DynamicOccupancy(dynamic, tuple(shape))
+        else DynamicOccupancy(dynamic, (int(shape[0]), int(shape[1]), int(shape[2])))
     )
-    cells = [tuple(int(v) for v in c) for c in path]
+    cells: list[Cell] = [(int(x), int(y), int(z)) for x, y, z in path]
     for k, c in enumerate(cells):
         if c in dyn.cells(t0 + k):
-            return k, c  # type: ignore[return-value]
+            return k, c
         if (
             k > 0
             and c != cells[k - 1]
             and c in dyn.cells(t0 + k - 1)
             and cells[k - 1] in dyn.cells(t0 + k)
         ):
-            return k, c  # type: ignore[return-value]
+            return k, c
     return None

@@ -62,8 +62,8 @@ class TLBOResult:
 
 def tlbo_minimize(
     cost: Callable[[np.ndarray], float],
-    lower: Sequence[float],
-    upper: Sequence[float],
+    lower: np.ndarray | Sequence[float],
+    upper: np.ndarray | Sequence[float],
     *,
     population: int = 30,
     iterations: int = 100,

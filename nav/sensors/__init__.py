@@ -203,7 +203,7 @@ def beam_directions(n_azimuth: int, elevations_deg: Sequence[float]) -> np.ndarr
 
 
 # ============================================================================ parameters
-def _check(condition: bool, message: str) -> None:
+def _check(condition: bool | np.bool_, message: str) -> None:
     if not condition:
         raise ValueError(message)
 
@@ -460,15 +460,14 @@ class LabelGrid:
         occ = np.asarray(occupancy, dtype=bool)
         self.shape = occ.shape
         self.margin = np.asarray(margin, dtype=np.int64)
-        padded = np.full(np.array(occ.shape) + 2 * self.margin, OUTSIDE, dtype=np.int8)
+        nx, ny, nz = (int(n) for n in np.array(occ.shape) + 2 * self.margin)
+        padded = np.full((nx, ny, nz), OUTSIDE, dtype=np.int8)
         inner = tuple(slice(m, m + n) for m, n in zip(self.margin, occ.shape, strict=True))
         padded[inner] = np.where(occ, STATIC, FREE)
         self._static = padded.ravel().copy()
         self.flat = padded.ravel()
         self.padded_shape = padded.shape
-        self.strides = np.array(
-            [padded.shape[1] * padded.shape[2], padded.shape[2], 1], dtype=np.int64
-        )
+        self.strides = np.array([ny * nz, nz, 1], dtype=np.int64)
         self._column = np.arange(occ.shape[2], dtype=np.int64)
         self._dynamic_idx = np.zeros(0, dtype=np.int64)
         self._dynamic_key: tuple = ()
@@ -839,7 +838,9 @@ class Imu:
         self.step_s = float(step_s)
         self.reset(np.zeros(3))
 
-    def reset(self, position_m: Sequence[float], rng: np.random.Generator | None = None) -> None:
+    def reset(
+        self, position_m: np.ndarray | Sequence[float], rng: np.random.Generator | None = None
+    ) -> None:
         """Zero the biases (or, given ``rng``, draw the accelerometer's from
         ``accel_bias_init_m_s2``), the velocity and yaw errors; dead reckoning restarts at
         ``position_m``."""
@@ -865,7 +866,7 @@ class Imu:
 
     def measure(
         self,
-        delta_true_m: np.ndarray,
+        delta_true_m: np.ndarray | Sequence[float],
         extra_bias_m_s2: Sequence[float] | None,
         rng: np.random.Generator,
     ) -> ImuReading:
@@ -910,7 +911,7 @@ class Gps:
 
     def measure(
         self,
-        position_m: np.ndarray,
+        position_m: np.ndarray | Sequence[float],
         drift_m_per_step: Sequence[float] | None,
         outage: bool,
         rng: np.random.Generator,
@@ -977,7 +978,7 @@ class SensorSuite:
         self.gps = Gps(c.gps)
         self._occlusion_left = 0
 
-    def reset(self, position_m: Sequence[float]) -> None:
+    def reset(self, position_m: np.ndarray | Sequence[float]) -> None:
         """Reset the stateful sensors (IMU biases and dead reckoning, GPS drift, occlusions)."""
         self.imu.reset(position_m)
         self.gps.reset()

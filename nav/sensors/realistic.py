@@ -91,7 +91,7 @@ PLAIN, GLASS, TEXTURELESS = 0, 1, 2
 HEADINGS = ((1, 0), (0, 1), (-1, 0), (0, -1))
 
 
-def _logit(p: np.ndarray | float) -> np.ndarray | float:
+def _logit(p: np.ndarray) -> np.ndarray:
     return np.log(p / (1.0 - p))
 
 
@@ -248,7 +248,7 @@ class StereoCameraParams:
         """Focal length f [px]."""
         return 0.5 * self.image_width_px / math.tan(math.radians(self.hfov_deg) / 2.0)
 
-    def depth_sigma_m(self, depth_m: np.ndarray | float) -> np.ndarray | float:
+    def depth_sigma_m(self, depth_m: np.ndarray | float) -> np.ndarray:
         """Depth noise sigma_z = z^2 sigma_d / (f B) [m] at depth ``depth_m`` [m] ([3]_)."""
         return np.asarray(depth_m) ** 2 * self.subpixel_px / (self.focal_px * self.baseline_m)
 
@@ -780,7 +780,7 @@ class RealisticSuite:
 
     def reset(
         self,
-        position_m: Sequence[float],
+        position_m: np.ndarray | Sequence[float],
         gps_rng: np.random.Generator,
         imu_rng: np.random.Generator | None = None,
     ) -> None:

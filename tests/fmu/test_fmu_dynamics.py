@@ -353,3 +353,17 @@ def test_a_thrust_loss_beyond_the_vertical_acceleration_limit_is_a_fall(fmu_file
     fell = simulate(fmu_file, stop=30.0, interval=1.0, thrust_loss=0.18)[-1]
     assert held["z"] + 10.0 < 1.0 and held["vz"] == pytest.approx(0.0, abs=1e-6)
     assert fell["z"] + 10.0 > 5.0 and fell["vz"] > 0.1
+
+
+def test_a_closed_fmu_refuses_every_call(fmu_file: Path) -> None:
+    vehicle = Multirotor(fmu=fmu_file)
+    state = vehicle.get_fmu_state()
+    vehicle.close()
+    for call in (
+        lambda: vehicle.step((0.0, 0.0, -1.0, 0.0), 0.1),
+        lambda: vehicle.reset(),
+        vehicle.get_fmu_state,
+        lambda: vehicle.set_fmu_state(state, 0.0),
+    ):
+        with pytest.raises(FMUError, match="the FMU has been closed"):
+            call()

@@ -163,6 +163,16 @@ def test_a_degraded_vision_loses_weight_over_time_only_with_adaptive_weights():
     assert scores["adaptive"] > scores["fixed"]
 
 
+def test_a_step_without_a_vision_frame_leaves_vision_unobserved():
+    suite, fusion, _occ = make_fusion()
+    cell, rng = (11, 11, 2), np.random.default_rng(0)
+    fusion.update(cell, suite.lidar.measure(suite.grid, cell, rng))
+    index = np.arange(suite.window.size)
+    assert np.all(fusion.sensor_occupancy("vision", index) == 0.5)
+    lidar = fusion.sensor_occupancy("lidar", index)
+    assert np.any(lidar == 1.0) and np.any(lidar == 0.0)  # LiDAR saw the block and the gap
+
+
 def test_lidar_only_fusion_builds_the_obstacle_and_rejects_vision_frames():
     occ = np.zeros((24, 24, 6), dtype=bool)
     occ[14:16, 8:16, :4] = True
