@@ -27,6 +27,8 @@ import numbers
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 _KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
 
 
@@ -118,7 +120,7 @@ def check(name: str, value: Any, bounds: Bounds = FINITE, *, allow_none: bool = 
     return float(value) if bounds.kind is float else value
 
 
-def require(condition: bool, message: str) -> None:
+def require(condition: bool | np.bool_, message: str) -> None:
     """A ``ValueError`` with ``message`` (one line naming the field) unless ``condition``."""
     if not condition:
         raise ValueError(message)
