@@ -19,6 +19,8 @@ file                          producer(s)                                       
                               ``cosim.sweep`` stuck-at folder's ``sweep.csv``
 ``deadlines_sweep.csv``       with ``--sweep DIR``: :mod:`reports.deadlines`, from a
                               decision-period sweep folder's ``sweep.csv``
+``sensing_sweep.csv``         with ``--sweep DIR``: :mod:`reports.sensing_modes`, from a
+                              per-sensing-mode training sweep folder's ``sweep.csv``
 ``producers.csv``             every producer run: command, exit status, time, reason
 ``report.html``               all of the above, with figures inlined as base64 PNG
 ``build.json``                sizes, seed, versions, the producer runs
@@ -69,6 +71,7 @@ from memcosim.provenance import cpu_model, git_commit, package_versions
 from reports.deadlines import deadlines_section, read_deadline_sweeps
 from reports.faults import faults_section, read_sweeps
 from reports.paper import TABLE6, TABLE8
+from reports.sensing_modes import read_sensing_sweeps, sensing_section
 from reports.sweeps import sections_of
 from reports.tables import (
     HOST_TIME_COLUMNS,
@@ -504,7 +507,9 @@ def build(
         (:mod:`reports.sweeps`): a stuck-at sweep adds "M-DQN against stuck-at rate" and
         ``faults_sweep.csv`` (:mod:`reports.faults`), a decision-period sweep "Deadlines and
         success against the decision period" and ``deadlines_sweep.csv``
-        (:mod:`reports.deadlines`); none: no such sections.
+        (:mod:`reports.deadlines`), a sensing-mode training sweep "Policies trained per
+        sensing mode" and ``sensing_sweep.csv`` (:mod:`reports.sensing_modes`); none: no such
+        sections.
 
     Returns
     -------
@@ -524,6 +529,7 @@ def build(
         for name, read, make in (
             ("faults", read_sweeps, faults_section),
             ("deadlines", read_deadline_sweeps, deadlines_section),
+            ("sensing", read_sensing_sweeps, sensing_section),
         )
         if name in by_section
     ]
@@ -738,7 +744,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument(
         "--sweep", dest="sweeps", action="append", default=[], metavar="DIR",
-        help="a cosim.sweep folder (repeatable): a stuck-at or decision-period sweep adds its "
+        help="a cosim.sweep folder (repeatable): a stuck-at, decision-period or sensing-mode "
+        "sweep adds its "
         "section",
     )  # fmt: skip
     return parser

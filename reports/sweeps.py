@@ -3,8 +3,9 @@ section each one feeds.
 
 A ``python -m cosim.sweep`` folder holds ``sweep.csv``, one row per point with a column per
 swept field. The section a folder feeds is decided by its content, by the field it sweeps
-(:data:`SECTION_FIELDS`): the stuck-at rate (:mod:`reports.faults`) or the decision period
-(:mod:`reports.deadlines`). Each folder feeds one section.
+(:data:`SECTION_FIELDS`): the stuck-at rate (:mod:`reports.faults`), the decision period
+(:mod:`reports.deadlines`) or the sensing mode (:mod:`reports.sensing_modes`). Each folder
+feeds one section.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import pandas as pd
 SECTION_FIELDS = {
     "faults": "accelerator.stuck_on_rate",
     "deadlines": "vehicle.decision_period_s",
+    "sensing": "world.sensing",
 }
 
 

@@ -277,7 +277,7 @@ def test_report_gets_the_section_from_a_decision_period_sweep(tmp_path):
 
 
 def test_cli_with_a_folder_of_neither_kind_exits_2_in_one_line(tmp_path):
-    pd.DataFrame({"seed": [0], "world.sensing": ["multi"]}).to_csv(tmp_path / "sweep.csv")
+    pd.DataFrame({"seed": [0], "accelerator.adc_bits": [6]}).to_csv(tmp_path / "sweep.csv")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run(
         [sys.executable, "-m", "reports.build", "--out", str(tmp_path / "r"), "--quiet",

@@ -1,0 +1,165 @@
+"""``sensing_sweep.csv``: flight success of policies trained per sensing mode.
+
+Drawn from ``python -m cosim.sweep`` folders that sweep ``world.sensing`` with a
+``train_fly`` action (the bundled ``sensing-modes`` sweep): each point trains a policy for
+its mode (single: LiDAR; dual: LiDAR + vision; multi: LiDAR, vision, IMU and GPS) with its
+seed, then flies it with that mode on the sweep's chip for ``episodes_flown`` episodes.
+Per mode, over the points whose status is ``ok``:
+
+* success rate: mean over seeds of each seed's flown success ± the Student-t 95 % half-width
+  over seeds (:func:`accel.stats.mean_ci95`; the seed is the unit that varies the trained
+  policy), N seeds; and the exact Clopper–Pearson interval of the pooled episodes' success
+  (:func:`accel.stats.binomial_ci95`), which treats every flown episode as an independent
+  trial and so understates the spread between trained policies;
+* training greedy success: the software policy's greedy success at the end of training,
+  mean ± CI over seeds;
+* path length [m]: mean over the seeds with a success of their mean successful path;
+* inference energy per step [µJ]: modelled, mean over seeds.
+
+This is the flight half of Table 3's claim: a mode's map quality (``nav.perception``) only
+matters if it changes what the agent does. Failed or missing points are counted, not
+averaged. The same point found in two folders is counted once.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from accel.stats import binomial_ci95, mean_ci95
+from reports.figures import Figure, _plt, save
+from reports.sweeps import read_sweep_csv
+from reports.tables import Section
+
+MODE = "world.sensing"
+#: Modes in the order of their sensors.
+MODE_ORDER = ("single", "dual", "multi")
+REQUIRED = (
+    "seed",
+    "status",
+    MODE,
+    "episodes_flown",
+    "success_rate",
+    "mean_path_m_success",
+    "inference_energy_per_step_j",
+    "train_greedy_success",
+)
+#: Per-seed metrics averaged over seeds: (column prefix, sweep.csv column, scale).
+METRICS = (
+    ("success_rate", "success_rate", 1.0),
+    ("train_greedy_success", "train_greedy_success", 1.0),
+    ("path_m_success", "mean_path_m_success", 1.0),
+    ("inference_energy_per_step_uj", "inference_energy_per_step_j", 1e6),
+)
+#: Columns of ``sensing_sweep.csv`` -> what each holds.
+SENSING_COLUMNS = {
+    "sensing": "sensing mode the policy was trained and flown with",
+    "points": "sweep points (seeds) of this mode [-]",
+    "points_not_ok": "of them failed or not run, left out [-]",
+    "success_rate": "mean over seeds of the flown success [-]",
+    "success_rate_ci95": "half-width of its 95 % Student-t interval over seeds [-]",
+    "success_rate_n": "seeds averaged [-]",
+    "episodes": "flown episodes pooled over the seeds [-]",
+    "successes": "of them reaching the goal [-]",
+    "episodes_lo95": "exact (Clopper–Pearson) 95 % interval of the pooled episodes' success, "
+    "lower end (episodes taken as independent trials) [-]",
+    "episodes_hi95": "its upper end [-]",
+    "train_greedy_success": "greedy success of the software policy at the end of training, "
+    "mean over seeds [-]",
+    "train_greedy_success_ci95": "half-width of its 95 % Student-t interval [-]",
+    "train_greedy_success_n": "seeds averaged [-]",
+    "path_m_success": "mean successful path, mean over seeds with a success [m]",
+    "path_m_success_ci95": "half-width of its 95 % Student-t interval [m]",
+    "path_m_success_n": "seeds with a success [-]",
+    "inference_energy_per_step_uj": "modelled accelerator energy per inference [µJ]",
+    "inference_energy_per_step_uj_ci95": "half-width of its 95 % Student-t interval [µJ]",
+    "inference_energy_per_step_uj_n": "seeds averaged [-]",
+}
+SENSING_NOTES = (
+    "Each point trains one policy for its sensing mode (its seed) and flies it with that "
+    "mode; N seeds per row. The Student-t interval is over seeds, the unit that varies the "
+    "policy; the Clopper–Pearson interval pools the flown episodes as independent trials "
+    "and is narrower than the spread between policies warrants. With a few seeds per mode a "
+    "difference between modes has to be large to show.",
+    "The sensors are those of the sweep's scenario (the co-simulation's table1 preset): "
+    "there the three modes map nearly the same voxels (nav.perception's common-mask study), "
+    "so equal success is what the sensing model predicts, not evidence against fusion.",
+)
+
+
+def read_sensing_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
+    """The rows of every folder's ``sweep.csv`` (one line naming ``--sweep`` on a missing
+    file or column, or on an unknown sensing mode)."""
+    frames = [read_sweep_csv(folder, REQUIRED) for folder in folders]
+    table = pd.concat(frames, ignore_index=True).drop_duplicates(subset=["seed", MODE])
+    unknown = sorted(set(table[MODE].astype(str)) - set(MODE_ORDER))
+    if unknown:
+        raise ValueError(f"--sweep: {MODE}: unknown mode(s) {', '.join(unknown)}")
+    return table
+
+
+def sensing_frame(table: pd.DataFrame) -> pd.DataFrame:
+    """The rows of ``sensing_sweep.csv`` (:data:`SENSING_COLUMNS`), one per mode present,
+    in :data:`MODE_ORDER`."""
+    rows = []
+    for mode in (m for m in MODE_ORDER if m in set(table[MODE])):
+        part = table[table[MODE] == mode]
+        ok = part[part["status"] == "ok"]
+        row: dict[str, Any] = {
+            "sensing": mode,
+            "points": len(part),
+            "points_not_ok": int((part["status"] != "ok").sum()),
+        }
+        for prefix, column, scale in METRICS:
+            m = mean_ci95(pd.to_numeric(ok[column], errors="coerce").dropna() * scale)
+            row[prefix], row[f"{prefix}_ci95"], row[f"{prefix}_n"] = m.mean, m.ci95, m.n
+        flown = pd.to_numeric(ok["episodes_flown"], errors="coerce").fillna(0).to_numpy(float)
+        rate = pd.to_numeric(ok["success_rate"], errors="coerce").fillna(0).to_numpy(float)
+        episodes, successes = int(flown.sum()), int(np.rint(flown * rate).sum())
+        row["episodes"], row["successes"] = episodes, successes
+        row["episodes_lo95"], row["episodes_hi95"] = (
+            binomial_ci95(successes, episodes) if episodes else (np.nan, np.nan)
+        )
+        rows.append(row)
+    return pd.DataFrame(rows, columns=list(SENSING_COLUMNS))
+
+
+def sensing_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
+    """``sensing_sweep``: flown and training success per mode, 95 % Student-t error bars
+    over seeds."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    x = np.arange(len(frame))
+    for offset, (prefix, label) in zip(
+        (-0.17, 0.17),
+        (("success_rate", "flown on the chip"), ("train_greedy_success", "greedy, software")),
+        strict=True,
+    ):
+        ax.bar(x + offset, frame[prefix], width=0.34, yerr=frame[f"{prefix}_ci95"].fillna(0.0),
+               capsize=3, label=label)  # fmt: skip
+    ax.set_xticks(x, [f"{m} (N={n})" for m, n in zip(frame["sensing"], frame["points"],
+                                                       strict=True)])  # fmt: skip
+    ax.set_ylabel("success rate [-]")
+    ax.set_ylim(0.0, 1.15)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    caption = (
+        "Success of the policy trained for each sensing mode, flown on the chip and greedy in "
+        "software at the end of training; mean over seeds ± 95 % Student-t interval, N seeds."
+    )
+    return save(fig, "sensing_sweep", caption, out_dir)
+
+
+def sensing_section(table: pd.DataFrame, out_dir: Path | None) -> tuple[Section, Figure]:
+    """The report's section "Policies trained per sensing mode" and its figure."""
+    frame = sensing_frame(table)
+    section = Section(
+        "sensing_sweep", "Policies trained per sensing mode", frame, SENSING_COLUMNS,
+        SENSING_NOTES,
+    )  # fmt: skip
+    return section, sensing_figure(frame, out_dir)

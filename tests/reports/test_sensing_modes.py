@@ -1,0 +1,112 @@
+"""reports.sensing_modes: the per-sensing-mode training section from a sweep folder."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+import reports.build as rb
+from reports.sensing_modes import (
+    SENSING_COLUMNS,
+    read_sensing_sweeps,
+    sensing_figure,
+    sensing_frame,
+)
+from reports.sweeps import sections_of
+
+
+def _sweep_csv(folder, seeds=3, episodes=3, seed=0) -> pd.DataFrame:
+    """A sweep.csv as cosim.sweep writes it for the sensing-modes sweep, random outcomes."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for mode in ("multi", "single", "dual"):  # not in sensor order: the frame sorts
+        for s in range(seeds):
+            wins = int(rng.integers(0, episodes + 1))
+            rows.append({
+                "seed": s, "world.sensing": mode, "status": "ok", "episodes_flown": episodes,
+                "success_rate": wins / episodes,
+                "mean_path_m_success": 60.0 + rng.normal() if wins else np.nan,
+                "inference_energy_per_step_j": 3.1e-8 * (1 + 0.01 * rng.normal()),
+                "train_greedy_success": float(rng.integers(0, 2)),
+            })  # fmt: skip
+    frame = pd.DataFrame(rows)
+    folder.mkdir(parents=True, exist_ok=True)
+    frame.to_csv(folder / "sweep.csv", index=False)
+    return frame
+
+
+def test_rates_and_intervals_equal_an_independent_computation(tmp_path):
+    raw = _sweep_csv(tmp_path / "s")
+    frame = sensing_frame(read_sensing_sweeps([tmp_path / "s"]))
+    assert list(frame["sensing"]) == ["single", "dual", "multi"]
+    assert list(frame.columns) == list(SENSING_COLUMNS)
+    for _, row in frame.iterrows():
+        part = raw[raw["world.sensing"] == row["sensing"]]
+        x = part["success_rate"].to_numpy()
+        t = stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))
+        assert row["success_rate"] == pytest.approx(x.mean())
+        assert row["success_rate_ci95"] == pytest.approx(t, abs=1e-12)
+        k, n = int(np.rint((x * 3).sum())), 3 * len(x)
+        assert (row["successes"], row["episodes"]) == (k, n)
+        lo = stats.beta.ppf(0.025, k, n - k + 1) if k else 0.0
+        hi = stats.beta.ppf(0.975, k + 1, n - k) if k < n else 1.0
+        assert (row["episodes_lo95"], row["episodes_hi95"]) == pytest.approx((lo, hi))
+        paths = part["mean_path_m_success"].dropna()
+        assert row["path_m_success_n"] == len(paths)
+        assert row["inference_energy_per_step_uj"] == pytest.approx(
+            1e6 * part["inference_energy_per_step_j"].mean()
+        )
+
+
+def test_failed_points_are_counted_not_averaged(tmp_path):
+    raw = _sweep_csv(tmp_path / "s")
+    raw.loc[0, ["status", "success_rate"]] = ["error", 1.0]
+    raw.to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    row = sensing_frame(read_sensing_sweeps([tmp_path / "s"])).set_index("sensing").loc["multi"]
+    assert (row["points"], row["points_not_ok"], row["success_rate_n"]) == (3, 1, 2)
+    assert row["episodes"] == 6
+
+
+def test_the_same_point_in_two_folders_counts_once(tmp_path):
+    _sweep_csv(tmp_path / "a")
+    _sweep_csv(tmp_path / "b")
+    assert (
+        sensing_frame(read_sensing_sweeps([tmp_path / "a", tmp_path / "b"]))["points"] == 3
+    ).all()
+
+
+def test_unknown_mode_or_missing_column_is_one_line(tmp_path):
+    raw = _sweep_csv(tmp_path / "s")
+    raw.assign(**{"world.sensing": "sonar"}).to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    with pytest.raises(ValueError, match=r"^--sweep: world.sensing: unknown mode\(s\) sonar$"):
+        read_sensing_sweeps([tmp_path / "s"])
+    raw.drop(columns="train_greedy_success").to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    with pytest.raises(ValueError, match=r"lacks column.*train_greedy_success"):
+        read_sensing_sweeps([tmp_path / "s"])
+
+
+def test_folder_goes_to_the_sensing_section_and_the_report_shows_it(tmp_path):
+    _sweep_csv(tmp_path / "s")
+    assert sections_of([tmp_path / "s"]) == {"sensing": [str(tmp_path / "s")]}
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    sizes = rb.Sizes(1, 1, 1, True, 60.0)
+    rb.build(tmp_path / "r", sizes, from_dir=empty, only=["host_times"], sweeps=[tmp_path / "s"])
+    html = (tmp_path / "r" / "report.html").read_text(encoding="utf-8")
+    assert "sensing_sweep" in re.findall(r"<h2 id=\"([^\"]+)\">", html)
+    assert "data:image/png;base64," in html.split('<h2 id="sensing_sweep"')[1]
+    written = pd.read_csv(tmp_path / "r" / "sensing_sweep.csv")
+    assert list(written["sensing"]) == ["single", "dual", "multi"]
+    assert (tmp_path / "r" / "figures" / "sensing_sweep.svg").is_file()
+
+
+def test_figure_has_one_bar_pair_per_mode(tmp_path):
+    _sweep_csv(tmp_path / "s")
+    frame = sensing_frame(read_sensing_sweeps([tmp_path / "s"]))
+    figure = sensing_figure(frame, tmp_path)
+    assert (tmp_path / "figures" / "sensing_sweep.png").stat().st_size > 0
+    assert "N seeds" in figure.caption
