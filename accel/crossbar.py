@@ -25,12 +25,14 @@ Non-idealities — each off by default, each switchable, all drawn from the gene
 * **Conductance quantisation**: ``MappingConfig.levels`` programmable levels.
 * **Stuck-at faults**: each device independently stuck at 1/Ron (``stuck_on_rate``) or at 1/Roff
   (``stuck_off_rate``), whatever it was programmed to.
-* **Read noise**: every cell's conductance fluctuates per read by a relative
-  σ = ``read_sigma_c2c``, independently. The column current's noise is then exactly Gaussian
-  with variance σ²·Σ_i v_i²·(G⁺_ij² + G⁻_ij²), so it is drawn per output (one extra matrix
-  product) instead of per cell — the same distribution at a fraction of the cost. The
-  normals come from a ``torch.Generator`` seeded from a child of the tile's ``rng``
-  (:func:`accel.readpath.noise_generator`), so programming draws do not depend on it.
+* **Read noise**, two models (:mod:`accel.readpath`): ``exact``, every cell's conductance
+  fluctuating per read by a relative σ = ``read_sigma_c2c``, independently — the column
+  current's noise is then exactly Gaussian with variance σ²·Σ_i v_i²·(G⁺_ij² + G⁻_ij²), so it
+  is drawn per output (one extra matrix product) instead of per cell, the same distribution
+  at a fraction of the cost; and ``output``, a Gaussian of constant σ per output
+  (``out_noise``, aihwkit's model). The normals come from a ``torch.Generator`` seeded from a
+  child of the tile's ``rng`` (:func:`accel.readpath.noise_generator`), so programming draws
+  do not depend on it.
 * **Line resistance / IR drop** (``r_line_ohm`` per wire segment): the tile's resistive network
   is solved exactly (:func:`accel.irdrop.solve_ir_drop`) or, for small drops only, to first
   order (:func:`accel.irdrop.approx_ir_drop`). Both give a linear map from v to I, computed
@@ -43,10 +45,11 @@ Non-idealities — each off by default, each switchable, all drawn from the gene
 
 Every public read (:meth:`AnalogTile.read`, :meth:`TiledCrossbar.matvec`) charges the ledger
 itself — dac, array, tia, adc and digital energy, critical-path time, event counters — so no
-caller can forget to. The read itself is :class:`accel.readpath.ReadPath`: one matrix product
-per tile and phase for the whole batch (plus one for the read-noise variance), in converter
-codes, in arrays reused between calls of the same batch size (a tile or layer is therefore not
-safe to call from several threads at once).
+caller can forget to, from counts computed once per layer. The read itself is
+:class:`accel.readpath.ReadPath`, on torch tensors: one batched product over the stack of a
+layer's tiles for the whole batch and both phases (plus one for the read-noise variance), in
+converter codes, in tensors reused between calls of the same batch size (a tile or layer is
+therefore not safe to call from several threads at once).
 
 Examples
 --------
@@ -62,6 +65,7 @@ True
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
@@ -77,12 +81,13 @@ from accel.mapping import MappingConfig, map_weights
 from accel.peripherals import ADCConfig, DACConfig, TIAConfig
 from accel.programming import WriteVerifyConfig, write_verify
 from accel.readpath import (
+    TORCH_DTYPES,
     Conversion,
-    Phases,
-    RawRead,
+    Read,
     ReadPath,
+    TileBlock,
+    code_current_a,
     count_clipped,
-    dac_phases,
     noise_generator,
 )
 
@@ -93,7 +98,7 @@ PROGRAMMING_METHODS = ("ideal", "write_verify")
 #: How inputs are scaled into the DAC's range.
 INPUT_SCALINGS = ("abs_max", "none")
 #: Floating-point types of the read path.
-DTYPES = ("float64", "float32")
+DTYPES = tuple(TORCH_DTYPES)
 
 
 def _check_rate(name: str, value: float) -> None:
@@ -130,7 +135,13 @@ class CrossbarConfig:
     g_sigma_d2d : float
         Relative programming error σ of ideal programming [-], one draw per device.
     read_sigma_c2c : float
-        Relative conductance noise σ per read and cell [-].
+        Relative conductance noise σ per read and cell [-] (the ``exact`` read-noise model
+        of :mod:`accel.readpath`).
+    out_noise : float
+        Standard deviation σ_out of a Gaussian added to every output per read, relative to
+        v_max·(G_max − G_min), the current of one full-scale weight under a full-scale input
+        [-] (the ``output`` read-noise model of :mod:`accel.readpath`: aihwkit's
+        ``forward.out_noise``). Default 0.
     stuck_on_rate, stuck_off_rate : float
         Fraction of devices stuck at 1/Ron or at 1/Roff [-]; together <= 1.
     fault_aware : bool
@@ -163,6 +174,7 @@ class CrossbarConfig:
     write_verify_config: WriteVerifyConfig | None = None
     g_sigma_d2d: float = 0.0
     read_sigma_c2c: float = 0.0
+    out_noise: float = 0.0
     stuck_on_rate: float = 0.0
     stuck_off_rate: float = 0.0
     fault_aware: bool = False
@@ -181,7 +193,7 @@ class CrossbarConfig:
             raise ValueError(
                 f"programming must be one of {PROGRAMMING_METHODS}, got {self.programming!r}"
             )
-        for name in ("g_sigma_d2d", "read_sigma_c2c", "r_line_ohm"):
+        for name in ("g_sigma_d2d", "read_sigma_c2c", "out_noise", "r_line_ohm"):
             _check_nonnegative(name, getattr(self, name))
         _check_rate("stuck_on_rate", self.stuck_on_rate)
         _check_rate("stuck_off_rate", self.stuck_off_rate)
@@ -216,13 +228,12 @@ class TileConfig:
         ``"none"``: inputs must already lie in [−1, 1]; larger ones clip at the DAC (counted
         as ``dac_clipped``).
     dtype : str
-        Floating-point type of the read path, ``"float64"`` (default: exact to rounding, as
-        the characterisation studies and ideal-converter references need) or ``"float32"``
-        (about 1.5× faster at batch 1024, 5 % at batch 1). float32 rounding (~1e-7
-        relative) moves an ADC output by one code where a value lies that close to a
-        decision threshold: 0.02 % of the first layer's outputs of a 200→128→128→6
-        network, 0.1 % of its Q values beyond 1e-5 relative (measured); the array energy
-        is then summed per sample in float32 (~1e-6 relative). Programming, conductances
+        Floating-point type of the read path's torch tensors, ``"float64"`` (default: exact
+        to rounding, as the characterisation studies and ideal-converter references need)
+        or ``"float32"`` (faster products and draws; ``benchmarks/bench_crossbar.py`` times
+        both). float32 rounding (~1e-7 relative) moves an ADC output by one code where a
+        value lies that close to a decision threshold; Σ_b c² of the array energy is summed
+        in float32 (exact for 8-bit codes up to ~1000 samples). Programming, conductances
         and the rest of the ledger stay float64.
     """
 
@@ -350,7 +361,6 @@ class AnalogTile:
                 f"a tile holds at most {xbar.rows}×{xbar.cols} pairs, got {rows}×{cols}"
             )
         self.rows, self.cols = rows, cols
-        self._dtype = np.dtype(config.dtype)
         self._generator = generator if generator is not None else noise_generator(rng)
         self._disturbed = 0
         n = rows * 2 * cols
@@ -368,13 +378,24 @@ class AnalogTile:
         self._update_conductances()
         self.adc_v_fs = self._initial_adc_range()
         self.adc_calibrated = False
-        self._read_path = self._build_read_path()
-        self.unit_a = self._read_path.unit_a
+        self._read_path: ReadPath | None = None
         self.read_energy_j, self.read_time_s = self._read_costs()
 
     @property
+    def unit_a(self) -> FloatArray:
+        """Current of one ADC code per column [A], shape (c,)
+        (:func:`accel.readpath.code_current_a`)."""
+        return code_current_a(self._conversion())
+
+    @property
     def read_path(self) -> ReadPath:
-        """The precomputed read of the current programming state (:class:`ReadPath`)."""
+        """The precomputed read of the current programming state, this tile alone (built on
+        first use: a layer reads its tiles through its own :class:`ReadPath`)."""
+        if self._read_path is None:
+            cfg = self.config
+            self._read_path = ReadPath(
+                [[self.block()]], cfg.dac, cfg.crossbar.t_read_s, cfg.dtype, self._generator
+            )
         return self._read_path
 
     # -- programming ---------------------------------------------------------------------------
@@ -586,9 +607,10 @@ class AnalogTile:
         self._g_row_sum = g.sum(axis=1)
 
     def _refresh(self) -> None:
-        """Recompute conductances and the read path from the states (the ADC range is kept)."""
+        """Recompute conductances from the states and drop the read path built from them (the
+        ADC range is kept)."""
         self._update_conductances()
-        self._read_path = self._build_read_path()
+        self._read_path = None
 
     def _worst_case_range(self) -> FloatArray:
         """R_f·v_max·Σ_i |ΔG_ij| per column times ``adc_range_fraction``, at most the swing."""
@@ -603,15 +625,17 @@ class AnalogTile:
             return np.full(self.cols, adc.adc_v_fs or tia.tia_v_swing)
         return self._worst_case_range()
 
-    def calibrate_adc(self, phases: Phases, percentile: float | None = None) -> FloatArray:
+    def calibrate_adc(
+        self, codes: Sequence[FloatArray], percentile: float | None = None
+    ) -> FloatArray:
         """Set each column's ADC full scale from the TIA outputs of calibration inputs.
 
-        The calibration inputs' DAC codes (:func:`accel.readpath.dac_phases`, the tile's
+        The calibration inputs' DAC codes (:meth:`accel.readpath.ReadPath.dac`, the tile's
         rows) are read noise-free through the programmed array (the IR-drop transfer
         matrix with line resistance) and the TIA: V_j = R_f·|Σ_i v_i·ΔG_ij|, clipped to the
-        swing, every phase that would be read (a two-phase input's second phase only for
-        samples with a negative input). Column j's full scale becomes the ``percentile``-th
-        percentile of its V_j; a column whose percentile is 0 (never driven by the
+        swing, every phase that is read (a two-phase input's second phase only for
+        samples with a negative input on the tile's rows). Column j's full scale becomes the
+        ``percentile``-th percentile of its V_j; a column whose percentile is 0 (never driven by the
         calibration set) keeps the worst case, so that it cannot saturate on every later
         nonzero read. The read path is rebuilt; the per-read costs do not change.
 
@@ -622,8 +646,9 @@ class AnalogTile:
 
         Parameters
         ----------
-        phases : accel.readpath.Phases
-            DAC codes of the calibration batch, (B, r) per phase, B >= 1.
+        codes : sequence of ndarray, shape (B_k, r)
+            DAC codes of the calibration batch's reads, one array per phase; B_k >= 1 in
+            total.
         percentile : float, optional
             In (0, 100]; default ``adc.adc_range_percentile``.
 
@@ -641,38 +666,21 @@ class AnalogTile:
         if not (math.isfinite(p) and 0 < p <= 100):
             raise ValueError(f"percentile must be in (0, 100], got {percentile}")
         to_volts = self._dac_step_v * self.r_f_ohm
-        outputs = []
-        for k, codes in enumerate(phases.codes):
-            c = np.asarray(codes, dtype=float)
-            if k == 1 and phases.negative is not None:
-                c = c[phases.negative.any(axis=1)]
-            if c.shape[0]:
-                outputs.append(np.abs(c @ self._dg) * to_volts)
+        outputs = [
+            np.abs(np.asarray(c, dtype=float) @ self._dg) * to_volts for c in codes if len(c)
+        ]
         if not outputs:
             raise ValueError("calibrate_adc needs at least one calibration input")
         v = np.minimum(np.concatenate(outputs), self.config.tia.tia_v_swing)
         observed = np.percentile(v, p, axis=0)
         self.adc_v_fs = np.where(observed > 0, observed, self._worst_case_range())
         self.adc_calibrated = True
-        self._read_path = self._build_read_path()
-        self.unit_a = self._read_path.unit_a
+        self._read_path = None
         return self.adc_v_fs.copy()
 
-    def noise_free_codes(self, phases: Phases) -> FloatArray:
-        """ADC output codes (B, c) of a read without read noise or read disturb, uncharged.
-
-        The same DAC → array → TIA → ADC path as :meth:`read_codes` (clipping included),
-        with σ = 0; used to propagate calibration inputs to the next layer.
-        """
-        path = self._build_read_path(read_sigma=0.0)
-        codes = path.read(phases.codes[0], phases.squares[0], self._generator).codes.copy()
-        if len(phases.codes) > 1:
-            codes -= path.read(phases.codes[1], phases.squares[1], self._generator).codes
-        return codes
-
-    def _build_read_path(self, read_sigma: float | None = None) -> ReadPath:
+    def _conversion(self) -> Conversion:
         cfg = self.config
-        conversion = Conversion(
+        return Conversion(
             dac_step_v=self._dac_step_v,
             r_f_ohm=self.r_f_ohm,
             tia_v_swing=cfg.tia.tia_v_swing,
@@ -680,15 +688,21 @@ class AnalogTile:
             adc_codes=cfg.adc.codes,
             dac_serial_bits=cfg.dac.reads_per_input if cfg.dac.dac_scheme == "bit_serial" else 0,
         )
-        return ReadPath(
+
+    def block(self, *, noise: bool = True) -> TileBlock:
+        """What a :class:`accel.readpath.ReadPath` needs of this tile's programming state
+        (``noise=False``: both read-noise models off)."""
+        cfg = self.config
+        xbar, mapping = cfg.crossbar, cfg.mapping
+        out_sigma_a = xbar.out_noise * cfg.dac.dac_v_max * (mapping.g_max_s - mapping.g_min_s)
+        return TileBlock(
             self._dg,
             self.g_pos**2 + self.g_neg**2,
             self._g_row_sum,
             self._source,
-            conversion,
-            cfg.crossbar.read_sigma_c2c if read_sigma is None else read_sigma,
-            cfg.crossbar.t_read_s,
-            self._dtype,
+            self._conversion(),
+            xbar.read_sigma_c2c if noise else 0.0,
+            out_sigma_a if noise else 0.0,
         )
 
     def _read_costs(self) -> tuple[FloatArray, FloatArray]:
@@ -753,14 +767,19 @@ class AnalogTile:
             Currents after the ADC [A], the number of array reads, and their critical-path
             time by component.
         """
-        x = np.array(x_norm, dtype=self._dtype)
+        x = torch.tensor(np.asarray(x_norm, dtype=float), dtype=TORCH_DTYPES[self.config.dtype])
         if x.ndim != 2 or x.shape[1] != self.rows:
-            raise ValueError(f"x_norm must have shape (B, {self.rows}), got {x.shape}")
+            raise ValueError(f"x_norm must have shape (B, {self.rows}), got {tuple(x.shape)}")
         clipped = count_clipped(x)
         if clipped:
-            np.clip(x, -1.0, 1.0, out=x)
-        raw, reads = self.read_codes(dac_phases(x, self.config.dac))
-        current = raw.codes * self.unit_a.astype(self._dtype)
+            x.clamp_(-1.0, 1.0)
+        path = self.read_path
+        raw = path.read(x)
+        reads = int(raw.reads[0])
+        codes = raw.codes[0].numpy()
+        current = codes * self.unit_a.astype(codes.dtype)
+        if self.config.crossbar.read_disturb:
+            self.disturb(raw.dac_codes[0].numpy())
         if ledger is not None:
             energy = reads * self.read_energy_j
             energy[_ARRAY] += raw.energy_j
@@ -780,40 +799,15 @@ class AnalogTile:
         time_s = {c: float(times[_INDEX[c]]) for c in ("dac", "array", "tia", "adc", "digital")}
         return TileRead(current, reads, time_s)
 
-    def read_codes(self, phases: Phases) -> tuple[RawRead, int]:
-        """Read DAC codes, one (B, r) array per phase (:func:`accel.readpath.dac_phases`).
+    def disturb(self, codes: FloatArray) -> bool:
+        """Apply the read disturb of the DAC codes read, (B', r) (all phases of a read, one
+        after another); return whether any device moved."""
+        return self._disturb(np.asarray(codes, dtype=float) * self._dac_step_v)
 
-        The second phase of a two-phase DAC is read only if some sample has a negative input
-        on this tile's rows; the ADC outputs of the two phases are subtracted. Returns the ADC
-        output in codes (B, c), valid until the tile's next read, and the number of reads.
-        """
-        batch = phases.codes[0].shape[0]
-        first = self._read_phase(phases.codes[0], phases.squares[0])
-        if phases.negative is None:
-            return first, batch
-        second_reads = int(np.count_nonzero(phases.negative.any(axis=1)))
-        if second_reads == 0:
-            return first, batch
-        first_codes = first.codes.copy()  # the read path reuses its output array
-        second = self._read_phase(phases.codes[1], phases.squares[1])
-        merged = RawRead(
-            np.subtract(first_codes, second.codes, out=first_codes),
-            first.energy_j + second.energy_j,
-            first.tia_saturated + second.tia_saturated,
-            first.adc_saturated + second.adc_saturated,
-        )
-        return merged, batch + second_reads
-
-    def _read_phase(self, codes: FloatArray, codes_sq: FloatArray) -> RawRead:
-        raw = self._read_path.read(codes, codes_sq, self._generator)
-        if self.config.crossbar.read_disturb:
-            self._disturb(codes * self._dac_step_v)
-        return raw
-
-    def _disturb(self, v: FloatArray) -> None:
+    def _disturb(self, v: FloatArray) -> bool:
         """Move the states of devices read above threshold (first order over the batch)."""
         if not np.any(np.abs(v).max(axis=0) > self.devices.v_th_v.min()):
-            return
+            return False
         # Each device (i, physical column) sees its row's voltage.
         v_dev = np.repeat(v, 2 * self.cols, axis=1)  # (B, r·2c), row-major like self.x
         rate = state_rate(self.devices, self.x, v_dev)
@@ -824,6 +818,7 @@ class AnalogTile:
             self.x = np.clip(self.x + dx, 0.0, 1.0)
             self._refresh()
             self._disturbed += moved
+        return bool(moved)
 
     def take_disturbed(self) -> int:
         """Devices moved by read disturb since the last call (and reset the count)."""
@@ -936,7 +931,7 @@ class TiledCrossbar:
         self.config = config or TileConfig()
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.ledger = ledger if ledger is not None else Ledger()
-        generator = generator if generator is not None else noise_generator(self.rng)
+        self._generator = generator if generator is not None else noise_generator(self.rng)
         mapped = map_weights(augmented, self.config.mapping)
         self.k_s_inv = mapped.k_s_inv
         xbar = self.config.crossbar
@@ -950,24 +945,34 @@ class TiledCrossbar:
                     self.config,
                     self.rng,
                     self.ledger,
-                    generator=generator,
+                    generator=self._generator,
                 )
                 for cs in self.col_slices
             ]
             for rs in self.row_slices
         ]
-        self._dtype = np.dtype(self.config.dtype)
-        self._inputs = self._scratch = np.empty((0, self.n_rows), dtype=self._dtype)
-        self._prepare_rescaling()
+        self._dtype = TORCH_DTYPES[self.config.dtype]
+        block_rows = self.row_slices[0].stop  # the first row block is the tallest
+        self._width = len(self.row_slices) * block_rows  # inputs padded to whole row blocks
+        self._inputs = torch.zeros((0, self._width), dtype=self._dtype)
+        self._prepare_read()
         self._prepare_costs()
 
-    def _prepare_rescaling(self) -> None:
-        """Per tile, the factor from its ADC codes to the layer's output for a unit input
-        scale: u_j·k/v_max (the digital rescaling of the partial sums)."""
+    def _read_path(self, *, noise: bool = True) -> ReadPath:
+        """The layer's :class:`accel.readpath.ReadPath` over all its tiles."""
+        blocks = [[tile.block(noise=noise) for tile in row] for row in self.tiles]
+        cfg = self.config
+        return ReadPath(blocks, cfg.dac, cfg.crossbar.t_read_s, cfg.dtype, self._generator)
+
+    def _prepare_read(self) -> None:
+        """The read path of the programmed state, and per row block and column the factor
+        from ADC codes to the layer's output for a unit input scale: u_j·k/v_max (the
+        digital rescaling of the partial sums), shape (n_r, 1, n_out)."""
+        self.read_path = self._read_path()
         to_weight = self.k_s_inv / self.config.dac.dac_v_max
-        self._rescale = [
-            [(tile.unit_a * to_weight).astype(self._dtype) for tile in row] for row in self.tiles
-        ]
+        self._rescale = torch.as_tensor(self.read_path.unit_a[:, None, :] * to_weight).to(
+            self._dtype
+        )
 
     def _prepare_costs(self) -> None:
         """Per-read costs of every tile, and the digital unit's per-sample energy and time.
@@ -1075,7 +1080,7 @@ class TiledCrossbar:
         for rs, row in zip(self.row_slices, self.tiles, strict=True):
             for cs, tile in zip(self.col_slices, row, strict=True):
                 written += tile.reprogram(aug[rs, cs] / self.k_s_inv)
-        self._prepare_rescaling()
+        self._prepare_read()
         return written
 
     def matvec(self, x: ArrayLike, ledger: Ledger | None = None) -> FloatArray:
@@ -1090,10 +1095,10 @@ class TiledCrossbar:
         if not np.all(np.isfinite(x)):
             raise ValueError("x must be finite (no NaN or inf)")
         inputs = self.input_buffer(x.shape[0])
-        inputs[:, : self.n_in] = x
-        out = np.empty((x.shape[0], self.n_out), dtype=self._dtype)
+        inputs[:, : self.n_in] = torch.from_numpy(x)
+        out = torch.empty((x.shape[0], self.n_out), dtype=self._dtype)
         self.run(inputs, ledger, out)
-        return out
+        return out.numpy()
 
     def calibrate_adc(self, x: ArrayLike, percentile: float | None = None) -> FloatArray:
         """Calibrate every tile's ADC full scale per column from representative inputs.
@@ -1123,111 +1128,122 @@ class TiledCrossbar:
             raise ValueError(f"x must have shape (B, {self.n_in}) with B >= 1, got {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError("x must be finite (no NaN or inf)")
-        inputs = np.empty((x.shape[0], self.n_rows), dtype=self._dtype)
-        inputs[:, : self.n_in] = x
-        if self.has_bias:
-            inputs[:, -1] = 1.0
+        inputs = self._padded(x)
         scale, _ = self._normalise(inputs)
-        phases = dac_phases(inputs, self.config.dac)
-        out = np.zeros((x.shape[0], self.n_out))
-        for rs, row in zip(self.row_slices, self.tiles, strict=True):
-            block = phases.rows(rs)
-            for cs, tile in zip(self.col_slices, row, strict=True):
-                tile.calibrate_adc(block, percentile)
-                out[:, cs] += tile.noise_free_codes(block) * tile.unit_a
-        self._prepare_rescaling()
-        out *= self.k_s_inv / self.config.dac.dac_v_max
-        if scale is not None:
-            out *= scale
-        return out
+        codes, negative = self.read_path.dac(inputs, scale)
+        batch = x.shape[0]
+        for n, (rs, row) in enumerate(zip(self.row_slices, self.tiles, strict=True)):
+            block = codes[n, :, : rs.stop - rs.start].double().numpy()
+            phases = [block[:batch]]
+            if negative is not None:
+                phases.append(block[batch:][negative[:, n].numpy()])
+            for tile in row:
+                tile.calibrate_adc(phases, percentile)
+        self._prepare_read()
+        out = torch.empty((batch, self.n_out), dtype=self._dtype)
+        self._forward(self._read_path(noise=False), self._padded(x), out)
+        return out.double().numpy()
+
+    def _padded(self, x: FloatArray) -> torch.Tensor:
+        """A fresh (B, n_r·R) input array of ``x`` (B, n_in), bias column 1, padding 0."""
+        inputs = torch.zeros((x.shape[0], self._width), dtype=self._dtype)
+        inputs[:, : self.n_in] = torch.from_numpy(x)
+        if self.has_bias:
+            inputs[:, self.n_rows - 1] = 1.0
+        return inputs
 
     @property
     def adc_calibrated(self) -> bool:
         """Whether every tile's ADC range has been calibrated (:meth:`calibrate_adc`)."""
         return all(tile.adc_calibrated for row in self.tiles for tile in row)
 
-    def input_buffer(self, batch: int) -> FloatArray:
-        """The layer's (B, n_rows) input array for :meth:`run`, bias column set to 1.
+    def input_buffer(self, batch: int) -> torch.Tensor:
+        """The layer's (B, n_r·R) input tensor for :meth:`run`: x in columns [0, n_in), the
+        bias column (n_rows − 1) set to 1, the padding up to whole row blocks 0.
 
-        One array per layer, kept between calls of the same batch size (and overwritten by
+        One tensor per layer, kept between calls of the same batch size (and overwritten by
         each): large fresh arrays would cost page faults on every call.
         """
         if self._inputs.shape[0] != batch:
-            self._inputs = np.empty((batch, self.n_rows), dtype=self._dtype)
-            self._scratch = np.empty_like(self._inputs)
-        if self.has_bias:
-            self._inputs[:, -1] = 1.0
+            self._inputs = torch.zeros((batch, self._width), dtype=self._dtype)
+            if self.has_bias:
+                self._inputs[:, self.n_rows - 1] = 1.0
         return self._inputs
 
-    def run(self, inputs: FloatArray, ledger: Ledger, out: FloatArray) -> None:
+    def run(self, inputs: torch.Tensor, ledger: Ledger, out: torch.Tensor) -> None:
         """The layer without input checks: y = W·x + b into ``out``; charges ``ledger``.
 
         Parameters
         ----------
-        inputs : ndarray, shape (B, n_rows)
-            Finite inputs x (from :meth:`input_buffer`: the bias column holds 1). Overwritten
-            (with the DAC codes).
+        inputs : torch.Tensor, shape (B, n_r·R)
+            Finite inputs x laid out as :meth:`input_buffer` gives them (without input
+            scaling, clipped to [−1, 1] in place).
         ledger : Ledger
             Charged with every tile's reads (dac, array, tia, adc energy, the slowest tile's
             time, event counters) and the digital unit's work (see ``_prepare_costs``).
-        out : ndarray, shape (B, n_out)
+        out : torch.Tensor, shape (B, n_out)
             Receives y (may be a view, such as the next layer's :meth:`input_buffer`).
         """
-        batch = inputs.shape[0]
-        scale, clipped = self._normalise(inputs)
-        phases = dac_phases(inputs, self.config.dac)
-        reads: list[int] = []
-        energy_j = 0.0
-        tia_saturated = adc_saturated = 0
-        for r, (rs, row) in enumerate(zip(self.row_slices, self.tiles, strict=True)):
-            block = phases.rows(rs)
-            for cs, tile, rescale in zip(self.col_slices, row, self._rescale[r], strict=True):
-                raw, n_reads = tile.read_codes(block)
-                if r == 0:
-                    np.multiply(raw.codes, rescale, out=out[:, cs])
-                else:
-                    out[:, cs] += np.multiply(raw.codes, rescale, out=raw.codes)
-                reads.append(n_reads)
-                energy_j += raw.energy_j
-                tia_saturated += raw.tia_saturated
-                adc_saturated += raw.adc_saturated
-        if scale is not None:
-            out *= scale
-        counts = (clipped, tia_saturated, adc_saturated)
-        self._charge(ledger, batch, reads, energy_j, counts)
+        raw, clipped = self._forward(self.read_path, inputs, out)
+        disturbed = 0
+        if self.config.crossbar.read_disturb:
+            disturbed = self._disturb(raw.dac_codes.numpy())
+        counts = (clipped, raw.tia_saturated, raw.adc_saturated, disturbed)
+        reads = np.repeat(raw.reads, len(self.col_slices))
+        self._charge(ledger, inputs.shape[0], reads, raw.energy_j, counts)
 
-    def _normalise(self, inputs: FloatArray) -> tuple[FloatArray | None, int]:
-        """Scale inputs into [−1, 1] in place: the per-sample scale (B, 1) (``None`` without
-        input scaling) and the number of inputs the DACs clip."""
+    def _forward(self, path: ReadPath, inputs: torch.Tensor, out: torch.Tensor) -> tuple[Read, int]:
+        """Normalise, read through ``path``, rescale and sum the row blocks into ``out``;
+        return the read and the inputs the DACs clipped."""
+        scale, clipped = self._normalise(inputs)
+        raw = path.read(inputs, scale)
+        codes = raw.codes.mul_(self._rescale)
+        torch.sum(codes, dim=0, out=out)
+        if scale is not None:
+            out.mul_(scale)
+        return raw, clipped
+
+    def _disturb(self, codes: FloatArray) -> int:
+        """Read disturb of the DAC codes read (n_r, P·B, R) on every tile; the read path is
+        rebuilt if a device moved. Returns the devices moved."""
+        moved = False
+        for n, (rs, row) in enumerate(zip(self.row_slices, self.tiles, strict=True)):
+            block = codes[n, :, : rs.stop - rs.start]
+            for tile in row:
+                moved |= tile.disturb(block)
+        if moved:
+            self._prepare_read()
+        return sum(tile.take_disturbed() for row in self.tiles for tile in row)
+
+    def _normalise(self, inputs: torch.Tensor) -> tuple[torch.Tensor | None, int]:
+        """The per-sample scale (B, 1) that takes inputs into [−1, 1] (``None`` without input
+        scaling: inputs beyond it are clipped in place) and the number of inputs the DACs
+        clip."""
         if self.config.input_scaling == "abs_max":
-            scratch = self._scratch if self._scratch.shape == inputs.shape else None
-            scale = np.abs(inputs, out=scratch).max(axis=1, keepdims=True)
+            scale = inputs.abs().amax(dim=1, keepdim=True)
             if not self.has_bias:  # with a bias input of 1 the scale is >= 1
                 scale[scale == 0] = 1.0
-            inputs /= scale
             return scale, 0
         clipped = count_clipped(inputs)
         if clipped:
-            np.clip(inputs, -1.0, 1.0, out=inputs)
+            inputs.clamp_(-1.0, 1.0)
         return None, clipped * len(self.col_slices)
 
     def _charge(
         self,
         ledger: Ledger,
         batch: int,
-        reads: list[int],
+        reads: NDArray[np.int64],
         array_energy_j: float,
-        counts: tuple[int, int, int],
+        counts: tuple[int, int, int, int],
     ) -> None:
-        """Charge the layer's reads (``reads`` per tile, row-major) and digital work."""
-        if reads.count(batch) == len(reads):  # one read per sample on every tile
+        """Charge the layer's reads (``reads`` per tile, row-major) and digital work; counts
+        are the DAC-clipped inputs, TIA- and ADC-saturated outputs and disturbed devices."""
+        if np.all(reads == batch):  # one read per sample on every tile
             energy, time, conversions = self._per_sample
             energy, time = batch * energy, batch * time
             conversions = [batch * n for n in conversions]
         else:
-            energy, time, conversions = self._read_bill(batch, np.array(reads))
+            energy, time, conversions = self._read_bill(batch, reads)
         energy[_ARRAY] += array_energy_j
-        disturbed = 0
-        if self.config.crossbar.read_disturb:
-            disturbed = sum(tile.take_disturbed() for row in self.tiles for tile in row)
-        ledger.add(energy, time, read_events(*conversions, *counts, disturbed))
+        ledger.add(energy, time, read_events(*conversions, *counts))

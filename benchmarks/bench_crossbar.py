@@ -4,14 +4,17 @@ Measures, in one run on this machine, with 8-bit DACs and ADCs, 64 programmable 
 levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, six tiles):
 
 * inferences per second of :class:`accel.network.MemristiveMLP` at batch 1 and batch 1024,
-  with the read path in float32 and in float64 (``TileConfig.dtype``);
-* the ratio of its time to torch's float32 forward of the same weights at the same batch
-  (goal: at most 3× at batch 1024);
+  with the read path in float32 and in float64 (``TileConfig.dtype``), under the ``exact``
+  (per-cell) read-noise model, and in float32 under the ``output`` model (``out_noise``, 2 %
+  per output: aihwkit's model) — key ``b{B}_output_noise_ratio_vs_torch``;
+* the ratio of each time to torch's float32 forward of the same weights at the same batch,
+  and the goals of issue #15 as ratios: batch 1024 exact ≤ 4.5× torch and ≤ 0.7× aihwkit,
+  batch 1024 ``output`` ≤ 3× torch, batch 1 ≤ 2.5× torch;
 * the floor of the exact read-noise model in float32, in its three parts, each timed alone
-  as a ratio to torch: per tile, the signal product, the variance product (per-cell noise)
-  and one Gaussian draw per output (:mod:`accel.readpath`). Signal and draws alone are the
-  least that a read with one independent Gaussian per output costs done this way (numpy's
-  float32 product, torch's generator), whatever variance its noise model gives each output;
+  as a ratio to torch: per layer, the batched signal product, the variance product (per-cell
+  noise) and one Gaussian draw per output (:mod:`accel.readpath`). Signal and draws alone are
+  the least that a read with one independent Gaussian per output costs done this way,
+  whatever variance its noise model gives each output;
 * the ratio to IBM aihwkit's ``AnalogLinear`` layers with ``TorchInferenceRPUConfig`` (8-bit
   input and output resolution, 2 % output noise per read — its torch tile has no
   conductance-proportional read noise) when aihwkit is installed — an optional,
@@ -19,7 +22,9 @@ levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, 
   --no-deps aihwkit==1.1.0``: its 1.1.0 wheel works beside torch 2.13 with the torch tile
   only); without it that row is skipped with a message;
 * microseconds per forward of the co-simulation's network shape, 331→64→64→6 on five tiles
-  with 8-bit converters and 1 % read noise, at batch 1 and 3;
+  with 8-bit converters and 1 % read noise, at batch 1 and 3 (the goal: at most the
+  environment's own per-step time in ``bench_cosim``'s breakdown, which this benchmark does
+  not measure);
 * the ledger's energy and latency per inference beside the digital baseline's.
 
 Both numpy (OpenBLAS) and torch are held to one thread, so the ratios compare like with like
@@ -86,33 +91,39 @@ def build_model(seed: int) -> nn.Sequential:
 
 
 FLOOR_PARTS = {
-    "signal": "Σ c·M, one product per tile",
-    "variance": "Σ c²·Q, one product per tile",
+    "signal": "Σ c·M, one batched product per layer",
+    "variance": "Σ c²·Q, one batched product per layer",
     "normals": "one N(0, 1) per output",
+}
+#: Issue #15's goals: (figure key, at most).
+GOALS = {
+    "b1024_float32_ratio_vs_torch": 4.5,
+    "b1024_float32_ratio_vs_aihwkit": 0.7,
+    "b1024_output_noise_ratio_vs_torch": 3.0,
+    "b1_float32_ratio_vs_torch": 2.5,
 }
 
 
 def exact_noise_floor(net: MemristiveMLP, batch: int) -> dict[str, Callable[[], None]]:
-    """The arithmetic no exact per-cell read-noise model can skip, for every tile of ``net``
+    """The arithmetic no exact per-cell read-noise model can skip, for every layer of ``net``
     at ``batch``, as three calls timed apart (:mod:`accel.readpath`'s equations): ``signal``
-    a = c·M and ``variance`` Σ c²·Q into kept buffers, and ``normals``, one N(0, 1) per
-    output — no converters, clipping, ledger or ReLU."""
-    rng = np.random.default_rng(0)
+    a = c·M and ``variance`` Σ c²·Q over the layer's tile stack into kept buffers, and
+    ``normals``, one N(0, 1) per output — no converters, clipping, ledger or ReLU."""
+    generator = torch.Generator().manual_seed(0)
     signal, variance, normals = [], [], []
     for layer in net.layers:
-        for tile in itertools.chain.from_iterable(layer.tiles):
-            path = tile.read_path
-            dtype = path.signal.dtype
-            codes = rng.integers(-127, 128, (batch, tile.rows)).astype(dtype)
-            out = np.empty((batch, tile.cols), dtype)
-            signal.append((codes, path.signal, out))
-            variance.append((codes * codes, path.variance, out.copy()))
-            normals.append(torch.empty((batch, tile.cols)))
+        path = layer.read_path
+        shape = (path.n_blocks, batch, path.rows)
+        codes = torch.randint(-127, 128, shape, generator=generator).to(path.dtype)
+        out = torch.empty((path.n_blocks, batch, path.n_out), dtype=path.dtype)
+        signal.append((path, codes, path.signal, out))
+        variance.append((path, codes * codes, path.variance, out.clone()))
+        normals.append(out.clone())
 
-    def products(work: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Callable[[], None]:
+    def products(work: list[tuple[Any, torch.Tensor, Any, torch.Tensor]]) -> Callable[[], None]:
         def run() -> None:
-            for x, m, out in work:
-                np.matmul(x, m, out=out)
+            for path, x, m, out in work:
+                path.product(x, m, out)
 
         return run
 
@@ -184,6 +195,8 @@ def main() -> None:
         start = time.perf_counter()
         nets[dtype] = MemristiveMLP(model, config, seed=2026)
         figures[f"{dtype}_program_time_s"] = time.perf_counter() - start
+    output_config = TileConfig(mapping=MappingConfig(levels=64), dtype="float32")
+    output_net = MemristiveMLP(model, output_config.with_crossbar(out_noise=READ_NOISE), seed=2026)
     figures["tiles"] = nets["float64"].n_tiles
     figures["cpu_model"] = cpu_model()
     analog, aihwkit_status = aihwkit_model(model)
@@ -200,6 +213,7 @@ def main() -> None:
             contenders["aihwkit"] = lambda x=x_torch: analog(x)
         for dtype, net in nets.items():
             contenders[dtype] = lambda x=x, net=net: net.forward(x)
+        contenders["output_noise"] = lambda x=x: output_net.forward(x)
         contenders |= exact_noise_floor(nets["float32"], batch)
         with torch.no_grad():
             t = timed(contenders, *repeats)
@@ -220,12 +234,18 @@ def main() -> None:
             figures[f"{key}_memcosim_inferences_per_s"] = batch / t_mem
             figures[f"{key}_ratio_vs_torch"] = t_mem / t_torch
             figures[f"{key}_ratio_vs_aihwkit"] = t_mem / t_aihw if t_aihw else None
-            goal = "  (goal ≤ 3×)" if batch == 1024 else ""
+            goal = f"  (goal ≤ {GOALS[key + '_ratio_vs_torch']}×)" if dtype == "float32" else ""
             print(f"  memcosim {dtype}   {batch / t_mem:12.4g} inferences/s  "
                   f"({t_mem * 1e3:.3f} ms per call)  → memcosim/torch = "
                   f"{t_mem / t_torch:.2f}×{goal}")  # fmt: skip
             if t_aihw:
                 print(f"  {'':19s}→ memcosim/aihwkit = {t_mem / t_aihw:.2f}×")
+        t_out = t["output_noise"]
+        figures[f"b{batch}_output_noise_ratio_vs_torch"] = t_out / t_torch
+        figures[f"b{batch}_output_noise_ratio_vs_aihwkit"] = t_out / t_aihw if t_aihw else None
+        print(f"  memcosim output σ  {batch / t_out:12.4g} inferences/s  "
+              f"({t_out * 1e3:.3f} ms per call)  → memcosim/torch = "
+              f"{t_out / t_torch:.2f}×")  # fmt: skip
         t_floor = sum(t[part] for part in FLOOR_PARTS)
         per_output_floor = t["signal"] + t["normals"]
         figures[f"b{batch}_exact_noise_floor_s"] = t_floor
@@ -240,8 +260,15 @@ def main() -> None:
         print(f"    signal + normals, the least a read with independent noise per output "
               f"costs: {per_output_floor / t_torch:.2f}× torch")  # fmt: skip
     figures["aihwkit"] = aihwkit_status
-    figures["goal_ratio_vs_torch_b1024"] = 3.0
+    figures["goal_ratio_vs_torch_b1024"] = 3.0  # the accelerator issue's earlier goal
     cosim_step(figures, repeats_small)
+    print("goals (issue #15), measured ratio against the goal:")
+    for key, goal in GOALS.items():
+        figures[f"goal_{key}"] = goal
+        value = figures.get(key)
+        verdict = "n/a" if value is None else ("met" if value <= goal else "not met")
+        shown = "—" if value is None else f"{value:.2f}"
+        print(f"  {key:36s} {shown:>6s} (≤ {goal})  {verdict}")
 
     net = nets["float64"]
     bill = net.forward(rng.uniform(-1, 1, (256, SIZES[0]))).ledger.per_inference()

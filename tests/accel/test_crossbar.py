@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from accel.crossbar import (
     AnalogTile,
@@ -526,14 +527,16 @@ def test_float32_read_path_agrees_with_float64():
 
 
 def test_noise_generator_is_seeded_and_leaves_the_stream_alone():
-    from accel.readpath import noise_generator, standard_normal
+    from accel.readpath import noise_generator
+
+    def normals(generator):
+        return torch.empty((401, 250)).normal_(generator=generator).numpy()
 
     rng = np.random.default_rng(0)
-    z = standard_normal(noise_generator(rng), (401, 250))
-    assert z.shape == (401, 250) and z.dtype == np.float32
+    z = normals(noise_generator(rng))
     assert abs(z.mean()) < 0.01 and z.std() == pytest.approx(1.0, abs=0.01)
     assert np.mean(np.abs(z) > 1.96) == pytest.approx(0.05, abs=0.003)
-    again = standard_normal(noise_generator(np.random.default_rng(0)), (401, 250))
+    again = normals(noise_generator(np.random.default_rng(0)))
     assert z.tobytes() == again.tobytes()
     # Spawning the read-noise generator draws nothing from rng itself.
     assert rng.random() == np.random.default_rng(0).random()

@@ -1,0 +1,236 @@
+"""The batched torch read path against a per-tile numpy reference, and its noise models.
+
+The reference below is the read as it was computed tile by tile in numpy before the layer's
+tiles were batched into one torch product: kept here only, as an independent check.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from accel.crossbar import TileConfig, TiledCrossbar
+from accel.ledger import Ledger
+from accel.mapping import MappingConfig
+from accel.network import MemristiveMLP
+from accel.peripherals import ADCConfig, DACConfig
+
+#: Overall false-alarm rate of each statistical test below (Bonferroni over its outputs).
+FALSE_ALARM = 1e-3
+
+
+def reference_read(layer: TiledCrossbar, x: np.ndarray, dtype=np.float64):
+    """Noise-free y, array energy, TIA/ADC saturation counts and reads per tile of ``layer``
+    for inputs x (B, n_in): tile by tile, phase by phase, in numpy."""
+    cfg = layer.config
+    dac = cfg.dac
+    inputs = x if not layer.has_bias else np.hstack([x, np.ones((len(x), 1))])
+    inputs = inputs.astype(dtype)
+    scale = np.abs(inputs).max(axis=1, keepdims=True)
+    xn = inputs / scale if cfg.input_scaling == "abs_max" else np.clip(inputs, -1, 1)
+    phases = [xn] if dac.dac_signed == "bipolar" else [np.maximum(xn, 0), np.maximum(-xn, 0)]
+    if dac.codes is not None:
+        phases = [np.rint(p * dac.codes) for p in phases]
+    out = np.zeros((len(x), layer.n_out))
+    energy, tia_sat, adc_sat, reads = 0.0, 0, 0, []
+    eps = np.finfo(dtype).eps
+    for rs, row in zip(layer.row_slices, layer.tiles, strict=True):
+        for cs, tile in zip(layer.col_slices, row, strict=True):
+            dv = dac.dac_v_max / (dac.codes or 1)
+            v_fs, r_f, swing = tile.adc_v_fs, tile.r_f_ohm, cfg.tia.tia_v_swing
+            u = np.where(v_fs > 0, v_fs / r_f / (cfg.adc.codes or 1), 1.0)
+            m = (tile.effective_dg() * dv / u).astype(dtype)
+            slack = 1 + tile.rows * eps
+            codes = np.zeros((len(x), tile.cols))
+            n_reads = 0
+            for k, phase in enumerate(phases):
+                c = phase[:, rs]
+                if k == 1 and not (xn[:, rs] < 0).any():
+                    continue
+                n_reads += len(x) if k == 0 else int((xn[:, rs] < 0).any(axis=1).sum())
+                a = (c @ m).astype(float)
+                tia_sat += int(np.sum(np.abs(a) > swing / r_f / u * slack))
+                adc_sat += int(np.sum((np.abs(a) > v_fs / r_f / u * slack) & (v_fs < swing)))
+                limit = np.minimum(v_fs, swing) / r_f / u
+                a = np.clip(a, -limit, limit)
+                if cfg.adc.codes is not None:
+                    a = np.rint(a)
+                codes += a if k == 0 else -a
+                g_rows = (tile.g_pos + tile.g_neg).sum(axis=1)
+                energy += float(np.sum((c.astype(float) * dv) ** 2 @ g_rows))
+            reads.append(n_reads)
+            out[:, cs] += codes * u * layer.k_s_inv / dac.dac_v_max
+    if cfg.input_scaling == "abs_max":
+        out *= scale
+    return out, energy * cfg.crossbar.t_read_s, tia_sat, adc_sat, reads
+
+
+def layer_problem(n_out=150, n_in=300, batch=64, seed=0):
+    rng = np.random.default_rng(seed)
+    return (
+        rng.uniform(-1, 1, (n_out, n_in)),
+        rng.uniform(-1, 1, n_out),
+        rng.uniform(-1, 1, (batch, n_in)),
+    )
+
+
+CONFIGS = {
+    "default": TileConfig(),
+    "two_phase": TileConfig(dac=DACConfig(dac_signed="two_phase")),
+    "saturating": TileConfig(adc=ADCConfig(adc_range="fixed", adc_v_fs=0.05)),
+    "ideal_none": TileConfig.ideal(input_scaling="none"),
+    "small_tiles": TileConfig(mapping=MappingConfig(levels=64)).with_crossbar(rows=40, cols=16),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_noise_free_read_equals_the_per_tile_numpy_reference(name):
+    """float64: equal to rounding, the ledger's array energy and counts equal too."""
+    w, b, x = layer_problem()
+    layer = TiledCrossbar(w, b, CONFIGS[name])
+    ledger = Ledger()
+    y = layer.matvec(x, ledger)
+    y_ref, energy, tia_sat, adc_sat, reads = reference_read(layer, x)
+    np.testing.assert_allclose(y, y_ref, rtol=1e-12, atol=1e-12)
+    assert ledger.energy_j["array"] == pytest.approx(energy, rel=1e-12)
+    assert ledger.events["tia_saturated"] == tia_sat
+    assert ledger.events["adc_saturated"] == adc_sat
+    assert ledger.events["array_reads"] == sum(reads)
+    if name == "saturating":
+        assert adc_sat > 0
+    if name == "two_phase":
+        assert sum(reads) > len(x) * layer.n_tiles  # second phases were read
+
+
+@pytest.mark.parametrize("name", ["default", "two_phase", "small_tiles"])
+def test_float32_read_equals_the_float32_reference_but_for_rounding(name):
+    """float32: a different summation order moves an ADC output by one code at most, and
+    only where a value lies within rounding of a decision threshold."""
+    w, b, x = layer_problem(batch=200)
+    config = CONFIGS[name]
+    layer = TiledCrossbar(w, b, TileConfig(**{**config.__dict__, "dtype": "float32"}))
+    ledger = Ledger()
+    y = layer.matvec(x, ledger)
+    y_ref, energy, *_ = reference_read(layer, x, np.float32)
+    step = np.abs(y - y_ref)
+    code = layer.k_s_inv / config.dac.dac_v_max * layer.tiles[0][0].unit_a.max()
+    scale = np.maximum(np.abs(x).max(axis=1, keepdims=True), 1.0)
+    assert np.all(step <= (len(layer.row_slices) * code * scale) * 1.001 + 1e-5)
+    assert np.mean(np.isclose(y, y_ref, rtol=1e-5, atol=1e-5)) > 0.995
+    assert ledger.energy_j["array"] == pytest.approx(energy, rel=1e-6)
+
+
+def one_tile_layer(config, n_in=60, n_out=20, seed=0):
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(-1, 1, (n_out, n_in))
+    layer = TiledCrossbar(w, None, config, rng=rng)
+    return layer, rng.uniform(-1, 1, (1, n_in))
+
+
+def assert_moments(samples, mean, std):
+    """Per column: the sample mean within a z-test, the sample variance within a χ² test of
+    the stated σ², together at the false-alarm rate ``FALSE_ALARM``."""
+    n, cols = samples.shape
+    alpha = FALSE_ALARM / (2 * cols)
+    z = (samples.mean(axis=0) - mean) / (std / math.sqrt(n))
+    assert np.all(np.abs(z) < stats.norm.isf(alpha / 2)), z
+    chi2 = (n - 1) * samples.var(axis=0, ddof=1) / std**2
+    lo, hi = stats.chi2.ppf(alpha / 2, n - 1), stats.chi2.isf(alpha / 2, n - 1)
+    assert np.all((chi2 > lo) & (chi2 < hi)), chi2 / (n - 1)
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_exact_read_noise_has_the_per_cell_mean_and_variance(dtype):
+    """Mean the noise-free output, Var(I_j) = σ²·Σ_i v_i²·(G⁺² + G⁻²), over two row blocks
+    (ideal converters, so that neither rounding nor clipping shapes the distribution)."""
+    sigma = 0.05
+    config = TileConfig.ideal(input_scaling="none", dtype=dtype).with_crossbar(
+        rows=32, read_sigma_c2c=sigma
+    )
+    layer, x = one_tile_layer(config)
+    n = 4000
+    y = layer.matvec(np.repeat(x, n, axis=0)).astype(float)
+    v = x[0] * config.dac.dac_v_max
+    variance = np.zeros(layer.n_out)
+    for rs, row in zip(layer.row_slices, layer.tiles, strict=True):
+        tile = row[0]
+        variance += sigma**2 * (v[rs] ** 2) @ (tile.g_pos**2 + tile.g_neg**2)
+    std = np.sqrt(variance) * layer.k_s_inv / config.dac.dac_v_max
+    mean = x[0] @ layer.effective_weights()[0].T
+    assert_moments(y, mean, std)
+    assert not np.allclose(y.std(axis=0), 1.3 * std, rtol=0.05)  # the test can fail
+
+
+def test_output_read_noise_has_a_constant_sigma():
+    """``out_noise``: σ_I = σ_out·v_max·(G_max − G_min) per output and row block, whatever the
+    input (so ×√2 over two row blocks), and no noise on a sample's unread second phase."""
+    sigma_out = 0.02
+    config = TileConfig.ideal(input_scaling="none").with_crossbar(rows=32, out_noise=sigma_out)
+    layer, x = one_tile_layer(config)
+    mapping = config.mapping
+    sigma_i = sigma_out * config.dac.dac_v_max * (mapping.g_max_s - mapping.g_min_s)
+    std = np.full(layer.n_out, sigma_i * layer.k_s_inv / config.dac.dac_v_max)
+    std *= math.sqrt(len(layer.row_slices))
+    mean = x[0] @ layer.effective_weights()[0].T
+    n = 4000
+    assert_moments(layer.matvec(np.repeat(x, n, axis=0)), mean, std)
+    assert_moments(layer.matvec(np.repeat(0.01 * x, n, axis=0)), 0.01 * mean, std)
+    two_phase = TileConfig.ideal(
+        input_scaling="none", dac=DACConfig(dac_bits=None, dac_signed="two_phase")
+    )
+    layer, x = one_tile_layer(two_phase.with_crossbar(rows=32, out_noise=sigma_out))
+    positive = np.abs(x)
+    assert_moments(
+        layer.matvec(np.repeat(positive, n, axis=0)),
+        positive[0] @ layer.effective_weights()[0].T,
+        std,  # one phase read, not two
+    )
+
+
+def test_noise_models_add_and_are_validated():
+    config = TileConfig.ideal(input_scaling="none").with_crossbar(
+        read_sigma_c2c=0.05, out_noise=0.02
+    )
+    layer, x = one_tile_layer(config)
+    y = layer.matvec(np.repeat(x, 3000, axis=0))
+    only_cell = one_tile_layer(config.with_crossbar(out_noise=0.0))[0]
+    y_cell = only_cell.matvec(np.repeat(x, 3000, axis=0))
+    assert np.all(y.std(axis=0) > y_cell.std(axis=0))
+    with pytest.raises(ValueError, match="out_noise"):
+        TileConfig().with_crossbar(out_noise=-0.1)
+
+
+def test_same_seed_same_outputs_and_draws_differ_per_read():
+    model = [(np.random.default_rng(1).uniform(-1, 1, (16, 40)), np.zeros(16))]
+    model.append((np.random.default_rng(2).uniform(-1, 1, (4, 16)), None))
+    x = np.random.default_rng(3).uniform(-1, 1, (5, 40))
+    for kwargs in ({"read_sigma_c2c": 0.02}, {"out_noise": 0.02}):
+        config = TileConfig(dtype="float32").with_crossbar(rows=16, **kwargs)
+
+        def run(seed, config=config):
+            net = MemristiveMLP(model, config, seed=seed)
+            return net.forward(x).q.copy(), net.forward(x).q.copy()
+
+        first, again = run(11), run(11)
+        assert first[0].tobytes() == again[0].tobytes()
+        assert first[1].tobytes() == again[1].tobytes()
+        assert not np.array_equal(first[0], first[1])
+        assert not np.array_equal(run(12)[0], first[0])
+
+
+def test_a_short_last_row_block_reads_as_a_padded_one():
+    """The bias row on a row block of its own is multiplied apart (not padded): same
+    outputs as a layer whose last block is padded (more than half full)."""
+    rng = np.random.default_rng(5)
+    w, b = rng.uniform(-1, 1, (10, 128)), rng.uniform(-1, 1, 10)
+    x = rng.uniform(-1, 1, (9, 128))
+    layer = TiledCrossbar(w, b, TileConfig())
+    assert layer.read_path.tail_rows == 1
+    np.testing.assert_allclose(layer.matvec(x), reference_read(layer, x)[0], rtol=1e-12)
+    generator = torch.Generator().manual_seed(0)
+    noisy = TiledCrossbar(
+        w, b, TileConfig().with_crossbar(read_sigma_c2c=0.02), generator=generator
+    )
+    assert noisy.read_path.tail_rows == 1 and noisy.matvec(x).shape == (9, 10)
