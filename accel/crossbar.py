@@ -47,9 +47,9 @@ Non-idealities — each off by default, each switchable, all drawn from the gene
 Every public read (:meth:`AnalogTile.read`, :meth:`TiledCrossbar.matvec`) charges the ledger
 itself — dac, array, tia, adc and digital energy, critical-path time, event counters — so no
 caller can forget to, from counts computed once per layer. The read itself is
-:class:`accel.readpath.ReadPath`, on torch tensors: one batched product over the stack of a
-layer's tiles for the whole batch and both phases (plus one for the read-noise variance), in
-converter codes, in tensors reused between calls of the same batch size (a tile or layer is
+:class:`accel.readpath.ReadPath`: one batched product over the stack of a layer's tiles
+for the whole batch and both phases (plus one for the read-noise variance), in converter
+codes, in arrays reused between calls of the same batch size (a tile or layer is
 therefore not safe to call from several threads at once).
 
 Examples

@@ -241,22 +241,23 @@ class MemristiveMLP:
         bill = Ledger()
         batch = array.shape[0]
         h = self.layers[0].input_buffer(batch)
-        h[:, : self.n_in] = torch.from_numpy(array)
+        h[:, : self.n_in] = array
         for k, layer in enumerate(self.layers):
             if k + 1 < len(self.layers):
                 following = self.layers[k + 1].input_buffer(batch)
                 out = following[:, : layer.n_out]
                 layer.run(h, bill, out)
-                out.clamp_(min=0.0)  # the digital ReLU
+                np.maximum(out, 0.0, out=out)  # the digital ReLU
                 h = following
             else:
-                out = torch.empty((batch, layer.n_out), dtype=h.dtype)
+                out = np.empty((batch, layer.n_out), dtype=h.dtype)
                 layer.run(h, bill, out)
         bill.add(batch * self._activation_energy_j, batch * self._activation_time_s)
         bill.count_inferences(batch)
         self.ledger.merge(bill)
         q = out[0] if single else out
-        q = q.to(x.dtype) if as_torch else q.numpy()
+        if as_torch:
+            q = torch.as_tensor(q, dtype=x.dtype)
         return Inference(q, bill)
 
     __call__ = forward

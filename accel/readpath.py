@@ -1,12 +1,13 @@
-"""The read of a layer's tiles in converter codes: one batched torch product per layer.
+"""The read of a layer's tiles in converter codes: one batched product per layer.
 
 :class:`ReadPath` is built once per programming state of a layer
 (:class:`accel.crossbar.TiledCrossbar`) or of one tile (:class:`accel.crossbar.AnalogTile`,
 a grid of one). Tiles that share word lines (one row block) are laid side by side, so a layer
-of n_r row blocks is one stack ``[n_r, R, n_out]``, zero-padded to the tallest block's R rows,
-and a read of the whole layer is one :func:`torch.bmm`. The DAC step, the TIA gain and the ADC
-step are folded into the stack, so that a read of DAC codes c (word-line voltages v = Δv·c) is,
-in ADC codes of column j of row block n::
+of n_r row blocks is one stack ``[n_r, R, n_out]``, zero-padded to the tallest block's R rows
+(a shorter last block, such as a bias row alone, is multiplied on its own instead), and a read
+of the whole layer is one stacked :func:`numpy.matmul`. The DAC step, the TIA gain
+and the ADC step are folded into the stack, so that a read of DAC codes c (word-line voltages
+v = Δv·c) is, in ADC codes of column j of row block n::
 
     a_nbj = Σ_i c_nbi·M_nij,                  M_ij = Δv·ΔG_ij/u_j
     a_nbj += z_nbj·√(Σ_i c_nbi²·Q_nij),       Q_ij = (σ·Δv/u_j)²·(G⁺_ij² + G⁻_ij²)   (exact)
@@ -41,7 +42,12 @@ a pool of P values makes reads whose windows overlap correlated and reads a pool
 identical, which no per-read model has.
 
 Normals come from one ``torch.Generator`` (:func:`noise_generator`), drawn per layer read as
-one ``[n_r, P·B, n_out]`` tensor (P phases, B samples) in the read's dtype, after the product.
+one float32 ``[n_r, P·B, n_out]`` tensor (P phases, B samples; torch's vectorised Box–Muller is
+several times faster than numpy's; a float64 read promotes them, their own rounding, ~6e-8
+relative, far below any read-noise σ). The rest is numpy on arrays kept per batch size: one
+stacked product per layer keeps the Python work per layer, not per tile, and numpy's
+per-operation overhead is several times lower than torch's on the small arrays of inference,
+where that overhead, not the arithmetic, sets the time at batch 1.
 
 Clipping is checked first against the tightest limit of the layer, min L_j, and the TIA and ADC
 limits are only compared column by column when some output exceeds it; the counts are the
@@ -51,9 +57,8 @@ which the worst-case input of a calibrated ADC does — is not saturation.
 
 The array energy of a read is t_read·Σ_b Σ_i v_bi²·Σ_k G_ik (or t_read·Σ_b v_bᵀ·S·v_b with the
 source matrix S of a resistive network, in float64), the sums over k taken over every device of
-the row block's tiles: Σ_b c_bi² is summed over the batch in the read's dtype (exact for 8-bit
-codes up to B = 1040 in float32, ~1e-7 relative beyond), then taken with the row sums in
-float64. With a bit-serial DAC the m per-bit reads each drive 0 or
+the row block's tiles: per sample in the read's dtype (float32: within ~1e-6 relative), summed
+over the batch in float64. With a bit-serial DAC the m per-bit reads each drive 0 or
 ±v_max = ±Δv·(2^m − 1), so the energy is t_read·v_max²·Σ_b Σ_i popcount(|c_bi|)·Σ_k G_ik (or
 Σ over the bits of the pulse patterns' pᵀ·S·p); the read's numerics stay those of one multi-bit
 read (see :mod:`accel.peripherals`).
@@ -73,8 +78,8 @@ from accel.peripherals import DACConfig
 
 FloatArray = NDArray[np.float64]
 
-#: torch types of the read path, by ``TileConfig.dtype``.
-TORCH_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+#: Floating-point types of the read path (``TileConfig.dtype``).
+DTYPES = ("float64", "float32")
 
 
 def noise_generator(rng: np.random.Generator) -> torch.Generator:
@@ -88,11 +93,11 @@ def noise_generator(rng: np.random.Generator) -> torch.Generator:
     return torch.Generator().manual_seed(int(child.integers(2**63)))
 
 
-def count_clipped(x_norm: torch.Tensor) -> int:
+def count_clipped(x_norm: FloatArray) -> int:
     """Number of normalised inputs beyond [−1, 1] (what the DACs clip)."""
-    if x_norm.numel() == 0:
+    if x_norm.size == 0 or (x_norm.min() >= -1.0 and x_norm.max() <= 1.0):
         return 0
-    return int(torch.count_nonzero(x_norm.abs() > 1.0))
+    return int(np.count_nonzero(np.abs(x_norm) > 1.0))
 
 
 class Conversion(NamedTuple):
@@ -143,7 +148,7 @@ class TileBlock(NamedTuple):
 class Read(NamedTuple):
     """One read of a batch through a :class:`ReadPath`, before the ledger."""
 
-    codes: torch.Tensor
+    codes: FloatArray
     """ADC output (n_r, B, n_out) in codes of each column, the phases of a two-phase DAC
     subtracted; times :attr:`ReadPath.unit_a` it is [A]. Valid until the next read."""
     reads: NDArray[np.int64]
@@ -155,19 +160,20 @@ class Read(NamedTuple):
     """Outputs beyond the TIA swing."""
     adc_saturated: int
     """Outputs beyond the ADC full scale (that the TIA let through)."""
-    dac_codes: torch.Tensor
+    dac_codes: FloatArray
     """The DAC codes read, (n_r, P·B, R): the phases one after another."""
 
 
 class _Workspace(NamedTuple):
-    """Tensors a read writes into, kept between reads of the same batch size."""
+    """Arrays a read writes into, kept between reads of the same batch size."""
 
-    stack: torch.Tensor
-    squares: torch.Tensor
-    out_full: torch.Tensor
-    spread: torch.Tensor
+    stack: FloatArray
+    squares: FloatArray
+    out_full: FloatArray
+    spread: FloatArray
     normals: torch.Tensor
-    out: torch.Tensor
+    normals_view: NDArray[np.float32]
+    out: FloatArray
 
 
 class ReadPath:
@@ -203,7 +209,7 @@ class ReadPath:
         dtype: str,
         generator: torch.Generator,
     ) -> None:
-        self.dtype = TORCH_DTYPES[dtype]
+        self.dtype = np.dtype(dtype)
         self.generator = generator
         self.dac_codes_per_sign = dac.codes
         self.two_phase = dac.dac_signed != "bipolar"
@@ -224,7 +230,7 @@ class ReadPath:
         dv = first.conversion.dac_step_v
         pulse_v = dv * (2**self.serial_bits - 1) if self.serial_bits else dv
         energy_scale = t_read_s * pulse_v**2
-        eps = float(torch.finfo(self.dtype).eps)
+        eps = float(np.finfo(self.dtype).eps)
         for n, row in enumerate(blocks):
             r = row_counts[n]
             start = 0
@@ -251,52 +257,52 @@ class ReadPath:
                     source[n, :r, :r] += block.source_s * energy_scale
         self.unit_a = unit
         self.quantise = first.conversion.adc_codes is not None
-        as_tensor = self._tensor
-        # A last row block of at most R/2 rows (a layer's bias row, say) is multiplied on its
-        # own rather than padded to R rows.
-        self.tail_rows = row_counts[-1] if n_blocks > 1 and row_counts[-1] <= self.rows // 2 else 0
-        self.signal = self._split(as_tensor(signal))
+        # A shorter last row block (a layer's bias row, say) is multiplied on its own rather
+        # than padded to R rows: the padding would cost whole products of zeros.
+        self.tail_rows = row_counts[-1] if n_blocks > 1 and row_counts[-1] < self.rows else 0
+        self.signal = self._split(signal.astype(self.dtype))
         """The stack M (n_r, R, n_out) [codes per DAC code] (with a short last block, the
         full blocks' stack and the last block's (r, n_out) matrix)."""
-        self.variance = self._split(as_tensor(variance)) if variance.any() else None
+        self.variance = self._split(variance.astype(self.dtype)) if variance.any() else None
         """The stack Q, split as :attr:`signal`; ``None`` without ``exact`` read noise."""
-        self.out_sigma = as_tensor(out_sigma) if out_sigma.any() else None
+        self.out_sigma = out_sigma.astype(self.dtype) if out_sigma.any() else None
         """s_j (n_r, 1, n_out) [codes], ``None`` without ``output`` read noise."""
-        self.clip = as_tensor(clip)
-        self.tia_limit, self.adc_limit = as_tensor(tia_limit), as_tensor(adc_limit)
+        self.clip = clip.astype(self.dtype)
+        self.tia_limit, self.adc_limit = tia_limit.astype(self.dtype), adc_limit.astype(self.dtype)
         self._adc_clips = bool(np.isfinite(adc_limit).any())
         self.safe_limit = float(min(tia_limit.min(), adc_limit.min(), clip.min()))
         """No output with |a| <= this saturates or clips [codes]."""
-        self.row_energy64 = torch.as_tensor(row_energy)
-        self.source = None if source is None else torch.as_tensor(source)
+        self.row_energy = row_energy
+        self._row_energy = row_energy.astype(self.dtype)[:, :, None]
+        self.source = source
         self._workspace: _Workspace | None = None
 
-    def _tensor(self, array: FloatArray) -> torch.Tensor:
-        return torch.as_tensor(array, dtype=self.dtype).contiguous()
-
-    def _split(self, stack: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _split(self, stack: FloatArray) -> tuple[FloatArray, FloatArray | None]:
         if not self.tail_rows:
             return stack, None
-        return stack[:-1].contiguous(), stack[-1, : self.tail_rows].contiguous()
+        return np.ascontiguousarray(stack[:-1]), np.ascontiguousarray(stack[-1, : self.tail_rows])
 
     def _buffers(self, phases: int, batch: int) -> _Workspace:
-        """Tensors a read of ``phases``·``batch`` rows writes into, kept between reads of the
-        same size: freshly allocated large tensors cost page faults on every call."""
+        """Arrays a read of ``phases``·``batch`` rows writes into, kept between reads of the
+        same size: freshly allocated large arrays cost page faults on every call."""
         ws = self._workspace
         rows = phases * batch
         if ws is None or ws.stack.shape[1] != rows or ws.out.shape[1] != batch:
             n, r, c = self.n_blocks, self.rows, self.n_out
+            normals = torch.empty((n, rows, c), dtype=torch.float32)
             ws = _Workspace(
-                *(torch.zeros((n, rows, r), dtype=self.dtype) for _ in range(2)),
-                *(torch.zeros((n, rows, c), dtype=self.dtype) for _ in range(3)),
-                torch.zeros((n, batch, c), dtype=self.dtype),
+                *(np.zeros((n, rows, r), self.dtype) for _ in range(2)),
+                *(np.zeros((n, rows, c), self.dtype) for _ in range(2)),
+                normals,
+                normals.numpy(),
+                np.zeros((n, batch, c), self.dtype),
             )
             self._workspace = ws
         return ws
 
     def dac(
-        self, x: torch.Tensor, scale: torch.Tensor | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        self, x: FloatArray, scale: FloatArray | None = None
+    ) -> tuple[FloatArray, NDArray[np.bool_] | None]:
         """DAC codes of inputs x (B, n_r·R) over their scale, x̂ = x/scale ∈ [−1, 1]:
         round(n·x̂), or x̂ if ideal, as the stack (n_r, P·B, R) the product reads.
 
@@ -309,56 +315,57 @@ class ReadPath:
 
         Parameters
         ----------
-        x : torch.Tensor, shape (B, n_r·R)
+        x : ndarray, shape (B, n_r·R)
             Inputs, the padding columns zero.
-        scale : torch.Tensor, shape (B, 1), optional
+        scale : ndarray, shape (B, 1), optional
             Per-sample scale (``None``: x is already in [−1, 1]).
         """
         batch = x.shape[0]
-        blocks = x.view(batch, self.n_blocks, self.rows).transpose(0, 1)
+        blocks = x.reshape(batch, self.n_blocks, self.rows).transpose(1, 0, 2)
         if scale is not None:
-            scale = scale.view(1, batch, 1)
+            scale = scale.reshape(1, batch, 1)
         negative = None
         if self.two_phase and bool((x < 0).any()):
-            negative = (blocks < 0).any(dim=2).T
+            negative = (blocks < 0).any(axis=2).T
             stack = self._buffers(2, batch).stack
             first, second = stack[:, :batch], stack[:, batch:]
             if scale is not None:
-                torch.div(blocks, scale, out=first)
+                np.divide(blocks, scale, out=first)
             else:
-                first.copy_(blocks)
-            torch.neg(first, out=second)
-            first.clamp_(min=0.0)
-            second.clamp_(min=0.0)
+                first[...] = blocks
+            np.negative(first, out=second)
+            np.maximum(first, 0.0, out=first)
+            np.maximum(second, 0.0, out=second)
         else:
             stack = self._buffers(1, batch).stack
             if scale is not None:
-                torch.div(blocks, scale, out=stack)
+                np.divide(blocks, scale, out=stack)
             else:
-                stack.copy_(blocks)
+                stack[...] = blocks
         if self.dac_codes_per_sign is not None:
-            stack.mul_(self.dac_codes_per_sign).round_()
+            stack *= self.dac_codes_per_sign
+            np.rint(stack, out=stack)
         return stack, negative
 
     def product(
         self,
-        stack: torch.Tensor,
-        matrices: tuple[torch.Tensor, torch.Tensor | None],
-        out: torch.Tensor,
-    ) -> torch.Tensor:
+        stack: FloatArray,
+        matrices: tuple[FloatArray, FloatArray | None],
+        out: FloatArray,
+    ) -> FloatArray:
         """Σ_i stack_nbi·m_nij for every row block n into ``out`` (n_r, P·B, n_out)."""
         full, tail = matrices
         if tail is None:
-            return torch.bmm(stack, full, out=out)
-        torch.bmm(stack[:-1], full, out=out[:-1])
+            return np.matmul(stack, full, out=out)
+        np.matmul(stack[:-1], full, out=out[:-1])
         codes = stack[-1, :, : self.tail_rows]
         if self.tail_rows == 1:  # the broadcast product: BLAS computes it several times slower
-            torch.mul(codes, tail, out=out[-1])
+            np.multiply(codes, tail, out=out[-1])
         else:
-            torch.mm(codes, tail, out=out[-1])
+            np.matmul(codes, tail, out=out[-1])
         return out
 
-    def read(self, x: torch.Tensor, scale: torch.Tensor | None = None) -> Read:
+    def read(self, x: FloatArray, scale: FloatArray | None = None) -> Read:
         """Read inputs x (B, n_r·R) over their scale (B, 1) (:meth:`dac`): ADC codes
         (n_r, B, n_out), energy and counts. The codes are valid until the next read."""
         batch = x.shape[0]
@@ -367,61 +374,62 @@ class ReadPath:
         a = self.product(stack, self.signal, ws.out_full)
         squares = None
         if self.variance is not None or not self.serial_bits:
-            squares = torch.mul(stack, stack, out=ws.squares)
+            squares = np.multiply(stack, stack, out=ws.squares)
         if self.variance is not None:
-            spread = self.product(squares, self.variance, ws.spread).sqrt_()
-            a.addcmul_(spread, ws.normals.normal_(generator=self.generator))
+            spread = self.product(squares, self.variance, ws.spread)
+            np.sqrt(spread, out=spread)
+            ws.normals.normal_(generator=self.generator)
+            spread *= ws.normals_view
+            a += spread
         if self.out_sigma is not None:
-            z = ws.normals.normal_(generator=self.generator)
+            ws.normals.normal_(generator=self.generator)
+            z = np.multiply(ws.normals_view, self.out_sigma, out=ws.spread)
             if negative is not None:  # second phases only of the samples that read them
                 z[:, batch:] *= negative.T[:, :, None]
-            a.addcmul_(z, self.out_sigma)
+            a += z
         tia_saturated, adc_saturated = self._saturate(a, ws.spread)
         if self.quantise:
-            a.round_()
+            np.rint(a, out=a)
         reads = np.full(self.n_blocks, batch, dtype=np.int64)
         if negative is not None:
-            a = torch.sub(a[:, :batch], a[:, batch:], out=ws.out)
-            reads += negative.sum(dim=0).numpy()
+            a = np.subtract(a[:, :batch], a[:, batch:], out=ws.out)
+            reads += negative.sum(axis=0)
         return Read(a, reads, self._energy(stack, squares), tia_saturated, adc_saturated, stack)
 
-    def _saturate(self, a: torch.Tensor, scratch: torch.Tensor) -> tuple[int, int]:
+    def _saturate(self, a: FloatArray, scratch: FloatArray) -> tuple[int, int]:
         """Count TIA and ADC saturation and clip ``a`` in place; cheap when nothing clips.
 
         ``scratch`` (the shape of ``a``) is overwritten.
         """
-        if a.numel() == 0:
+        if a.size == 0 or max(-a.min(), a.max()) <= self.safe_limit:
             return 0, 0
-        low, high = torch.aminmax(a)
-        if max(-float(low), float(high)) <= self.safe_limit:
-            return 0, 0
-        magnitude = torch.abs(a, out=scratch)
-        tia_sat = int(torch.count_nonzero(magnitude > self.tia_limit))
-        adc_sat = int(torch.count_nonzero(magnitude > self.adc_limit)) if self._adc_clips else 0
-        torch.clamp(a, -self.clip, self.clip, out=a)
+        magnitude = np.abs(a, out=scratch)
+        tia_sat = int(np.count_nonzero(magnitude > self.tia_limit))
+        adc_sat = int(np.count_nonzero(magnitude > self.adc_limit)) if self._adc_clips else 0
+        np.minimum(a, self.clip, out=a)
+        np.maximum(a, -self.clip, out=a)
         return tia_sat, adc_sat
 
-    def _energy(self, stack: torch.Tensor, squares: torch.Tensor | None) -> float:
+    def _energy(self, stack: FloatArray, squares: FloatArray | None) -> float:
         """Array energy of the read [J] (module docstring), accumulated in float64."""
         if self.serial_bits:
             return self._bit_serial_energy(stack)
         if self.source is None:
-            per_row = squares.sum(dim=1).double()
-            return float(torch.dot(per_row.view(-1), self.row_energy64.view(-1)))
-        c = stack.double()
-        return float(torch.einsum("nbi,nik,nbk->", c, self.source, c))
+            return float(np.matmul(squares, self._row_energy).sum(dtype=np.float64))
+        c = stack.astype(float)
+        return float(np.einsum("nbi,nik,nbk->", c, self.source, c))
 
-    def _bit_serial_energy(self, stack: torch.Tensor) -> float:
+    def _bit_serial_energy(self, stack: FloatArray) -> float:
         """Array energy of the per-bit reads of integer codes [J] (module docstring)."""
-        magnitude = stack.abs().long()
+        magnitude = np.abs(stack).astype(np.int64)
         if self.source is None:
-            ones = torch.zeros_like(magnitude)
+            ones = np.zeros(magnitude.shape, dtype=np.int64)
             for k in range(self.serial_bits):
                 ones += (magnitude >> k) & 1
-            return float(torch.einsum("nbi,ni->", ones.double(), self.row_energy64))
-        sign = torch.sign(stack).double()
+            return float(np.einsum("nbi,ni->", ones.astype(float), self.row_energy))
+        sign = np.sign(stack).astype(float)
         total = 0.0
         for k in range(self.serial_bits):
             pulse = sign * ((magnitude >> k) & 1)
-            total += float(torch.einsum("nbi,nik,nbk->", pulse, self.source, pulse))
+            total += float(np.einsum("nbi,nik,nbk->", pulse, self.source, pulse))
         return total

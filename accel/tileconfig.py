@@ -19,7 +19,7 @@ from accel.irdrop import IR_DROP_SOLVERS
 from accel.mapping import MappingConfig
 from accel.peripherals import ADCConfig, DACConfig, TIAConfig
 from accel.programming import WriteVerifyConfig
-from accel.readpath import TORCH_DTYPES
+from accel.readpath import DTYPES
 
 FloatArray = NDArray[np.float64]
 
@@ -27,8 +27,6 @@ FloatArray = NDArray[np.float64]
 PROGRAMMING_METHODS = ("ideal", "write_verify")
 #: How inputs are scaled into the DAC's range.
 INPUT_SCALINGS = ("abs_max", "none")
-#: Floating-point types of the read path.
-DTYPES = tuple(TORCH_DTYPES)
 
 
 def _check_rate(name: str, value: float) -> None:
@@ -158,13 +156,13 @@ class TileConfig:
         ``"none"``: inputs must already lie in [−1, 1]; larger ones clip at the DAC (counted
         as ``dac_clipped``).
     dtype : str
-        Floating-point type of the read path's torch tensors, ``"float64"`` (default: exact
+        Floating-point type of the read path, ``"float64"`` (default: exact
         to rounding, as the characterisation studies and ideal-converter references need)
         or ``"float32"`` (faster products and draws; ``benchmarks/bench_crossbar.py`` times
         both). float32 rounding (~1e-7 relative) moves an ADC output by one code where a
-        value lies that close to a decision threshold; Σ_b c² of the array energy is summed
-        in float32 (exact for 8-bit codes up to ~1000 samples). Programming, conductances
-        and the rest of the ledger stay float64.
+        value lies that close to a decision threshold; the array energy is summed per sample
+        in float32 (~1e-6 relative). Programming, conductances and the rest of the ledger
+        stay float64.
     """
 
     crossbar: CrossbarConfig = field(default_factory=CrossbarConfig)

@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from accel.ledger import Ledger
 from accel.mapping import map_weights
-from accel.readpath import TORCH_DTYPES, Read, ReadPath, count_clipped, noise_generator
+from accel.readpath import Read, ReadPath, count_clipped, noise_generator
 from accel.tile import _ARRAY, _DIGITAL, AnalogTile, read_events
 from accel.tileconfig import TileConfig
 
@@ -107,10 +107,10 @@ class TiledCrossbar:
             ]
             for rs in self.row_slices
         ]
-        self._dtype = TORCH_DTYPES[self.config.dtype]
+        self._dtype = np.dtype(self.config.dtype)
         block_rows = self.row_slices[0].stop  # the first row block is the tallest
         self._width = len(self.row_slices) * block_rows  # inputs padded to whole row blocks
-        self._inputs = torch.zeros((0, self._width), dtype=self._dtype)
+        self._inputs = self._scratch = np.zeros((0, self._width), dtype=self._dtype)
         self._prepare_read()
         self._prepare_costs()
 
@@ -126,9 +126,7 @@ class TiledCrossbar:
         digital rescaling of the partial sums), shape (n_r, 1, n_out)."""
         self.read_path = self._read_path()
         to_weight = self.k_s_inv / self.config.dac.dac_v_max
-        self._rescale = torch.as_tensor(self.read_path.unit_a[:, None, :] * to_weight).to(
-            self._dtype
-        )
+        self._rescale = (self.read_path.unit_a[:, None, :] * to_weight).astype(self._dtype)
 
     def _prepare_costs(self) -> None:
         """Per-read costs of every tile, and the digital unit's per-sample energy and time.
@@ -251,10 +249,10 @@ class TiledCrossbar:
         if not np.all(np.isfinite(x)):
             raise ValueError("x must be finite (no NaN or inf)")
         inputs = self.input_buffer(x.shape[0])
-        inputs[:, : self.n_in] = torch.from_numpy(x)
-        out = torch.empty((x.shape[0], self.n_out), dtype=self._dtype)
+        inputs[:, : self.n_in] = x
+        out = np.empty((x.shape[0], self.n_out), dtype=self._dtype)
         self.run(inputs, ledger, out)
-        return out.numpy()
+        return out
 
     def calibrate_adc(self, x: ArrayLike, percentile: float | None = None) -> FloatArray:
         """Calibrate every tile's ADC full scale per column from representative inputs.
@@ -289,21 +287,21 @@ class TiledCrossbar:
         codes, negative = self.read_path.dac(inputs, scale)
         batch = x.shape[0]
         for n, (rs, row) in enumerate(zip(self.row_slices, self.tiles, strict=True)):
-            block = codes[n, :, : rs.stop - rs.start].double().numpy()
+            block = codes[n, :, : rs.stop - rs.start].astype(float)
             phases = [block[:batch]]
             if negative is not None:
-                phases.append(block[batch:][negative[:, n].numpy()])
+                phases.append(block[batch:][negative[:, n]])
             for tile in row:
                 tile.calibrate_adc(phases, percentile)
         self._prepare_read()
-        out = torch.empty((batch, self.n_out), dtype=self._dtype)
+        out = np.empty((batch, self.n_out), dtype=self._dtype)
         self._forward(self._read_path(noise=False), self._padded(x), out)
-        return out.double().numpy()
+        return out.astype(float)
 
-    def _padded(self, x: FloatArray) -> torch.Tensor:
+    def _padded(self, x: FloatArray) -> FloatArray:
         """A fresh (B, n_r·R) input array of ``x`` (B, n_in), bias column 1, padding 0."""
-        inputs = torch.zeros((x.shape[0], self._width), dtype=self._dtype)
-        inputs[:, : self.n_in] = torch.from_numpy(x)
+        inputs = np.zeros((x.shape[0], self._width), dtype=self._dtype)
+        inputs[:, : self.n_in] = x
         if self.has_bias:
             inputs[:, self.n_rows - 1] = 1.0
         return inputs
@@ -313,50 +311,53 @@ class TiledCrossbar:
         """Whether every tile's ADC range has been calibrated (:meth:`calibrate_adc`)."""
         return all(tile.adc_calibrated for row in self.tiles for tile in row)
 
-    def input_buffer(self, batch: int) -> torch.Tensor:
+    def input_buffer(self, batch: int) -> FloatArray:
         """The layer's (B, n_r·R) input tensor for :meth:`run`: x in columns [0, n_in), the
         bias column (n_rows − 1) set to 1, the padding up to whole row blocks 0.
 
-        One tensor per layer, kept between calls of the same batch size (and overwritten by
+        One array per layer, kept between calls of the same batch size (and overwritten by
         each): large fresh arrays would cost page faults on every call.
         """
         if self._inputs.shape[0] != batch:
-            self._inputs = torch.zeros((batch, self._width), dtype=self._dtype)
+            self._inputs = np.zeros((batch, self._width), dtype=self._dtype)
+            self._scratch = np.empty_like(self._inputs)
             if self.has_bias:
                 self._inputs[:, self.n_rows - 1] = 1.0
         return self._inputs
 
-    def run(self, inputs: torch.Tensor, ledger: Ledger, out: torch.Tensor) -> None:
+    def run(self, inputs: FloatArray, ledger: Ledger, out: FloatArray) -> None:
         """The layer without input checks: y = W·x + b into ``out``; charges ``ledger``.
 
         Parameters
         ----------
-        inputs : torch.Tensor, shape (B, n_r·R)
+        inputs : ndarray, shape (B, n_r·R)
             Finite inputs x laid out as :meth:`input_buffer` gives them (without input
             scaling, clipped to [−1, 1] in place).
         ledger : Ledger
             Charged with every tile's reads (dac, array, tia, adc energy, the slowest tile's
             time, event counters) and the digital unit's work (see ``_prepare_costs``).
-        out : torch.Tensor, shape (B, n_out)
+        out : ndarray, shape (B, n_out)
             Receives y (may be a view, such as the next layer's :meth:`input_buffer`).
         """
         raw, clipped = self._forward(self.read_path, inputs, out)
         disturbed = 0
         if self.config.crossbar.read_disturb:
-            disturbed = self._disturb(raw.dac_codes.numpy())
+            disturbed = self._disturb(raw.dac_codes)
         counts = (clipped, raw.tia_saturated, raw.adc_saturated, disturbed)
         reads = np.repeat(raw.reads, len(self.col_slices))
         self._charge(ledger, inputs.shape[0], reads, raw.energy_j, counts)
 
-    def _forward(self, path: ReadPath, inputs: torch.Tensor, out: torch.Tensor) -> tuple[Read, int]:
+    def _forward(self, path: ReadPath, inputs: FloatArray, out: FloatArray) -> tuple[Read, int]:
         """Normalise, read through ``path``, rescale and sum the row blocks into ``out``;
         return the read and the inputs the DACs clipped."""
         scale, clipped = self._normalise(inputs)
         raw = path.read(inputs, scale)
-        codes = raw.codes.mul_(self._rescale)
-        torch.sum(codes, dim=0, out=out)
+        codes = np.multiply(raw.codes, self._rescale, out=raw.codes)
+        out[...] = codes[0]
+        for partial in codes[1:]:  # the partial sums of the row blocks
+            out += partial
         if scale is not None:
-            out.mul_(scale)
+            out *= scale
         return raw, clipped
 
     def _disturb(self, codes: FloatArray) -> int:
@@ -371,18 +372,19 @@ class TiledCrossbar:
             self._prepare_read()
         return sum(tile.take_disturbed() for row in self.tiles for tile in row)
 
-    def _normalise(self, inputs: torch.Tensor) -> tuple[torch.Tensor | None, int]:
+    def _normalise(self, inputs: FloatArray) -> tuple[FloatArray | None, int]:
         """The per-sample scale (B, 1) that takes inputs into [−1, 1] (``None`` without input
         scaling: inputs beyond it are clipped in place) and the number of inputs the DACs
         clip."""
         if self.config.input_scaling == "abs_max":
-            scale = inputs.abs().amax(dim=1, keepdim=True)
+            scratch = self._scratch if self._scratch.shape == inputs.shape else None
+            scale = np.abs(inputs, out=scratch).max(axis=1, keepdims=True)
             if not self.has_bias:  # with a bias input of 1 the scale is >= 1
                 scale[scale == 0] = 1.0
             return scale, 0
         clipped = count_clipped(inputs)
         if clipped:
-            inputs.clamp_(-1.0, 1.0)
+            np.clip(inputs, -1.0, 1.0, out=inputs)
         return None, clipped * len(self.col_slices)
 
     def _charge(

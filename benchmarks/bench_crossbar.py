@@ -31,7 +31,7 @@ Both numpy (OpenBLAS) and torch are held to one thread, so the ratios compare li
 on this 2-core machine, and the contenders are timed in interleaved rounds, so a change of
 load during the run affects them alike.
 
-    python benchmarks/bench_crossbar.py [--quick] [--json PATH]
+    python benchmarks/bench_crossbar.py [--quick] [--json PATH] [--clock {wall,cpu}]
 """
 
 from __future__ import annotations
@@ -65,18 +65,26 @@ COSIM_READ_NOISE = 0.01
 DTYPES = ("float32", "float64")
 
 
+#: Clocks of ``--clock``: wall time, or this process's CPU time (user + system), which a
+#: shared machine's other processes do not inflate by preempting long calls more often
+#: than short ones.
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+CLOCK = CLOCKS["wall"]
+
+
 def timed(fns: dict[str, Callable[[], Any]], rounds: int, calls: int) -> dict[str, float]:
-    """Wall time per call [s] of each ``fns[name]()``: the median over ``rounds`` rounds, in
-    each of which every function is warmed by one call and then timed over ``calls``
-    back-to-back calls — warm caches for each, and the same machine load for all."""
+    """Time per call [s] of each ``fns[name]()`` on :data:`CLOCK`: the median over
+    ``rounds`` rounds, in each of which every function is warmed by one call and then timed
+    over ``calls`` back-to-back calls — warm caches for each, and the same machine load for
+    all."""
     times = {name: np.empty(rounds) for name in fns}
     for k in range(rounds):
         for name, fn in fns.items():
             fn()
-            start = time.perf_counter()
+            start = CLOCK()
             for _ in range(calls):
                 fn()
-            times[name][k] = (time.perf_counter() - start) / calls
+            times[name][k] = (CLOCK() - start) / calls
     return {name: float(np.median(t)) for name, t in times.items()}
 
 
@@ -109,18 +117,18 @@ def exact_noise_floor(net: MemristiveMLP, batch: int) -> dict[str, Callable[[], 
     at ``batch``, as three calls timed apart (:mod:`accel.readpath`'s equations): ``signal``
     a = c·M and ``variance`` Σ c²·Q over the layer's tile stack into kept buffers, and
     ``normals``, one N(0, 1) per output — no converters, clipping, ledger or ReLU."""
-    generator = torch.Generator().manual_seed(0)
+    rng = np.random.default_rng(0)
     signal, variance, normals = [], [], []
     for layer in net.layers:
         path = layer.read_path
         shape = (path.n_blocks, batch, path.rows)
-        codes = torch.randint(-127, 128, shape, generator=generator).to(path.dtype)
-        out = torch.empty((path.n_blocks, batch, path.n_out), dtype=path.dtype)
+        codes = rng.integers(-127, 128, shape).astype(path.dtype)
+        out = np.empty((path.n_blocks, batch, path.n_out), dtype=path.dtype)
         signal.append((path, codes, path.signal, out))
-        variance.append((path, codes * codes, path.variance, out.clone()))
-        normals.append(out.clone())
+        variance.append((path, codes * codes, path.variance, out.copy()))
+        normals.append(torch.empty(out.shape))
 
-    def products(work: list[tuple[Any, torch.Tensor, Any, torch.Tensor]]) -> Callable[[], None]:
+    def products(work: list[tuple[Any, np.ndarray, Any, np.ndarray]]) -> Callable[[], None]:
         def run() -> None:
             for path, x, m, out in work:
                 path.product(x, m, out)
@@ -180,7 +188,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--json", help="write the figures as one flat JSON object")
+    parser.add_argument(
+        "--clock",
+        choices=sorted(CLOCKS),
+        default="wall",
+        help="time calls by wall clock (default) or by this process's CPU time (for a "
+        "shared, loaded machine)",
+    )
     args = parser.parse_args()
+    global CLOCK
+    CLOCK = CLOCKS[args.clock]
     # (rounds, calls per round) at batch 1 and at batch 1024
     repeats_small, repeats_large = ((5, 4), (3, 1)) if args.quick else ((30, 20), (10, 3))
     torch.set_num_threads(1)
@@ -199,6 +216,7 @@ def main() -> None:
     output_net = MemristiveMLP(model, output_config.with_crossbar(out_noise=READ_NOISE), seed=2026)
     figures["tiles"] = nets["float64"].n_tiles
     figures["cpu_model"] = cpu_model()
+    figures["clock"] = args.clock
     analog, aihwkit_status = aihwkit_model(model)
     print(f"CPU: {figures['cpu_model']} (absolute figures are this CPU's; ratios travel)")
     print(f"MLP {'→'.join(map(str, SIZES))} on {figures['tiles']} tiles of 128×128 pairs")

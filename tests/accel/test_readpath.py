@@ -221,8 +221,8 @@ def test_same_seed_same_outputs_and_draws_differ_per_read():
 
 
 def test_a_short_last_row_block_reads_as_a_padded_one():
-    """The bias row on a row block of its own is multiplied apart (not padded): same
-    outputs as a layer whose last block is padded (more than half full)."""
+    """The bias row on a row block of its own is multiplied apart (not padded): the same
+    outputs as the per-tile reference."""
     rng = np.random.default_rng(5)
     w, b = rng.uniform(-1, 1, (10, 128)), rng.uniform(-1, 1, 10)
     x = rng.uniform(-1, 1, (9, 128))
