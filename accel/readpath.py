@@ -3,9 +3,9 @@
 :class:`ReadPath` is built once per programming state of a layer
 (:class:`accel.crossbar.TiledCrossbar`) or of one tile (:class:`accel.crossbar.AnalogTile`,
 a grid of one). Tiles that share word lines (one row block) are laid side by side, so a layer
-of n_r row blocks is one stack ``[n_r, R, n_out]``, zero-padded to the tallest block's R rows
-(a shorter last block, such as a bias row alone, is multiplied on its own instead), and a read
-of the whole layer is one stacked :func:`numpy.matmul`. The DAC step, the TIA gain
+of n_r row blocks of R rows is one stack ``[n_r, R, n_out]`` (a shorter last block, such as a
+bias row alone, is multiplied on its own beside it rather than padded), and a read of the
+whole layer is one stacked :func:`numpy.matmul`. The DAC step, the TIA gain
 and the ADC step are folded into the stack, so that a read of DAC codes c (word-line voltages
 v = Δv·c) is, in ADC codes of column j of row block n::
 
@@ -160,8 +160,8 @@ class Read(NamedTuple):
     """Outputs beyond the TIA swing."""
     adc_saturated: int
     """Outputs beyond the ADC full scale (that the TIA let through)."""
-    dac_codes: FloatArray
-    """The DAC codes read, (n_r, P·B, R): the phases one after another."""
+    dac_codes: list[FloatArray]
+    """The DAC codes read, per row block (P·B, r_n): the phases one after another."""
 
 
 class _Workspace(NamedTuple):
@@ -169,6 +169,8 @@ class _Workspace(NamedTuple):
 
     stack: FloatArray
     squares: FloatArray
+    tail: FloatArray | None
+    tail_squares: FloatArray | None
     out_full: FloatArray
     spread: FloatArray
     normals: torch.Tensor
@@ -196,7 +198,9 @@ class ReadPath:
     Attributes
     ----------
     rows : int
-        R, the padded rows of each row block; inputs are laid out (B, n_r·R).
+        R, the rows of every row block but a shorter last one.
+    n_rows : int
+        Rows of all row blocks: inputs are laid out (B, n_rows).
     unit_a : ndarray, shape (n_r, n_out)
         Current of one ADC code per column of each row block's tiles, u_j [A].
     """
@@ -218,6 +222,7 @@ class ReadPath:
         row_counts = [row[0].dg_s.shape[0] for row in blocks]
         col_counts = [block.dg_s.shape[1] for block in blocks[0]]
         self.rows = max(row_counts)
+        self.n_rows = sum(row_counts)
         self.n_blocks, self.n_out = n_blocks, sum(col_counts)
         shape = (n_blocks, self.rows, self.n_out)
         signal, variance = np.zeros(shape), np.zeros(shape)
@@ -258,8 +263,9 @@ class ReadPath:
         self.unit_a = unit
         self.quantise = first.conversion.adc_codes is not None
         # A shorter last row block (a layer's bias row, say) is multiplied on its own rather
-        # than padded to R rows: the padding would cost whole products of zeros.
+        # than padded to R rows: padding would cost passes and products over zeros.
         self.tail_rows = row_counts[-1] if n_blocks > 1 and row_counts[-1] < self.rows else 0
+        self._full_blocks = n_blocks - (1 if self.tail_rows else 0)
         self.signal = self._split(signal.astype(self.dtype))
         """The stack M (n_r, R, n_out) [codes per DAC code] (with a short last block, the
         full blocks' stack and the last block's (r, n_out) matrix)."""
@@ -273,8 +279,12 @@ class ReadPath:
         self.safe_limit = float(min(tia_limit.min(), adc_limit.min(), clip.min()))
         """No output with |a| <= this saturates or clips [codes]."""
         self.row_energy = row_energy
-        self._row_energy = row_energy.astype(self.dtype)[:, :, None]
-        self.source = source
+        self._row_energy = [
+            row_energy[n, :r].astype(self.dtype)[:, None] for n, r in enumerate(row_counts)
+        ]
+        self.source = (
+            None if source is None else [source[n, :r, :r] for n, r in enumerate(row_counts)]
+        )
         self._workspace: _Workspace | None = None
 
     def _split(self, stack: FloatArray) -> tuple[FloatArray, FloatArray | None]:
@@ -290,8 +300,13 @@ class ReadPath:
         if ws is None or ws.stack.shape[1] != rows or ws.out.shape[1] != batch:
             n, r, c = self.n_blocks, self.rows, self.n_out
             normals = torch.empty((n, rows, c), dtype=torch.float32)
+            tails = [
+                np.zeros((rows, self.tail_rows), self.dtype) if self.tail_rows else None
+                for _ in range(2)
+            ]
             ws = _Workspace(
-                *(np.zeros((n, rows, r), self.dtype) for _ in range(2)),
+                *(np.zeros((self._full_blocks, rows, r), self.dtype) for _ in range(2)),
+                *tails,
                 *(np.zeros((n, rows, c), self.dtype) for _ in range(2)),
                 normals,
                 normals.numpy(),
@@ -300,81 +315,99 @@ class ReadPath:
             self._workspace = ws
         return ws
 
+    def _parts(self, x: FloatArray) -> list[FloatArray]:
+        """Views of x (B', n_rows): the full row blocks (F, B', R) and the short last block
+        (B', r), if any."""
+        full = self._full_blocks * self.rows
+        parts = [x[:, :full].reshape(x.shape[0], self._full_blocks, self.rows).transpose(1, 0, 2)]
+        if self.tail_rows:
+            parts.append(x[:, full:])
+        return parts
+
     def dac(
         self, x: FloatArray, scale: FloatArray | None = None
-    ) -> tuple[FloatArray, NDArray[np.bool_] | None]:
-        """DAC codes of inputs x (B, n_r·R) over their scale, x̂ = x/scale ∈ [−1, 1]:
-        round(n·x̂), or x̂ if ideal, as the stack (n_r, P·B, R) the product reads.
+    ) -> tuple[list[FloatArray], NDArray[np.bool_] | None]:
+        """DAC codes of inputs x (B, n_rows) over their scale, x̂ = x/scale ∈ [−1, 1]:
+        round(n·x̂), or x̂ if ideal, per row block (P·B, r_n), as the products read them.
 
         A bipolar DAC converts x̂, one phase (P = 1). A two-phase DAC converts x̂⁺ =
-        max(x̂, 0) and x̂⁻ = max(−x̂, 0), the second B rows of the stack (P = 2), when some
-        input is negative (one phase otherwise). ``x`` is left as it is; the stack is valid
-        until the next read. Returns the codes and, for two phases, which samples have a
-        negative input on each row block's rows, (B, n_r) (else ``None``).
+        max(x̂, 0) and x̂⁻ = max(−x̂, 0), the second B rows (P = 2), when some input is
+        negative (one phase otherwise). ``x`` is left as it is; the codes are valid until
+        the next read. Returns the codes and, for two phases, which samples have a negative
+        input on each row block's rows, (B, n_r) (else ``None``).
         (:func:`accel.peripherals.dac_convert` is the same conversion to volts, code·Δv.)
 
         Parameters
         ----------
-        x : ndarray, shape (B, n_r·R)
-            Inputs, the padding columns zero.
+        x : ndarray, shape (B, n_rows)
+            Inputs.
         scale : ndarray, shape (B, 1), optional
             Per-sample scale (``None``: x is already in [−1, 1]).
         """
         batch = x.shape[0]
-        blocks = x.reshape(batch, self.n_blocks, self.rows).transpose(1, 0, 2)
-        if scale is not None:
-            scale = scale.reshape(1, batch, 1)
+        sources = self._parts(x)
+        phases = 1
         negative = None
         if self.two_phase and bool((x < 0).any()):
-            negative = (blocks < 0).any(axis=2).T
-            stack = self._buffers(2, batch).stack
-            first, second = stack[:, :batch], stack[:, batch:]
+            phases = 2
+            negative = np.concatenate(
+                [(sources[0] < 0).any(axis=2).T]
+                + [(tail < 0).any(axis=1)[:, None] for tail in sources[1:]],
+                axis=1,
+            )
+        ws = self._buffers(phases, batch)
+        targets = [ws.stack] + ([ws.tail] if self.tail_rows else [])
+        for source, target in zip(sources, targets, strict=True):
+            first = target[..., :batch, :]
             if scale is not None:
-                np.divide(blocks, scale, out=first)
+                np.divide(
+                    source, scale.reshape(1, batch, 1) if source.ndim == 3 else scale, out=first
+                )
             else:
-                first[...] = blocks
-            np.negative(first, out=second)
-            np.maximum(first, 0.0, out=first)
-            np.maximum(second, 0.0, out=second)
-        else:
-            stack = self._buffers(1, batch).stack
-            if scale is not None:
-                np.divide(blocks, scale, out=stack)
-            else:
-                stack[...] = blocks
-        if self.dac_codes_per_sign is not None:
-            stack *= self.dac_codes_per_sign
-            np.rint(stack, out=stack)
-        return stack, negative
+                first[...] = source
+            if negative is not None:
+                second = target[..., batch:, :]
+                np.negative(first, out=second)
+                np.maximum(first, 0.0, out=first)
+                np.maximum(second, 0.0, out=second)
+            if self.dac_codes_per_sign is not None:
+                target *= self.dac_codes_per_sign
+                np.rint(target, out=target)
+        return targets, negative
+
+    def blocks(self, codes: list[FloatArray]) -> list[FloatArray]:
+        """Codes of :meth:`dac` per row block n, (P·B, r_n)."""
+        return [*codes[0], *codes[1:]]
 
     def product(
         self,
-        stack: FloatArray,
+        codes: list[FloatArray],
         matrices: tuple[FloatArray, FloatArray | None],
         out: FloatArray,
     ) -> FloatArray:
-        """Σ_i stack_nbi·m_nij for every row block n into ``out`` (n_r, P·B, n_out)."""
+        """Σ_i c_nbi·m_nij for every row block n of codes from :meth:`dac` into ``out``
+        (n_r, P·B, n_out)."""
         full, tail = matrices
         if tail is None:
-            return np.matmul(stack, full, out=out)
-        np.matmul(stack[:-1], full, out=out[:-1])
-        codes = stack[-1, :, : self.tail_rows]
+            return np.matmul(codes[0], full, out=out)
+        np.matmul(codes[0], full, out=out[:-1])
         if self.tail_rows == 1:  # the broadcast product: BLAS computes it several times slower
-            np.multiply(codes, tail, out=out[-1])
+            np.multiply(codes[1], tail, out=out[-1])
         else:
-            np.matmul(codes, tail, out=out[-1])
+            np.matmul(codes[1], tail, out=out[-1])
         return out
 
     def read(self, x: FloatArray, scale: FloatArray | None = None) -> Read:
-        """Read inputs x (B, n_r·R) over their scale (B, 1) (:meth:`dac`): ADC codes
+        """Read inputs x (B, n_rows) over their scale (B, 1) (:meth:`dac`): ADC codes
         (n_r, B, n_out), energy and counts. The codes are valid until the next read."""
         batch = x.shape[0]
-        stack, negative = self.dac(x, scale)
+        codes, negative = self.dac(x, scale)
         ws = self._workspace
-        a = self.product(stack, self.signal, ws.out_full)
+        a = self.product(codes, self.signal, ws.out_full)
         squares = None
         if self.variance is not None or not self.serial_bits:
-            squares = np.multiply(stack, stack, out=ws.squares)
+            buffers = [ws.squares] + ([ws.tail_squares] if self.tail_rows else [])
+            squares = [np.multiply(c, c, out=q) for c, q in zip(codes, buffers, strict=True)]
         if self.variance is not None:
             spread = self.product(squares, self.variance, ws.spread)
             np.sqrt(spread, out=spread)
@@ -394,7 +427,9 @@ class ReadPath:
         if negative is not None:
             a = np.subtract(a[:, :batch], a[:, batch:], out=ws.out)
             reads += negative.sum(axis=0)
-        return Read(a, reads, self._energy(stack, squares), tia_saturated, adc_saturated, stack)
+        blocks = self.blocks(codes)
+        energy = self._energy(blocks, None if squares is None else self.blocks(squares))
+        return Read(a, reads, energy, tia_saturated, adc_saturated, blocks)
 
     def _saturate(self, a: FloatArray, scratch: FloatArray) -> tuple[int, int]:
         """Count TIA and ADC saturation and clip ``a`` in place; cheap when nothing clips.
@@ -410,26 +445,34 @@ class ReadPath:
         np.maximum(a, -self.clip, out=a)
         return tia_sat, adc_sat
 
-    def _energy(self, stack: FloatArray, squares: FloatArray | None) -> float:
-        """Array energy of the read [J] (module docstring), accumulated in float64."""
+    def _energy(self, codes: list[FloatArray], squares: list[FloatArray] | None) -> float:
+        """Array energy of the read [J] (module docstring), accumulated in float64; ``codes``
+        and ``squares`` per row block."""
         if self.serial_bits:
-            return self._bit_serial_energy(stack)
+            return self._bit_serial_energy(codes)
         if self.source is None:
-            return float(np.matmul(squares, self._row_energy).sum(dtype=np.float64))
-        c = stack.astype(float)
-        return float(np.einsum("nbi,nik,nbk->", c, self.source, c))
+            return sum(
+                float((q @ e).sum(dtype=np.float64))
+                for q, e in zip(squares, self._row_energy, strict=True)
+            )
+        return sum(
+            float(np.einsum("bi,ik,bk->", c.astype(float), s, c.astype(float)))
+            for c, s in zip(codes, self.source, strict=True)
+        )
 
-    def _bit_serial_energy(self, stack: FloatArray) -> float:
+    def _bit_serial_energy(self, codes: list[FloatArray]) -> float:
         """Array energy of the per-bit reads of integer codes [J] (module docstring)."""
-        magnitude = np.abs(stack).astype(np.int64)
-        if self.source is None:
-            ones = np.zeros(magnitude.shape, dtype=np.int64)
-            for k in range(self.serial_bits):
-                ones += (magnitude >> k) & 1
-            return float(np.einsum("nbi,ni->", ones.astype(float), self.row_energy))
-        sign = np.sign(stack).astype(float)
         total = 0.0
-        for k in range(self.serial_bits):
-            pulse = sign * ((magnitude >> k) & 1)
-            total += float(np.einsum("nbi,nik,nbk->", pulse, self.source, pulse))
+        for n, c in enumerate(codes):
+            magnitude = np.abs(c).astype(np.int64)
+            if self.source is None:
+                ones = np.zeros(magnitude.shape, dtype=np.int64)
+                for k in range(self.serial_bits):
+                    ones += (magnitude >> k) & 1
+                total += float((ones @ self.row_energy[n, : c.shape[1]]).sum())
+                continue
+            sign = np.sign(c).astype(float)
+            for k in range(self.serial_bits):
+                pulse = sign * ((magnitude >> k) & 1)
+                total += float(np.einsum("bi,ik,bk->", pulse, self.source[n], pulse))
         return total

@@ -108,9 +108,7 @@ class TiledCrossbar:
             for rs in self.row_slices
         ]
         self._dtype = np.dtype(self.config.dtype)
-        block_rows = self.row_slices[0].stop  # the first row block is the tallest
-        self._width = len(self.row_slices) * block_rows  # inputs padded to whole row blocks
-        self._inputs = self._scratch = np.zeros((0, self._width), dtype=self._dtype)
+        self._inputs = self._scratch = np.zeros((0, self.n_rows), dtype=self._dtype)
         self._prepare_read()
         self._prepare_costs()
 
@@ -286,8 +284,9 @@ class TiledCrossbar:
         scale, _ = self._normalise(inputs)
         codes, negative = self.read_path.dac(inputs, scale)
         batch = x.shape[0]
-        for n, (rs, row) in enumerate(zip(self.row_slices, self.tiles, strict=True)):
-            block = codes[n, :, : rs.stop - rs.start].astype(float)
+        blocks = self.read_path.blocks(codes)
+        for n, row in enumerate(self.tiles):
+            block = blocks[n].astype(float)
             phases = [block[:batch]]
             if negative is not None:
                 phases.append(block[batch:][negative[:, n]])
@@ -299,8 +298,8 @@ class TiledCrossbar:
         return out.astype(float)
 
     def _padded(self, x: FloatArray) -> FloatArray:
-        """A fresh (B, n_r·R) input array of ``x`` (B, n_in), bias column 1, padding 0."""
-        inputs = np.zeros((x.shape[0], self._width), dtype=self._dtype)
+        """A fresh (B, n_rows) input array of ``x`` (B, n_in), bias column 1."""
+        inputs = np.zeros((x.shape[0], self.n_rows), dtype=self._dtype)
         inputs[:, : self.n_in] = x
         if self.has_bias:
             inputs[:, self.n_rows - 1] = 1.0
@@ -312,14 +311,14 @@ class TiledCrossbar:
         return all(tile.adc_calibrated for row in self.tiles for tile in row)
 
     def input_buffer(self, batch: int) -> FloatArray:
-        """The layer's (B, n_r·R) input tensor for :meth:`run`: x in columns [0, n_in), the
-        bias column (n_rows − 1) set to 1, the padding up to whole row blocks 0.
+        """The layer's (B, n_rows) input array for :meth:`run`: x in columns [0, n_in), the
+        bias column (n_rows − 1) set to 1.
 
         One array per layer, kept between calls of the same batch size (and overwritten by
         each): large fresh arrays would cost page faults on every call.
         """
         if self._inputs.shape[0] != batch:
-            self._inputs = np.zeros((batch, self._width), dtype=self._dtype)
+            self._inputs = np.zeros((batch, self.n_rows), dtype=self._dtype)
             self._scratch = np.empty_like(self._inputs)
             if self.has_bias:
                 self._inputs[:, self.n_rows - 1] = 1.0
@@ -330,7 +329,7 @@ class TiledCrossbar:
 
         Parameters
         ----------
-        inputs : ndarray, shape (B, n_r·R)
+        inputs : ndarray, shape (B, n_rows)
             Finite inputs x laid out as :meth:`input_buffer` gives them (without input
             scaling, clipped to [−1, 1] in place).
         ledger : Ledger
@@ -360,12 +359,11 @@ class TiledCrossbar:
             out *= scale
         return raw, clipped
 
-    def _disturb(self, codes: FloatArray) -> int:
-        """Read disturb of the DAC codes read (n_r, P·B, R) on every tile; the read path is
-        rebuilt if a device moved. Returns the devices moved."""
+    def _disturb(self, codes: list[FloatArray]) -> int:
+        """Read disturb of the DAC codes read, per row block (P·B, r_n), on every tile; the
+        read path is rebuilt if a device moved. Returns the devices moved."""
         moved = False
-        for n, (rs, row) in enumerate(zip(self.row_slices, self.tiles, strict=True)):
-            block = codes[n, :, : rs.stop - rs.start]
+        for block, row in zip(codes, self.tiles, strict=True):
             for tile in row:
                 moved |= tile.disturb(block)
         if moved:
