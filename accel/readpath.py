@@ -161,7 +161,8 @@ class Read(NamedTuple):
     adc_saturated: int
     """Outputs beyond the ADC full scale (that the TIA let through)."""
     dac_codes: list[FloatArray]
-    """The DAC codes read, per row block (P·B, r_n): the phases one after another."""
+    """The DAC codes read, as :meth:`ReadPath.dac` gives them (:meth:`ReadPath.blocks`: per
+    row block, (P·B, r_n), the phases one after another)."""
 
 
 class _Workspace(NamedTuple):
@@ -279,9 +280,8 @@ class ReadPath:
         self.safe_limit = float(min(tia_limit.min(), adc_limit.min(), clip.min()))
         """No output with |a| <= this saturates or clips [codes]."""
         self.row_energy = row_energy
-        self._row_energy = [
-            row_energy[n, :r].astype(self.dtype)[:, None] for n, r in enumerate(row_counts)
-        ]
+        # Row energies as the parts of :meth:`dac` read them: (F, R, 1) and (r, 1).
+        self._row_energy = self._split(row_energy.astype(self.dtype)[:, :, None])
         self.source = (
             None if source is None else [source[n, :r, :r] for n, r in enumerate(row_counts)]
         )
@@ -427,9 +427,8 @@ class ReadPath:
         if negative is not None:
             a = np.subtract(a[:, :batch], a[:, batch:], out=ws.out)
             reads += negative.sum(axis=0)
-        blocks = self.blocks(codes)
-        energy = self._energy(blocks, None if squares is None else self.blocks(squares))
-        return Read(a, reads, energy, tia_saturated, adc_saturated, blocks)
+        energy = self._energy(codes, squares)
+        return Read(a, reads, energy, tia_saturated, adc_saturated, codes)
 
     def _saturate(self, a: FloatArray, scratch: FloatArray) -> tuple[int, int]:
         """Count TIA and ADC saturation and clip ``a`` in place; cheap when nothing clips.
@@ -447,14 +446,16 @@ class ReadPath:
 
     def _energy(self, codes: list[FloatArray], squares: list[FloatArray] | None) -> float:
         """Array energy of the read [J] (module docstring), accumulated in float64; ``codes``
-        and ``squares`` per row block."""
+        and ``squares`` as :meth:`dac` gives them."""
+        codes = self.blocks(codes)
         if self.serial_bits:
             return self._bit_serial_energy(codes)
         if self.source is None:
-            return sum(
-                float((q @ e).sum(dtype=np.float64))
-                for q, e in zip(squares, self._row_energy, strict=True)
-            )
+            full, tail = self._row_energy
+            energy = float(np.matmul(squares[0], full).sum(dtype=np.float64))
+            if tail is not None:
+                energy += float((squares[1] @ tail).sum(dtype=np.float64))
+            return energy
         return sum(
             float(np.einsum("bi,ik,bk->", c.astype(float), s, c.astype(float)))
             for c, s in zip(codes, self.source, strict=True)

@@ -539,7 +539,7 @@ class AnalogTile:
         reads = int(raw.reads[0])
         current = raw.codes[0] * self.unit_a.astype(x.dtype)
         if self.config.crossbar.read_disturb:
-            self.disturb(raw.dac_codes[0])
+            self.disturb(path.blocks(raw.dac_codes)[0])
         if ledger is not None:
             energy = reads * self.read_energy_j
             energy[_ARRAY] += raw.energy_j

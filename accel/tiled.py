@@ -341,10 +341,9 @@ class TiledCrossbar:
         raw, clipped = self._forward(self.read_path, inputs, out)
         disturbed = 0
         if self.config.crossbar.read_disturb:
-            disturbed = self._disturb(raw.dac_codes)
+            disturbed = self._disturb(self.read_path.blocks(raw.dac_codes))
         counts = (clipped, raw.tia_saturated, raw.adc_saturated, disturbed)
-        reads = np.repeat(raw.reads, len(self.col_slices))
-        self._charge(ledger, inputs.shape[0], reads, raw.energy_j, counts)
+        self._charge(ledger, inputs.shape[0], raw.reads, raw.energy_j, counts)
 
     def _forward(self, path: ReadPath, inputs: FloatArray, out: FloatArray) -> tuple[Read, int]:
         """Normalise, read through ``path``, rescale and sum the row blocks into ``out``;
@@ -393,13 +392,16 @@ class TiledCrossbar:
         array_energy_j: float,
         counts: tuple[int, int, int, int],
     ) -> None:
-        """Charge the layer's reads (``reads`` per tile, row-major) and digital work; counts
-        are the DAC-clipped inputs, TIA- and ADC-saturated outputs and disturbed devices."""
-        if np.all(reads == batch):  # one read per sample on every tile
+        """Charge the layer's reads (``reads`` per tile of each row block) and digital work;
+        counts are the DAC-clipped inputs, TIA- and ADC-saturated outputs and disturbed
+        devices."""
+        if reads.max() == batch:  # one read per sample on every tile
             energy, time, conversions = self._per_sample
             energy, time = batch * energy, batch * time
             conversions = [batch * n for n in conversions]
         else:
-            energy, time, conversions = self._read_bill(batch, reads)
+            energy, time, conversions = self._read_bill(
+                batch, np.repeat(reads, len(self.col_slices))
+            )
         energy[_ARRAY] += array_energy_j
         ledger.add(energy, time, read_events(*conversions, *counts))
