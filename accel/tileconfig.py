@@ -20,6 +20,7 @@ from accel.mapping import MappingConfig
 from accel.peripherals import ADCConfig, DACConfig, TIAConfig
 from accel.programming import WriteVerifyConfig
 from accel.readpath import DTYPES
+from memcosim.checks import NONNEGATIVE, UNIT_INTERVAL, check
 
 FloatArray = NDArray[np.float64]
 
@@ -27,16 +28,6 @@ FloatArray = NDArray[np.float64]
 PROGRAMMING_METHODS = ("ideal", "write_verify")
 #: How inputs are scaled into the DAC's range.
 INPUT_SCALINGS = ("abs_max", "none")
-
-
-def _check_rate(name: str, value: float) -> None:
-    if not (math.isfinite(value) and 0 <= value <= 1):
-        raise ValueError(f"{name} must be in [0, 1], got {value}")
-
-
-def _check_nonnegative(name: str, value: float) -> None:
-    if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be finite and >= 0, got {value}")
 
 
 @dataclass(frozen=True)
@@ -122,9 +113,9 @@ class CrossbarConfig:
                 f"programming must be one of {PROGRAMMING_METHODS}, got {self.programming!r}"
             )
         for name in ("g_sigma_d2d", "read_sigma_c2c", "out_noise", "r_line_ohm"):
-            _check_nonnegative(name, getattr(self, name))
-        _check_rate("stuck_on_rate", self.stuck_on_rate)
-        _check_rate("stuck_off_rate", self.stuck_off_rate)
+            check(name, getattr(self, name), NONNEGATIVE)
+        check("stuck_on_rate", self.stuck_on_rate, UNIT_INTERVAL)
+        check("stuck_off_rate", self.stuck_off_rate, UNIT_INTERVAL)
         if self.stuck_on_rate + self.stuck_off_rate > 1:
             raise ValueError("stuck_on_rate + stuck_off_rate must be <= 1")
         if self.ir_drop not in IR_DROP_SOLVERS:
