@@ -6,10 +6,11 @@ and both report the memristive and the digital figures side by side, each *model
 * ``memristive``: :class:`accel.network.MemristiveMLP` built from the policy's network with the
   scenario's non-idealities; energy and latency are the ledger's for that inference.
 * ``digital``: the policy's network at the precision of the scenario's digital platform
-  (``accelerator.digital_platform``, :data:`accel.digital.PLATFORMS`): float32, or int8 with
-  symmetric per-layer weight and per-sample activation quantisation (round to nearest, 127
-  levels per sign) for an int8 platform; energy and latency are the platform model's
-  (:func:`accel.digital.digital_baseline`).
+  (``accelerator.digital_platform``, :data:`accel.digital.PLATFORMS`): float32, or, for an
+  int8 platform, a full-integer TensorFlow Lite int8 deployment (:func:`int8_quantised`:
+  symmetric per-channel int8 weights, asymmetric per-tensor int8 activations calibrated
+  offline on representative observations, int32 bias and accumulation, requantisation per
+  layer); energy and latency are the platform model's (:func:`accel.digital.digital_baseline`).
 
 The digital platform's modelled energy and latency per inference are recorded in both modes.
 Host wall time (the simulator's own cost) is measured by the master and reported apart.
@@ -82,36 +83,167 @@ def tile_config(section: AcceleratorSection) -> TileConfig:
     )
 
 
-def int8_quantised(network: Any) -> list[tuple[Any, Any]]:
-    """Per Linear layer of ``network``, the (weight, bias) rounded to int8 levels.
+#: int8 code range of an activation (asymmetric, with a zero point) and of a weight
+#: (symmetric, zero point 0): the TensorFlow Lite 8-bit quantisation specification [1].
+INT8_ACT = (-128, 127)
+INT8_WEIGHT = 127
 
-    Symmetric per-layer scale s = max|W|/127, W_q = s·round(W/s); the bias is kept at the
-    accumulator's precision (int32 in an int8 MAC array), so it is not rounded.
+
+@dataclass(frozen=True)
+class Int8Layer:
+    """One fully connected layer of a full-integer int8 network (TFLite int8 specification).
+
+    A real value r is an int8 code q as r = s·(q − z) [1]. The layer maps input codes q_x to
+    output codes q_y as
+
+        acc[c] = Σ_j q_w[c, j]·(q_x[j] − z_x) + q_b[c]          (int32 accumulate)
+        q_y[c] = clip(round(s_x·s_w[c]/s_y · acc[c]) + z_y, lo, 127)
+
+    with lo = z_y when the ReLU that follows is fused (a clamp at real 0), else −128.
+    """
+
+    weight_q: np.ndarray
+    """int8 weight codes, shape (n_out, n_in), in [−127, 127]."""
+    weight_scale: np.ndarray
+    """Weight scales s_w, shape (n_out,) (one per output channel, or one value repeated)."""
+    bias_q: np.ndarray
+    """int32 bias codes round(b/(s_x·s_w)), shape (n_out,)."""
+    in_scale: float
+    """Input scale s_x."""
+    in_zero: int
+    """Input zero point z_x."""
+    out_scale: float
+    """Output scale s_y."""
+    out_zero: int
+    """Output zero point z_y."""
+    relu: bool
+    """A ReLU is fused into the output clamp."""
+
+
+def _round_half_away(x: np.ndarray) -> np.ndarray:
+    """Round to nearest, ties away from zero (TFLite's reference rounding)."""
+    return np.sign(x) * np.floor(np.abs(x) + 0.5)
+
+
+def _activation_params(values: np.ndarray) -> tuple[float, int]:
+    """Per-tensor asymmetric int8 (scale, zero point) of a calibrated tensor.
+
+    The range [min(x, 0), max(x, 0)] over the calibration set (it must hold real 0 exactly
+    [1]) is spread over the 255 steps of [−128, 127]: s = (max − min)/255,
+    z = round(−128 − min/s).
+    """
+    lo, hi = min(float(values.min()), 0.0), max(float(values.max()), 0.0)
+    scale = (hi - lo) / 255 or 1.0
+    return scale, int(_round_half_away(np.asarray(INT8_ACT[0] - lo / scale)))
+
+
+def _quantise(x: np.ndarray, scale: float, zero: int, lo: int = INT8_ACT[0]) -> np.ndarray:
+    """int8 codes clip(round(x/s) + z, lo, 127) of real values x."""
+    return np.clip(_round_half_away(x / scale) + zero, lo, INT8_ACT[1]).astype(np.int64)
+
+
+def int8_quantised(
+    network: Any, calibration: np.ndarray, *, per_channel: bool = True
+) -> list[Int8Layer]:
+    """Post-training full-integer int8 quantisation of a Linear/ReLU ``network``.
+
+    What a TensorFlow Lite int8 deployment on an Ethos-U class NPU holds [1]_ [2]_ [3]_:
+
+    * weights: int8, symmetric (zero point 0), codes in [−127, 127]; per output channel
+      (per-axis, s_w[c] = max_j |W[c, j]|/127) by default, or one scale per tensor
+      (``per_channel=False``, s_w = max|W|/127);
+    * activations (the observation, every hidden layer, the Q values): int8, asymmetric, one
+      (scale, zero point) per tensor, calibrated offline from the min/max of the tensor over
+      ``calibration``, representative inputs (the converter's representative dataset [2]);
+    * bias: int32 at scale s_x·s_w[c], zero point 0;
+    * ReLU fused into the requantisation clamp; the Q values leave the NPU as int8 codes and
+      are dequantised (s_y·(q_y − z_y)).
+
+    Parameters
+    ----------
+    network : torch.nn.Sequential
+        Linear layers with a ReLU between each two.
+    calibration : ndarray, shape (N, n_in)
+        Representative observations that set the activation ranges.
+    per_channel : bool
+        Per-output-channel weight scales (``True``) or one per tensor.
+
+    Returns
+    -------
+    list of Int8Layer
+        One per Linear layer, in order.
+
+    References
+    ----------
+    .. [1] TensorFlow Lite 8-bit quantization specification,
+       https://www.tensorflow.org/lite/performance/quantization_spec (per-axis or per-tensor
+       int8 weights in [−127, 127] with zero point 0; per-tensor int8 activations in
+       [−128, 127] with a zero point; int32 bias at scale s_x·s_w, zero point 0).
+    .. [2] TensorFlow Lite post-training quantization, full integer quantization: the
+       (min, max) of every activation tensor calibrated on a representative dataset of
+       ~100–500 samples, https://www.tensorflow.org/lite/performance/post_training_quantization
+    .. [3] ExecuTorch Arm Ethos-U backend, quantization: 8-bit symmetric weights with 8-bit
+       asymmetric activations, https://docs.pytorch.org/executorch/stable/backends/arm-ethos-u
     """
     import torch
 
+    x = np.asarray(calibration, dtype=np.float64)
+    if x.ndim != 2 or len(x) == 0:
+        raise ValueError("calibration: needs a non-empty array of shape (N, n_in)")
+    linears = [m for m in network if isinstance(m, torch.nn.Linear)]
+    in_scale, in_zero = _activation_params(x)
     layers = []
-    for module in network:
-        if isinstance(module, torch.nn.Linear):
-            w = module.weight.detach()
-            scale = float(w.abs().max()) / 127 or 1.0
-            bias = None if module.bias is None else module.bias.detach()
-            layers.append((torch.round(w / scale) * scale, bias))
+    for k, module in enumerate(linears):
+        w = module.weight.detach().double().numpy()
+        b = np.zeros(len(w)) if module.bias is None else module.bias.detach().double().numpy()
+        peak = np.abs(w).max(axis=1) if per_channel else np.full(len(w), np.abs(w).max())
+        w_scale = np.where(peak > 0, peak, 1.0) / INT8_WEIGHT
+        relu = k + 1 < len(linears)
+        x = x @ w.T + b
+        if relu:
+            x = np.maximum(x, 0.0)
+        out_scale, out_zero = _activation_params(x)
+        layers.append(
+            Int8Layer(
+                weight_q=np.clip(_round_half_away(w / w_scale[:, None]), -127, 127).astype(np.int8),
+                weight_scale=w_scale,
+                bias_q=_round_half_away(b / (in_scale * w_scale)).astype(np.int32),
+                in_scale=in_scale,
+                in_zero=in_zero,
+                out_scale=out_scale,
+                out_zero=out_zero,
+                relu=relu,
+            )
+        )
+        in_scale, in_zero = out_scale, out_zero
     return layers
 
 
-def int8_forward(layers: list[tuple[Any, Any]], x: Any) -> Any:
-    """Forward pass with every layer input rounded to int8 levels (per-sample symmetric
-    scale max|x|/127), ReLU between layers, the last layer linear."""
-    import torch
+def int8_forward(layers: list[Int8Layer], x: np.ndarray) -> np.ndarray:
+    """Q values of observations ``x``, shape (..., n_in), through the int8 ``layers``.
 
-    h = x
-    for k, (w, b) in enumerate(layers):
-        scale = h.abs().amax(dim=-1, keepdim=True).clamp_min(1e-30) / 127
-        h = torch.nn.functional.linear(torch.round(h / scale) * scale, w, b)
-        if k + 1 < len(layers):
-            h = torch.relu(h)
-    return h
+    The observation is quantised with the first layer's input (scale, zero point), every
+    layer accumulates in integers and requantises its output (:class:`Int8Layer`), and the
+    last layer's int8 codes are dequantised. The requantisation multiplier s_x·s_w/s_y is
+    applied in float64 (TFLite applies it as a 32-bit fixed-point mantissa and shift [1]:
+    a relative difference below 2^-31, at most a rounding tie apart).
+
+    Returns
+    -------
+    ndarray, shape (..., n_out)
+        Dequantised Q values (multiples of the output scale).
+    """
+    first = layers[0]
+    q = _quantise(np.asarray(x, dtype=np.float64), first.in_scale, first.in_zero)
+    for layer in layers:
+        acc = (q - layer.in_zero) @ layer.weight_q.T.astype(np.int64) + layer.bias_q
+        if np.abs(acc).max(initial=0) >= 2**31:
+            raise OverflowError("int8_forward: the int32 accumulator overflows")
+        real = acc * (layer.in_scale * layer.weight_scale)
+        lo = layer.out_zero if layer.relu else INT8_ACT[0]
+        q = _quantise(real, layer.out_scale, layer.out_zero, lo)
+    last = layers[-1]
+    return (q - last.out_zero) * last.out_scale
 
 
 class QEngine:
@@ -129,7 +261,9 @@ class QEngine:
     calibration : ndarray, shape (N, n_in), optional
         Representative observations that set the ADC ranges
         (:meth:`accel.network.MemristiveMLP.calibrate_adc`, with
-        ``adc_range = "percentile"``); without them the worst-case range is used.
+        ``adc_range = "percentile"``; without them the worst-case range is used), and the
+        activation ranges of an int8 digital platform (:func:`int8_quantised`; required in
+        digital mode on an int8 platform).
     repair_observations : ndarray, shape (M, n_in), optional
         Observations the on-chip repair fits (:func:`accel.repair.repair`), needed when
         ``section.repair`` is not ``"none"``. The repair runs after programming and before
@@ -171,7 +305,14 @@ class QEngine:
             self.repair_result = repair(self.mlp, repair_observations, config, seed=seed)
         if self.mlp is not None and calibration is not None and section.adc_range == "percentile":
             self.mlp.calibrate_adc(calibration)
-        self._int8 = int8_quantised(network) if self.platform.precision == "int8" else None
+        self._int8: list[Int8Layer] | None = None
+        if self.mode == "digital" and self.platform.precision == "int8":
+            if calibration is None:
+                raise ValueError(
+                    f"accelerator.digital_platform = {self.platform.name!r} (int8) needs "
+                    "calibration observations for its activation ranges"
+                )
+            self._int8 = int8_quantised(network, calibration)
         self._torch = torch
 
     @property
@@ -193,8 +334,11 @@ class QEngine:
                 digital_j,
                 digital_s,
             )
-        torch = self._torch
-        with torch.no_grad():
-            x = torch.as_tensor(obs, dtype=torch.float32)[None]
-            q = self.network(x) if self._int8 is None else int8_forward(self._int8, x)
-        return StepInference(q[0].numpy().astype(float), digital_j, digital_s, digital_j, digital_s)
+        if self._int8 is not None:
+            q = int8_forward(self._int8, np.asarray(obs, dtype=float))
+        else:
+            torch = self._torch
+            with torch.no_grad():
+                x = torch.as_tensor(obs, dtype=torch.float32)[None]
+                q = self.network(x)[0].numpy().astype(float)
+        return StepInference(q, digital_j, digital_s, digital_j, digital_s)

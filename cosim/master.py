@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from accel.digital import get_platform
 from cosim.inference import QEngine, StepInference
 from cosim.policy import load_policy, policy_name, policy_reward
 from cosim.scenario import Scenario
@@ -361,7 +362,13 @@ class CoSimulation:
         self.reward = reward = policy_reward(scenario)
         self.env = make_env(scenario, reward)
         accelerator = scenario.accelerator
-        calibrated = accelerator.mode == "memristive" and accelerator.adc_range == "percentile"
+        # Representative observations set the ADC ranges of a memristive chip, or the
+        # activation ranges of an int8 digital deployment.
+        calibrated = (
+            accelerator.adc_range == "percentile"
+            if accelerator.mode == "memristive"
+            else get_platform(accelerator.digital_platform).precision == "int8"
+        )
         calibration = (
             calibration_observations(
                 scenario, reward, self.agent.online, accelerator.adc_calibration_steps

@@ -307,7 +307,11 @@ class AcceleratorSection:
         choices=("percentile", "worst_case"),
     )
     adc_calibration_steps: int = spec(
-        1024, "observations of a seeded rollout that calibrate the ADC ranges", lo=1, hi=100_000
+        1024,
+        "observations of a seeded rollout that calibrate the ADC ranges (memristive) or the int8"
+        " activation ranges (digital int8)",
+        lo=1,
+        hi=100_000,
     )
     read_noise: float = overriding(
         "accel.crossbar.TileConfig.crossbar.read_sigma_c2c",
