@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 torch = pytest.importorskip("torch")
 
@@ -36,13 +38,18 @@ def _reference_codes(layers, x: np.ndarray) -> np.ndarray:
     return q
 
 
-@pytest.mark.parametrize("per_channel", [True, False])
-def test_integer_pipeline_matches_the_dequantised_reference(per_channel: bool) -> None:
-    network = _network(0)
-    rng = np.random.default_rng(0)
-    calibration = rng.uniform(-1.0, 1.0, (64, 7))
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**16), per_channel=st.booleans(), spread=st.floats(0.1, 10.0))
+def test_integer_pipeline_matches_the_dequantised_reference(
+    seed: int, per_channel: bool, spread: float
+) -> None:
+    network = _network(seed)
+    rng = np.random.default_rng(seed)
+    calibration = rng.uniform(-spread, spread, (64, 7))
     layers = int8_quantised(network, calibration, per_channel=per_channel)
-    x = rng.uniform(-1.2, 1.2, (200, 7))  # a few inputs beyond the calibrated range: clipped
+    x = rng.uniform(
+        -1.2 * spread, 1.2 * spread, (200, 7)
+    )  # a few inputs beyond the calibrated range: clipped
     last = layers[-1]
     codes = int8_forward(layers, x) / last.out_scale + last.out_zero
     reference = _reference_codes(layers, x)
