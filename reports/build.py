@@ -227,7 +227,8 @@ def _toml_value(value: Any) -> str:
 
 def scenario_toml(data: Mapping[str, Any]) -> str:
     """TOML text of a scenario mapping (scalars, tables, arrays of tables; as in
-    :mod:`cosim.scenario`'s schema).
+    :mod:`cosim.scenario`'s schema). TOML has no null: a ``None`` (a field left unset, whose
+    default is unset) is left out, which reads back as ``None``.
 
     >>> print(scenario_toml({"name": "x", "world": {"dynamic": "none"}}), end="")
     name = "x"
@@ -236,6 +237,7 @@ def scenario_toml(data: Mapping[str, Any]) -> str:
     dynamic = "none"
     """
     lines: list[str] = []
+    data = {k: v for k, v in data.items() if v is not None}
     scalars = {k: v for k, v in data.items() if not isinstance(v, (dict, list, tuple))}
     lines.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
     for name, table in data.items():
@@ -244,6 +246,8 @@ def scenario_toml(data: Mapping[str, Any]) -> str:
         lines.append(f"\n[{name}]")
         arrays = {}
         for k, v in table.items():
+            if v is None:
+                continue
             if isinstance(v, (list, tuple)):
                 arrays[k] = v
             else:
@@ -251,7 +255,9 @@ def scenario_toml(data: Mapping[str, Any]) -> str:
         for k, items in arrays.items():
             for item in items:
                 lines.append(f"\n[[{name}.{k}]]")
-                lines.extend(f"{ik} = {_toml_value(iv)}" for ik, iv in item.items())
+                lines.extend(
+                    f"{ik} = {_toml_value(iv)}" for ik, iv in item.items() if iv is not None
+                )
     return "\n".join(lines) + "\n"
 
 
