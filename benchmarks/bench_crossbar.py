@@ -43,7 +43,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import itertools
-import json
 import time
 from collections.abc import Callable
 from typing import Any
@@ -56,6 +55,7 @@ from accel.crossbar import TileConfig
 from accel.digital import measure_wall_time
 from accel.mapping import MappingConfig
 from accel.network import MemristiveMLP
+from memcosim.outputs import write_benchmark_json
 from memcosim.provenance import cpu_model
 
 SIZES = (200, 128, 128, 6)
@@ -187,7 +187,7 @@ def cosim_step(figures: dict[str, Any], repeats: tuple[int, int]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
-    parser.add_argument("--json", help="write the figures as one flat JSON object")
+    parser.add_argument("--json", help="write the figures as a benchmark record (JSON)")
     parser.add_argument(
         "--clock",
         choices=sorted(CLOCKS),
@@ -306,8 +306,7 @@ def main() -> None:
           f"{baseline.latency_s['total'] * 1e6:.2f} µs modelled; torch on this CPU "
           f"{wall_s * 1e6:.1f} µs (the simulator's cost, measured)")  # fmt: skip
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as handle:
-            json.dump(figures, handle, indent=2)
+        write_benchmark_json(args.json, "bench_crossbar", figures)
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ def timed(fn):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="16×16 pairs, 8-device loop sample")
-    parser.add_argument("--json", help="write the figures as one flat JSON object")
+    parser.add_argument("--json", help="write the figures as a benchmark record (JSON)")
     args = parser.parse_args()
 
     side, sample = (16, 8) if args.quick else (128, 24)
