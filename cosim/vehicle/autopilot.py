@@ -1,36 +1,4 @@
-"""The SITL-style vehicle: a MAVLink 2 endpoint whose dynamics run in the multirotor FMU.
-
-Run standalone (for MAVProxy or QGroundControl)::
-
-    python -m cosim.vehicle --new-key vehicle.key          # once: a 0600 key file
-    python -m cosim.vehicle --listen udpin:127.0.0.1:14560 --key-file vehicle.key [--realtime]
-
-A GCS needs the same key. MAVProxy derives keys from passphrases (SHA-256), so for it start
-the vehicle with ``--passphrase TEXT`` instead of ``--key-file`` and run
-``mavproxy.py --master udpout:127.0.0.1:14560``, then ``signing key TEXT`` at its prompt;
-QGroundControl connects with a UDP link to 127.0.0.1:14560 (and its signing passphrase, or a
-vehicle started with ``--unsigned`` for a quick look). MAVSDK (``pip install "mavsdk<4"``)
-has no MAVLink signing: start the vehicle with ``--unsigned`` and connect
-``System().connect(system_address="udpout://127.0.0.1:14560")``. The vehicle answers whoever
-has sent it a valid message, so the client must speak first (all three do: they send
-HEARTBEATs).
-
-The first line it prints on stdout is ``memcosim-vehicle listening on udpin:HOST:PORT``
-(with the real port when asked for port 0); everything else goes to stderr. It stops on
-SIGINT/SIGTERM, or after ``--idle-exit`` seconds without a valid message. The command line
-defaults to ``--realtime``; co-simulation uses ``--lockstep``.
-
-Python API — the master drives the vehicle either in another process or in its own:
-
-* separate process: ``proc = spawn_vehicle(config, key_file)`` starts
-  ``python -m cosim.vehicle --lockstep --listen udpin:127.0.0.1:0 ...`` and returns a
-  :class:`VehicleProcess` whose ``address`` (``udpout:127.0.0.1:PORT``) the companion passes
-  to :meth:`cosim.link.Link.udp`; ``proc.close()`` stops it.
-* in process: ``vehicle = Vehicle(config, key)`` then :meth:`cosim.link.Link.in_process`
-  (no sockets: each datagram the link sends is handled synchronously by
-  :meth:`Vehicle.handle_datagram`, and the replies are taken from :meth:`Vehicle.take_outbox`).
-* :class:`VehicleServer` binds the UDP socket and runs the loop (``serve()``), e.g. in a
-  thread.
+"""The vehicle's state machine (:class:`Vehicle`), independent of any transport.
 
 Behaviour (system 1, component 1 = autopilot by default):
 
@@ -130,33 +98,21 @@ Behaviour (system 1, component 1 = autopilot by default):
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import logging
 import math
 import os
-import selectors
-import signal
-import socket
-import subprocess
-import sys
-import tempfile
-import threading
 import time
 from collections import OrderedDict
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from typing import Any
 
 from cosim import mavlink as ml
-from cosim.scenario import whole_ms
-from cosim.signing import key_from_passphrase, load_key_file, parse_key_text, write_new_key
-from fmu.multirotor.reference import G0
+from cosim.vehicle.battery import Battery
+from cosim.vehicle.config import VehicleConfig
 
 d = ml.dialect
 
-READY_PREFIX = "memcosim-vehicle listening on "
 MAX_PEERS = 8
 MAX_DATAGRAM = 1400  # bytes of MAVLink per outgoing datagram
 MAX_COORDINATE_M = 100_000.0
@@ -190,184 +146,14 @@ COM_DISARM_LAND_S = 2.0
 #: The ground is the home altitude (NED z = 0); below this height the vehicle is on it [m].
 TOUCHDOWN_HEIGHT_M = 0.1
 
-_LOG = logging.getLogger(__name__)
+_LOG = logging.getLogger("cosim.vehicle")  # one logger for the package
 
-_PEER_KINDS = frozenset(
-    (
-        "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_INT", "SET_MODE",
-        "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "MISSION_REQUEST_LIST",
-    )
-)  # fmt: skip
 _BUNDLE_IDS = (
     d.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     d.MAVLINK_MSG_ID_ATTITUDE,
     d.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     d.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
 )
-
-
-def _finite(value: float, name: str) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return value
-
-
-def _positive(value: float, name: str) -> float:
-    value = _finite(value, name)
-    if value <= 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-    return value
-
-
-@dataclass(frozen=True)
-class VehicleConfig:
-    """Everything that defines a vehicle (all SI units; yaw rate in rad/s).
-
-    ``period_s`` is the control period: one lockstep step, one realtime tick; it must be a
-    whole number of milliseconds (``time_boot_ms`` identifies steps) and of the FMU's 1 ms
-    sub-step. ``home`` is (latitude °, longitude °, altitude m AMSL) of the NED origin;
-    ``start`` the initial pose (x, y, z NED m, yaw rad). ``fmu_params`` passes further FMU
-    parameters by name (gains, power model).
-    """
-
-    period_s: float = 0.1
-    lockstep: bool = True
-    system_id: int = 1
-    component_id: int = 1
-    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
-    start: tuple[float, float, float, float] = (0.0, 0.0, -10.0, 0.0)
-    failsafe_timeout_s: float = 1.0
-    v_max_xy: float = 2.0
-    v_max_z: float = 1.0
-    a_max_xy: float = 2.0
-    a_max_z: float = 2.0
-    yaw_rate_max: float = math.pi / 2
-    fmu_params: Mapping[str, float] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        period = _positive(self.period_s, "period_s")
-        if whole_ms(period) is None or period > 60:
-            raise ValueError(f"period_s must be a whole number of ms up to 60 s, got {period}")
-        for name in ("system_id", "component_id"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or not 1 <= value <= 255:
-                raise ValueError(f"{name} must be an integer in 1..255, got {value!r}")
-        if len(self.home) != 3 or len(self.start) != 4:
-            raise ValueError("home is (lat, lon, alt) and start is (x, y, z, yaw)")
-        lat, lon, _alt = (_finite(v, "home") for v in self.home)
-        if not (-89.0 <= lat <= 89.0 and -180.0 <= lon <= 180.0):
-            raise ValueError("home latitude must be in [-89, 89] and longitude in [-180, 180]")
-        for v in self.start:
-            _finite(v, "start")
-        _positive(self.failsafe_timeout_s, "failsafe_timeout_s")
-        for name in ("v_max_xy", "v_max_z", "a_max_xy", "a_max_z", "yaw_rate_max"):
-            _positive(getattr(self, name), name)
-        if not self.a_max_z < G0:  # the thrust must be able to decelerate a descent
-            raise ValueError(f"a_max_z must be below standard gravity ({G0} m/s²)")
-        object.__setattr__(self, "home", tuple(float(v) for v in self.home))
-        object.__setattr__(self, "start", tuple(float(v) for v in self.start))
-        object.__setattr__(self, "fmu_params", dict(self.fmu_params))
-
-    @property
-    def period_ms(self) -> int:
-        return round(self.period_s * 1000)
-
-    def fmu_parameters(self) -> dict[str, float]:
-        """The FMU parameters this configuration sets (limits, then ``fmu_params``)."""
-        return {
-            "v_max_xy": self.v_max_xy,
-            "v_max_z": self.v_max_z,
-            "a_max_xy": self.a_max_xy,
-            "a_max_z": self.a_max_z,
-            "yaw_rate_max": self.yaw_rate_max,
-            **self.fmu_params,
-        }
-
-    def to_args(self) -> list[str]:
-        """Command-line options of ``python -m cosim.vehicle`` for this configuration."""
-        args = [
-            "--lockstep" if self.lockstep else "--realtime",
-            "--period", repr(self.period_s),
-            "--sysid", str(self.system_id),
-            "--compid", str(self.component_id),
-            "--home", ",".join(repr(v) for v in self.home),
-            "--start", ",".join(repr(v) for v in self.start),
-            "--failsafe", repr(self.failsafe_timeout_s),
-            "--vel-max-xy", repr(self.v_max_xy),
-            "--vel-max-z", repr(self.v_max_z),
-            "--acc-max-xy", repr(self.a_max_xy),
-            "--acc-max-z", repr(self.a_max_z),
-            "--yaw-rate-max", repr(math.degrees(self.yaw_rate_max)),
-        ]  # fmt: skip
-        for name, value in sorted(self.fmu_params.items()):
-            args += ["--fmu-param", f"{name}={value!r}"]
-        return args
-
-
-@dataclass(frozen=True)
-class Battery:
-    """The propulsion battery behind SYS_STATUS and BATTERY_STATUS (all SI units).
-
-    Defaults: a 4S 5000 mAh LiPo, the battery Holybro specifies for its X500 V2 frame (the
-    PX4 reference quadrotor); ``v_cell_charged`` / ``v_cell_empty`` are PX4's BAT1_V_CHARGED
-    and BAT1_V_EMPTY defaults, ``v_cell_nominal`` the LiPo nominal cell voltage, which only
-    sizes the capacity. The FMU's power P [W] is the rotors' aerodynamic (shaft) power
-    (Zeng, Xu & Zhang 2019, docs/fmu.md); ``drive_efficiency`` η turns it into the power
-    drawn from the battery, P / η. Its default, 1, is an ideal motor and ESC (no loss), not a
-    measured figure: the battery figures are then lower bounds. Only propulsion is drawn
-    (avionics and sensors are not). With E the FMU's propulsion energy [J]:
-
-        E_bat = cells · v_cell_nominal · capacity_ah · 3600    usable energy [J]
-        E_d = E / η                                             energy drawn [J]
-        soc = max(0, 1 - E_d / E_bat)                           state of charge [-]
-        V = cells · (v_cell_empty + soc · (v_cell_charged - v_cell_empty))   [V]
-        I = (P / η) / V                                         current [A]
-
-    (PX4's own voltage-based estimate read backwards: a linear cell curve, no sag). The
-    charge drawn is Q = ∫ I dt = ∫ dE_d / V(E_d), which depends on E_d alone because V does;
-    with V_full = cells · v_cell_charged and ΔV = cells · (v_cell_charged - v_cell_empty),
-    V = V_full - ΔV · E_d / E_bat while soc > 0, so
-
-        Q = (E_bat / ΔV) · ln(V_full / V)                       for E_d ≤ E_bat   [C]
-        Q = (E_bat / ΔV) · ln(V_full / V_empty) + (E_d - E_bat) / V_empty   beyond.
-    """
-
-    cells: int = 4
-    capacity_ah: float = 5.0
-    v_cell_nominal: float = 3.7
-    v_cell_charged: float = 4.05
-    v_cell_empty: float = 3.6
-    drive_efficiency: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.cells, int) or self.cells < 1:
-            raise ValueError(f"cells must be an integer >= 1, got {self.cells!r}")
-        for name in ("capacity_ah", "v_cell_nominal", "v_cell_charged", "v_cell_empty"):
-            _positive(getattr(self, name), name)
-        if not self.v_cell_empty < self.v_cell_charged:
-            raise ValueError("v_cell_empty must be below v_cell_charged")
-        eta = _positive(self.drive_efficiency, "drive_efficiency")
-        if eta > 1.0:
-            raise ValueError(f"drive_efficiency must be in (0, 1], got {eta}")
-
-    @property
-    def energy_j(self) -> float:
-        """E_bat, the usable energy [J]."""
-        return self.cells * self.v_cell_nominal * self.capacity_ah * 3600.0
-
-    def state(self, energy_j: float, power_w: float) -> tuple[float, float, float, float]:
-        """(soc [-], voltage [V], current [A], charge drawn [C]) after the propulsion energy
-        ``energy_j`` [J], drawing the propulsion power ``power_w`` [W] now."""
-        drawn = energy_j / self.drive_efficiency
-        e_bat = self.energy_j
-        soc = max(0.0, 1.0 - drawn / e_bat)
-        v_full = self.cells * self.v_cell_charged
-        v_empty = self.cells * self.v_cell_empty
-        volts = v_empty + soc * (v_full - v_empty)
-        scale = e_bat / (v_full - v_empty)  # [C]: E_bat / ΔV
-        coulombs = scale * math.log(v_full / volts) + max(0.0, drawn - e_bat) / v_empty
-        return soc, volts, power_w / self.drive_efficiency / volts, coulombs
 
 
 @dataclass
@@ -377,7 +163,7 @@ class VehicleStats:
     datagrams_in: int = 0
     datagrams_out: int = 0
     messages_out: int = 0
-    foreign: int = 0  # valid messages addressed to another system
+    foreign: int = 0  # valid messages addressed to another system or component
     ignored: int = 0  # valid messages of a type the vehicle does not handle
     commands: int = 0
     commands_unsupported: int = 0
@@ -399,7 +185,13 @@ class Vehicle:
     ``key`` is the 32-byte signing key, or ``None`` to run without signing (then every
     message is accepted; say so explicitly). ``fmu`` overrides the FMU file. ``clock`` is the
     wall clock used in realtime mode and for the failsafe (``time.monotonic`` by default;
-    tests pass their own). ``battery`` is the battery the telemetry reports.
+    tests pass their own). ``battery`` is the battery the telemetry reports (default
+    :class:`Battery`'s defaults).
+
+    Received messages are dispatched through one table, message type -> handler
+    (``_handlers``); a message of a type not in it is counted ``ignored``, one addressed to
+    another system or component is counted ``foreign`` (both in :meth:`_dispatch`, for every
+    type alike), and only the rest reach their handler.
     """
 
     def __init__(
@@ -409,12 +201,12 @@ class Vehicle:
         *,
         fmu: str | os.PathLike[str] | None = None,
         clock: Any = time.monotonic,
-        battery: Battery = Battery(),
+        battery: Battery | None = None,
     ) -> None:
         from fmu.multirotor import Multirotor
 
         self.config = config
-        self.battery = battery
+        self.battery = Battery() if battery is None else battery
         self.codec = ml.Codec(config.system_id, config.component_id, key, link_id=0)
         self.stats = VehicleStats()
         self._clock = clock
@@ -427,6 +219,17 @@ class Vehicle:
             d.MAVLINK_MSG_ID_BATTERY_STATUS: self._battery_status,
             d.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
             d.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+        }
+        self._handlers = {  # message type -> handler(msg, now), after _dispatch's checks
+            "HEARTBEAT": self._on_heartbeat,
+            "SET_POSITION_TARGET_LOCAL_NED": self._setpoint,
+            "COMMAND_LONG": self._command,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
         }
         self.peers: OrderedDict[Any, float] = OrderedDict()
         self.pinned_peer: Any = None  # the peer that armed the vehicle: never evicted
@@ -681,15 +484,10 @@ class Vehicle:
 
     def _admits_peer(self, msg: Any) -> bool:
         """Whether ``msg`` makes its sender a peer: a HEARTBEAT (a GCS announces itself and
-        waits for ours) or a message the vehicle handles, addressed to it. It has passed
-        the codec, so with signing on it was signed with the key and is neither a replay
-        nor one of the vehicle's own frames reflected."""
-        kind = msg.get_type()
-        if kind == "HEARTBEAT":
-            return True
-        if kind not in _PEER_KINDS:
-            return False
-        return self._for_us(msg.target_system, getattr(msg, "target_component", None))
+        waits for ours) or any other message the vehicle handles, addressed to it. It has
+        passed the codec, so with signing on it was signed with the key and is neither a
+        replay nor one of the vehicle's own frames reflected."""
+        return msg.get_type() in self._handlers and self._addressed_to_us(msg)
 
     def _add_peer(self, peer: Any, now: float) -> None:
         self.peers[peer] = now
@@ -720,57 +518,57 @@ class Vehicle:
             return False
         return target_component in (None, 0, self.config.component_id)
 
+    def _addressed_to_us(self, msg: Any) -> bool:
+        """Whether ``msg`` is for this vehicle: a broadcast (no target, as HEARTBEAT; target
+        system 0 or component 0) or its system and component (SET_MODE names no component)."""
+        target = getattr(msg, "target_system", None)
+        return target is None or self._for_us(target, getattr(msg, "target_component", None))
+
     def _dispatch(self, msg: Any, now: float) -> None:
-        kind = msg.get_type()
-        if kind == "HEARTBEAT":
-            self._heartbeat()
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            if self._for_us(msg.target_system, msg.target_component):
-                self._setpoint(msg, now)
-            else:
-                self.stats.foreign += 1
-        elif kind == "COMMAND_LONG":
-            if self._for_us(msg.target_system, msg.target_component):
-                self._command(msg, now)
-            else:
-                self.stats.foreign += 1
-        elif kind == "COMMAND_INT":
-            if self._for_us(msg.target_system, msg.target_component):
-                self.stats.commands += 1
-                self.stats.commands_unsupported += 1
-                self._ack(msg, d.MAV_RESULT_UNSUPPORTED)
-            else:
-                self.stats.foreign += 1
-        elif kind == "SET_MODE":
-            if self._for_us(msg.target_system):
-                self._set_mode(msg.base_mode, msg.custom_mode, now)
-                self._heartbeat()
-            else:
-                self.stats.foreign += 1
-        elif kind == "PARAM_REQUEST_LIST":
-            if self._for_us(msg.target_system, msg.target_component):
-                for index in range(len(self.params)):
-                    self._param_value(index)
-        elif kind == "PARAM_REQUEST_READ":
-            if self._for_us(msg.target_system, msg.target_component):
-                index = self._param_index(msg.param_id, msg.param_index)
-                if index is not None:
-                    self._param_value(index)
-        elif kind == "PARAM_SET":
-            if self._for_us(msg.target_system, msg.target_component):
-                index = self._param_index(msg.param_id, -1)
-                if index is not None:
-                    self._statustext(d.MAV_SEVERITY_WARNING, f"{msg.param_id} is read-only")
-                    self._param_value(index)
-        elif kind == "MISSION_REQUEST_LIST":
-            if self._for_us(msg.target_system, msg.target_component):
-                self._emit(
-                    self.codec.mav.mission_count_encode(
-                        msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
-                    )
-                )
-        else:
+        """Hand ``msg`` to its handler, counting what no handler sees (in this one place)."""
+        handler = self._handlers.get(msg.get_type())
+        if handler is None:
             self.stats.ignored += 1
+        elif not self._addressed_to_us(msg):
+            self.stats.foreign += 1
+        else:
+            handler(msg, now)
+
+    # -- handlers (message type -> method: ``_handlers``) ------------------------------------
+
+    def _on_heartbeat(self, msg: Any, now: float) -> None:
+        self._heartbeat()
+
+    def _on_command_int(self, msg: Any, now: float) -> None:
+        self.stats.commands += 1
+        self.stats.commands_unsupported += 1
+        self._ack(msg, d.MAV_RESULT_UNSUPPORTED)
+
+    def _on_set_mode(self, msg: Any, now: float) -> None:
+        self._set_mode(msg.base_mode, msg.custom_mode, now)
+        self._heartbeat()
+
+    def _on_param_request_list(self, msg: Any, now: float) -> None:
+        for index in range(len(self.params)):
+            self._param_value(index)
+
+    def _on_param_request_read(self, msg: Any, now: float) -> None:
+        index = self._param_index(msg.param_id, msg.param_index)
+        if index is not None:
+            self._param_value(index)
+
+    def _on_param_set(self, msg: Any, now: float) -> None:
+        index = self._param_index(msg.param_id, -1)
+        if index is not None:
+            self._statustext(d.MAV_SEVERITY_WARNING, f"{msg.param_id} is read-only")
+            self._param_value(index)
+
+    def _on_mission_request_list(self, msg: Any, now: float) -> None:
+        self._emit(
+            self.codec.mav.mission_count_encode(
+                msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+            )
+        )
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -1066,428 +864,3 @@ class Vehicle:
 
     def close(self) -> None:
         self.dynamics.close()
-
-
-# -- UDP server ------------------------------------------------------------------------------
-
-
-def _is_loopback(host: str) -> bool:
-    try:
-        infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
-    except OSError:
-        return False
-    return all(info[4][0].startswith("127.") for info in infos)
-
-
-class VehicleServer:
-    """A :class:`Vehicle` on a UDP socket (``udpin:HOST:PORT``; port 0 picks a free one)."""
-
-    def __init__(self, vehicle: Vehicle, listen: str = "udpin:127.0.0.1:14560") -> None:
-        mode, host, port = ml.parse_address(listen, default_mode="udpin")
-        if mode != "udpin":
-            raise ValueError(f"--listen {listen!r}: the vehicle listens, use udpin:HOST:PORT")
-        self.vehicle = vehicle
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.bind((host, port))
-        except OSError as exc:
-            self.sock.close()
-            raise ValueError(f"--listen {listen!r}: cannot bind: {exc.strerror}") from None
-        self.sock.setblocking(False)
-        self._selector = selectors.DefaultSelector()
-        self._selector.register(self.sock, selectors.EVENT_READ)
-        self.host, self.port = self.sock.getsockname()[:2]
-        self.loopback = _is_loopback(host)
-        self._stop = threading.Event()
-        self.last_valid = time.monotonic()
-        self.parent_pid: int | None = None  # stop when this is no longer our parent
-
-    @property
-    def address(self) -> str:
-        """The address a companion connects to: ``udpout:HOST:PORT``."""
-        return f"udpout:{self.host}:{self.port}"
-
-    @property
-    def listen_address(self) -> str:
-        return f"udpin:{self.host}:{self.port}"
-
-    def stop(self) -> None:
-        """Ask :meth:`serve` to return (thread-safe)."""
-        self._stop.set()
-
-    def _send_outbox(self) -> None:
-        outbox = self.vehicle.take_outbox()
-        if not outbox:
-            return
-        for peer in list(self.vehicle.peers):
-            for datagram in outbox:
-                try:
-                    self.sock.sendto(datagram, peer)
-                except OSError:
-                    self.vehicle.stats.send_errors += 1
-
-    def serve(self, *, idle_exit_s: float | None = None, max_s: float | None = None) -> None:
-        """Serve until :meth:`stop`, ``idle_exit_s`` without a valid message, ``max_s``, or
-        (with :attr:`parent_pid` set) the parent process is gone (checked every ≤ 0.2 s)."""
-        vehicle = self.vehicle
-        started = time.monotonic()
-        self.last_valid = started
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if self.parent_pid is not None and os.getppid() != self.parent_pid:
-                sys.stderr.write(f"vehicle: parent process {self.parent_pid} has gone\n")
-                break
-            if idle_exit_s is not None and now - self.last_valid > idle_exit_s:
-                break
-            if max_s is not None and now - started > max_s:
-                break
-            next_tick = vehicle.tick(now)
-            self._send_outbox()
-            wait = min(0.2, max(0.0, next_tick - time.monotonic()))
-            readable = self._wait_readable(wait)
-            if not readable:
-                continue
-            for _ in range(256):  # drain what has arrived, boundedly
-                try:
-                    data, peer = self.sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    continue  # e.g. ICMP port unreachable from a peer that went away
-                before = vehicle.codec.counters.accepted
-                vehicle.handle_datagram(data, peer)
-                if vehicle.codec.counters.accepted > before:
-                    self.last_valid = time.monotonic()
-                self._send_outbox()
-
-    def _wait_readable(self, timeout: float) -> bool:
-        return bool(self._selector.select(timeout))
-
-    def close(self) -> None:
-        self._selector.close()
-        self.sock.close()
-
-
-# -- separate process ------------------------------------------------------------------------
-
-
-class VehicleProcess:
-    """A vehicle running as ``python -m cosim.vehicle`` in a child process."""
-
-    def __init__(self, process: subprocess.Popen[str], address: str, stderr_fd: int) -> None:
-        self.process = process
-        self.address = address  # udpout:HOST:PORT, for cosim.link.Link.udp
-        self._stderr_fd: int | None = stderr_fd  # an unlinked temporary file: nothing to leak
-
-    def stderr_text(self) -> str:
-        """What the child has written to stderr so far (its log)."""
-        fd = self._stderr_fd
-        if fd is None:
-            return ""
-        try:
-            size = os.fstat(fd).st_size
-            data = os.pread(fd, min(size, 1 << 20), max(0, size - (1 << 20)))
-        except OSError:
-            return ""
-        return data.decode("utf-8", errors="replace")
-
-    def exit_report(self) -> str:
-        """One line: the child's exit status and the tail of its log (for error messages)."""
-        code = self.process.poll()
-        lines = [line.strip() for line in self.stderr_text().splitlines() if line.strip()]
-        tail = " | ".join(lines[-3:]) if lines else "nothing"
-        state = "is still running" if code is None else f"exited with code {code}"
-        return f"the vehicle process {state}; its log ends: {tail}"
-
-    def close(self, timeout_s: float = 5.0) -> int | None:
-        """Stop the child (SIGTERM, then SIGKILL after ``timeout_s``); its exit status."""
-        proc = self.process
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout_s)
-        if proc.stdout is not None:
-            proc.stdout.close()
-        if self._stderr_fd is not None:
-            os.close(self._stderr_fd)
-            self._stderr_fd = None
-        return proc.returncode
-
-    def __enter__(self) -> VehicleProcess:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def spawn_vehicle(
-    config: VehicleConfig,
-    key_file: str | os.PathLike[str] | None,
-    *,
-    key: bytes | None = None,
-    listen: str = "udpin:127.0.0.1:0",
-    idle_exit_s: float = 60.0,
-    startup_timeout_s: float = 60.0,
-    extra_args: Iterable[str] = (),
-) -> VehicleProcess:
-    """Start a vehicle process and wait for it to listen.
-
-    The signing key comes from ``key_file``, or is handed to the child on its stdin when
-    ``key`` is given instead (no key file on disk at all); neither runs unsigned. The child
-    exits by itself when this process is gone (it polls its parent's pid) and after
-    ``idle_exit_s`` without a valid message. Its stderr goes to a temporary file that is
-    unlinked at once (read it with :meth:`VehicleProcess.stderr_text`), so no exit path of
-    either process leaves a file behind; an interrupt during start-up stops the child.
-    """
-    if key is not None and key_file is not None:
-        raise ValueError("give the vehicle's key as key_file or as key, not both")
-    args = [sys.executable, "-m", "cosim.vehicle", "--listen", listen, *config.to_args()]
-    args += ["--idle-exit", repr(idle_exit_s), "--parent-pid", str(os.getpid())]
-    if key is not None:
-        args += ["--key-stdin"]
-    elif key_file is not None:
-        args += ["--key-file", str(key_file)]
-    else:
-        args += ["--unsigned"]
-    args += list(extra_args)
-    fd, stderr_name = tempfile.mkstemp(prefix="memcosim-vehicle-", suffix=".log")
-    os.unlink(stderr_name)
-    root = str(Path(__file__).resolve().parent.parent)
-    try:
-        proc = subprocess.Popen(
-            args,
-            stdin=subprocess.PIPE if key is not None else subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=fd,
-            text=True,
-            cwd=root,
-        )
-    except BaseException:
-        os.close(fd)
-        raise
-    child = VehicleProcess(proc, "", fd)
-    try:
-        if key is not None:
-            assert proc.stdin is not None
-            with contextlib.suppress(BrokenPipeError):
-                proc.stdin.write(key.hex() + "\n")
-                proc.stdin.close()
-        line = _ready_line(proc, startup_timeout_s)
-        if not line.startswith(READY_PREFIX):
-            detail = child.stderr_text().strip().splitlines()
-            reason = detail[-1] if detail else "no ready line within the start-up timeout"
-            raise RuntimeError(f"the vehicle process did not start: {reason}")
-        _mode, host, port = ml.parse_address(line[len(READY_PREFIX) :].strip())
-    except BaseException:  # a failed start, or Ctrl-C while waiting: stop the child
-        child.close()
-        raise
-    child.address = f"udpout:{host}:{port}"
-    return child
-
-
-def _ready_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
-    """The child's first stdout line, or "" if it exits or stays silent for ``timeout_s``."""
-    assert proc.stdout is not None
-    deadline = time.monotonic() + timeout_s
-    with selectors.DefaultSelector() as selector:
-        selector.register(proc.stdout, selectors.EVENT_READ)
-        while time.monotonic() < deadline:
-            if selector.select(max(0.0, min(0.5, deadline - time.monotonic()))):
-                return proc.stdout.readline()
-            if proc.poll() is not None:
-                break
-    return ""
-
-
-# -- command line ----------------------------------------------------------------------------
-
-
-def _floats(count: int, what: str):
-    def parse(text: str) -> tuple[float, ...]:
-        parts = text.split(",")
-        if len(parts) != count:
-            raise argparse.ArgumentTypeError(f"expected {count} comma-separated numbers ({what})")
-        try:
-            values = tuple(float(p) for p in parts)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected numbers ({what}), got {text!r}") from None
-        if not all(math.isfinite(v) for v in values):
-            raise argparse.ArgumentTypeError(f"expected finite numbers ({what})")
-        return values
-
-    return parse
-
-
-def _fmu_param(text: str) -> tuple[str, float]:
-    name, sep, value = text.partition("=")
-    if not sep or not name:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
-    try:
-        number = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{name}: expected a number, got {value!r}") from None
-    return name, number
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from memcosim.cli import OneLineParser, nonnegative_float, positive_float
-
-    p = OneLineParser(
-        prog="python -m cosim.vehicle",
-        description="A SITL-style MAVLink 2 multirotor whose dynamics run in an FMU.",
-    )
-    p.add_argument("--new-key", metavar="FILE", help="write a new signing key file and exit")
-    p.add_argument("--listen", default="udpin:127.0.0.1:14560", help="udpin:HOST:PORT")
-    keys = p.add_mutually_exclusive_group()
-    keys.add_argument("--key-file", metavar="KEY", help="signing key file (64 hex chars, 0600)")
-    keys.add_argument("--passphrase", help="signing key = SHA-256(passphrase), as MAVProxy")
-    keys.add_argument("--unsigned", action="store_true", help="run without MAVLink signing")
-    keys.add_argument(
-        "--key-stdin", action="store_true", help="read the key (64 hex chars) from stdin"
-    )
-    timing = p.add_mutually_exclusive_group()
-    timing.add_argument(
-        "--lockstep",
-        dest="lockstep",
-        action="store_true",
-        default=False,
-        help="advance one control period per setpoint (co-simulation)",
-    )
-    timing.add_argument(
-        "--realtime",
-        dest="lockstep",
-        action="store_false",
-        help="advance with the wall clock (default; for a GCS)",
-    )
-    p.add_argument("--period", type=positive_float, default=0.1, help="control period (s)")
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id")
-    p.add_argument("--compid", type=int, default=1, help="MAVLink component id")
-    p.add_argument(
-        "--home",
-        type=_floats(3, "lat,lon,alt"),
-        default=VehicleConfig.home,
-        help="home latitude,longitude (deg),altitude (m AMSL)",
-    )
-    p.add_argument(
-        "--start",
-        type=_floats(4, "x,y,z,yaw"),
-        default=VehicleConfig.start,
-        help="start pose x,y,z (NED m),yaw (rad)",
-    )
-    p.add_argument(
-        "--failsafe",
-        type=positive_float,
-        default=1.0,
-        help="offboard loss (PX4's COM_OF_LOSS_T): HOLD after this long without a setpoint (s)",
-    )
-    p.add_argument("--vel-max-xy", type=positive_float, default=2.0, help="m/s")
-    p.add_argument("--vel-max-z", type=positive_float, default=1.0, help="m/s")
-    p.add_argument("--acc-max-xy", type=positive_float, default=2.0, help="m/s^2")
-    p.add_argument("--acc-max-z", type=positive_float, default=2.0, help="m/s^2 (below g)")
-    p.add_argument("--yaw-rate-max", type=positive_float, default=90.0, help="deg/s")
-    p.add_argument(
-        "--fmu-param",
-        type=_fmu_param,
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="any other FMU parameter (repeatable)",
-    )
-    p.add_argument(
-        "--parent-pid",
-        type=int,
-        default=None,
-        help="exit when this process is no longer the parent (for a spawning master)",
-    )
-    p.add_argument(
-        "--idle-exit",
-        type=nonnegative_float,
-        default=None,
-        help="exit after this many seconds without a valid message",
-    )
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.new_key:
-        write_new_key(args.new_key)
-        sys.stderr.write(f"wrote a new signing key to {args.new_key} (mode 0600)\n")
-        return 0
-    if args.key_file:
-        key: bytes | None = load_key_file(args.key_file)
-    elif args.key_stdin:
-        key = parse_key_text(sys.stdin.readline(), "the key on stdin")
-    elif args.passphrase is not None:
-        key = key_from_passphrase(args.passphrase)
-    elif args.unsigned:
-        key = None
-    else:
-        raise ValueError(
-            "signing is on by default: give --key-file KEY (create one with --new-key KEY), "
-            "--passphrase TEXT, or --unsigned"
-        )
-    config = VehicleConfig(
-        period_s=args.period,
-        lockstep=args.lockstep,
-        system_id=args.sysid,
-        component_id=args.compid,
-        home=args.home,
-        start=args.start,
-        failsafe_timeout_s=args.failsafe,
-        v_max_xy=args.vel_max_xy,
-        v_max_z=args.vel_max_z,
-        a_max_xy=args.acc_max_xy,
-        a_max_z=args.acc_max_z,
-        yaw_rate_max=math.radians(args.yaw_rate_max),
-        fmu_params=dict(args.fmu_param),
-    )
-    from fmu.build import FMUBuildError
-    from fmu.multirotor import FMUError
-
-    try:
-        vehicle = Vehicle(config, key)
-    except (FMUBuildError, FMUError) as exc:
-        sys.stderr.write(f"error: the vehicle FMU: {str(exc).splitlines()[0]}\n")
-        return 1
-    try:
-        server = VehicleServer(vehicle, args.listen)
-    except ValueError:
-        vehicle.close()
-        raise
-    server.parent_pid = args.parent_pid
-    if not server.loopback:
-        sys.stderr.write(f"warning: listening on {server.host}, reachable from other hosts\n")
-    if key is None:
-        sys.stderr.write("warning: MAVLink signing is off (--unsigned)\n")
-
-    def _stop(_signum: int, _frame: Any) -> None:
-        server.stop()
-
-    logging.basicConfig(level=logging.INFO, format="vehicle: %(message)s", stream=sys.stderr)
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    print(READY_PREFIX + server.listen_address, flush=True)
-    mode = "lockstep" if config.lockstep else "realtime"
-    sys.stderr.write(
-        f"vehicle: {mode}, period {config.period_s:g} s, signing "
-        f"{'on' if key is not None else 'off'}\n"
-    )
-    try:
-        server.serve(idle_exit_s=args.idle_exit)
-    finally:
-        server.close()
-        counters = vehicle.counters()
-        vehicle.close()
-        summary = ", ".join(f"{k}={v}" for k, v in counters.items() if v)
-        sys.stderr.write(f"vehicle: stopped ({summary or 'no traffic'})\n")
-    return 0
-
-
-if __name__ == "__main__":
-    from memcosim.cli import run_cli
-
-    sys.exit(run_cli(main))

@@ -1,0 +1,109 @@
+"""The vehicle's configuration: :class:`VehicleConfig` (all SI units)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from cosim.scenario import whole_ms
+from fmu.multirotor.reference import G0
+
+
+def _finite(value: float, name: str) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+def _positive(value: float, name: str) -> float:
+    value = _finite(value, name)
+    if value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value}")
+    return value
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Everything that defines a vehicle (all SI units; yaw rate in rad/s).
+
+    ``period_s`` is the control period: one lockstep step, one realtime tick; it must be a
+    whole number of milliseconds (``time_boot_ms`` identifies steps) and of the FMU's 1 ms
+    sub-step. ``home`` is (latitude °, longitude °, altitude m AMSL) of the NED origin;
+    ``start`` the initial pose (x, y, z NED m, yaw rad). ``fmu_params`` passes further FMU
+    parameters by name (gains, power model).
+    """
+
+    period_s: float = 0.1
+    lockstep: bool = True
+    system_id: int = 1
+    component_id: int = 1
+    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    start: tuple[float, float, float, float] = (0.0, 0.0, -10.0, 0.0)
+    failsafe_timeout_s: float = 1.0
+    v_max_xy: float = 2.0
+    v_max_z: float = 1.0
+    a_max_xy: float = 2.0
+    a_max_z: float = 2.0
+    yaw_rate_max: float = math.pi / 2
+    fmu_params: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        period = _positive(self.period_s, "period_s")
+        if whole_ms(period) is None or period > 60:
+            raise ValueError(f"period_s must be a whole number of ms up to 60 s, got {period}")
+        for name in ("system_id", "component_id"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or not 1 <= value <= 255:
+                raise ValueError(f"{name} must be an integer in 1..255, got {value!r}")
+        if len(self.home) != 3 or len(self.start) != 4:
+            raise ValueError("home is (lat, lon, alt) and start is (x, y, z, yaw)")
+        lat, lon, _alt = (_finite(v, "home") for v in self.home)
+        if not (-89.0 <= lat <= 89.0 and -180.0 <= lon <= 180.0):
+            raise ValueError("home latitude must be in [-89, 89] and longitude in [-180, 180]")
+        for v in self.start:
+            _finite(v, "start")
+        _positive(self.failsafe_timeout_s, "failsafe_timeout_s")
+        for name in ("v_max_xy", "v_max_z", "a_max_xy", "a_max_z", "yaw_rate_max"):
+            _positive(getattr(self, name), name)
+        if not self.a_max_z < G0:  # the thrust must be able to decelerate a descent
+            raise ValueError(f"a_max_z must be below standard gravity ({G0} m/s²)")
+        object.__setattr__(self, "home", tuple(float(v) for v in self.home))
+        object.__setattr__(self, "start", tuple(float(v) for v in self.start))
+        object.__setattr__(self, "fmu_params", dict(self.fmu_params))
+
+    @property
+    def period_ms(self) -> int:
+        return round(self.period_s * 1000)
+
+    def fmu_parameters(self) -> dict[str, float]:
+        """The FMU parameters this configuration sets (limits, then ``fmu_params``)."""
+        return {
+            "v_max_xy": self.v_max_xy,
+            "v_max_z": self.v_max_z,
+            "a_max_xy": self.a_max_xy,
+            "a_max_z": self.a_max_z,
+            "yaw_rate_max": self.yaw_rate_max,
+            **self.fmu_params,
+        }
+
+    def to_args(self) -> list[str]:
+        """Command-line options of ``python -m cosim.vehicle`` for this configuration."""
+        args = [
+            "--lockstep" if self.lockstep else "--realtime",
+            "--period", repr(self.period_s),
+            "--sysid", str(self.system_id),
+            "--compid", str(self.component_id),
+            "--home", ",".join(repr(v) for v in self.home),
+            "--start", ",".join(repr(v) for v in self.start),
+            "--failsafe", repr(self.failsafe_timeout_s),
+            "--vel-max-xy", repr(self.v_max_xy),
+            "--vel-max-z", repr(self.v_max_z),
+            "--acc-max-xy", repr(self.a_max_xy),
+            "--acc-max-z", repr(self.a_max_z),
+            "--yaw-rate-max", repr(math.degrees(self.yaw_rate_max)),
+        ]  # fmt: skip
+        for name, value in sorted(self.fmu_params.items()):
+            args += ["--fmu-param", f"{name}={value!r}"]
+        return args
