@@ -4,11 +4,10 @@ End to end = the vehicle in its own process over signed MAVLink 2 on loopback, i
 in the FMU, the Q-network on the circuit-level accelerator model, the environment's sensors
 and fusion. One step is one decision: the master decides, then streams the setpoint for
 the decision period's stream ticks (``vehicle.decision_period_s / setpoint_period_s``; the
-output prints the count), each tick one lockstep step of the vehicle (setpoint, FMU step,
-telemetry bundle), the step's ticks sent in one batch and answered in one round trip
-(``cosim.link.Link.stream``), and the environment follows the flown state
-(``cosim.master``). The loop strictly alternates: nothing of the vehicle's turn overlaps the
-master's, so the step time is the sum of the stages.
+output prints the count), each tick one lockstep round trip (setpoint out, FMU step, telemetry
+bundle back), and the environment follows the flown state (``cosim.master``). The loop
+strictly alternates: nothing of the vehicle's turn overlaps the master's, so the step time
+is the sum of the stages.
 
 Stages timed in the master process (separate-process run):
 
@@ -16,10 +15,10 @@ Stages timed in the master process (separate-process run):
 * fusion — pose fusion and the occupancy update;
 * environment — the whole ``env.step_flown`` (world, sensors, fusion, reward, observation);
 * accelerator — the memristive forward pass (DAC → tiles → TIA → ADC, ledger);
-* link — the step's stream (``Link.stream``): send, wait for the telemetry (the vehicle's
-  turn, in its process) and decode it; of it, link send (``Link._send_many``: encode, sign,
-  tlog and send the setpoints) and telemetry decode (``Link._receive``: parse, signature
-  check, tlog);
+* link send — encode, sign and send the setpoint (``Link.begin_step``);
+* link wait — wait for the telemetry (the vehicle's turn, in its process) plus its decode
+  and signature checks (``Link.end_step``); of it, telemetry decode alone
+  (``Link._receive``: parse, signature check, tlog);
 * record — the ``steps.csv`` row.
 
 Stages of the vehicle's turn, timed in a second run with the vehicle in this process (the
@@ -95,8 +94,8 @@ def instrument(sim: Any, store: dict[str, float]) -> None:
 
 #: Class methods timed in every run: (class path, method, stage).
 CLASS_STAGES = (
-    ("cosim.link.Link", "stream", "link"),
-    ("cosim.link.Link", "_send_many", "link_send"),
+    ("cosim.link.Link", "begin_step", "link_send"),
+    ("cosim.link.Link", "end_step", "link_wait"),
     ("cosim.link.Link", "_receive", "telemetry_decode"),
     ("cosim.vehicle.Vehicle", "handle_datagram", "vehicle"),  # only seen in this process
     ("fmu.multirotor.Multirotor", "step", "fmu"),  # only seen in this process
@@ -201,7 +200,7 @@ def main() -> None:
         rates, stages, steps = best_of(scenario, False, args.repeats)
         rates_in, stages_in, steps_in = best_of(scenario, True, args.repeats)
     for remote_only in ("vehicle", "fmu"):
-        stages.pop(remote_only, None)  # ran in the vehicle's process: inside "link"
+        stages.pop(remote_only, None)  # ran in the vehicle's process: inside "link_wait"
     baseline = env_baseline(steps, seed=0)
     rate = max(rates)
     master = per_step_us(stages, steps)
@@ -256,12 +255,11 @@ def main() -> None:
         f"(floor {FLOOR_RATIO_VS_ENV:g}×: {'met' if figures['floor_met'] else 'not met'})"
     )
     master.pop("setup")
-    order = ("accelerator", "environment", "sensors", "fusion", "link")
+    order = ("accelerator", "environment", "sensors", "fusion", "link_send", "link_wait")
     print(
         "  master, per step [µs]:",
         ", ".join(f"{k} {master.get(k, 0.0):.0f}" for k in order),
-        f"(of it send {master.get('link_send', 0.0):.0f},",
-        f"telemetry decode {master.get('telemetry_decode', 0.0):.0f}),",
+        f"(telemetry decode {master.get('telemetry_decode', 0.0):.0f}),",
         f"record {master.get('record', 0.0):.0f} | total {1e6 / rate:.0f}",
     )
     print(

@@ -17,7 +17,6 @@ Lockstep use (what the co-simulation master does each episode)::
     link.set_guided()                      # a setpoint first, then OFFBOARD (PX4's rule)
     for _ in range(steps):
         telemetry = link.step(x, y, z)     # one control period; returns the new state
-    ticks = link.stream([(x, y, z, None)] * 4)  # four periods, one round trip
     link.disarm(force=True)                # in the air: a simulator-only forced disarm
     print(link.stats.as_dict())
     link.close(); proc.close()
@@ -31,9 +30,9 @@ retried the same way (COMMAND_LONG ``confirmation`` counts the attempts). A refu
 (COMMAND_ACK not ACCEPTED, a STATUSTEXT ``setpoint refused: ...``) raises at once. Retries
 exhausted raise :class:`LinkTimeout`.
 
-:meth:`Link.stream` flies several control periods in one call, one setpoint per period
-(e.g. the setpoint stream of one decision): the same steps as :meth:`Link.step` once per
-tick, the ticks batched in one datagram and answered in one round trip.
+:meth:`Link.begin_step` and :meth:`Link.end_step` are the two halves of :meth:`Link.step`
+(send; wait, resending on loss), for a caller with work of its own to do while the vehicle
+steps; the resend timeout counts from each send, and one step is in flight at a time.
 
 The link is a PX4-style offboard client (the vehicle follows PX4's conventions, see
 :mod:`cosim.vehicle`): :meth:`Link.set_guided` streams a setpoint at the vehicle's position
@@ -188,8 +187,13 @@ class LinkStats:
         return asdict(self)
 
 
-#: A lockstep stream tick's target: NED position [m] and yaw [rad] (None: keep the yaw).
-Target = tuple[float, float, float, float | None]
+@dataclass
+class _StepInFlight:
+    """A lockstep setpoint sent and not yet answered: its time, target and send time."""
+
+    t0: int
+    target: tuple[float, float, float, float | None]
+    sent_at: float
 
 
 # -- transports ------------------------------------------------------------------------------
@@ -329,10 +333,9 @@ class Link:
         self._partial: dict[int, dict[str, Any]] = {}
         self._refusal: str | None = None
         self._not_flown: str | None = None
-        self._sequence_errors: list[str] = []
+        self._sequence_error: str | None = None
         self._bundles = 0  # complete telemetry bundles received
-        self._stream_answers: dict[int, Telemetry] | None = None  # bundles of a stream
-        self._period_ms: int | None = None  # the vehicle's control period, once learnt
+        self._step_in_flight: _StepInFlight | None = None
         self._created = time.monotonic()
         self._last_heartbeat = -math.inf
 
@@ -362,28 +365,17 @@ class Link:
     # -- sending and receiving --------------------------------------------------------------
 
     def _send(self, msg: Any) -> None:
-        self._send_many([msg])
-
-    def _send_many(self, messages: Sequence[Any]) -> None:
-        """Send ``messages`` in one datagram. Each message counts as a modelled datagram of
-        its own: counted, logged, and dropped by the injected loss on its own."""
-        kept = []
-        for msg in messages:
-            data = self.codec.pack(msg)
-            self._stats.sent += 1
-            if self.tlog is not None:
-                self.tlog.write(data)
-            if self.loss and self._rng.random() < self.loss:
-                self._stats.dropped_out += 1
-                continue
-            kept.append(data)
-        if not kept:
+        data = self.codec.pack(msg)
+        self._stats.sent += 1
+        if self.tlog is not None:
+            self.tlog.write(data)
+        if self.loss and self._rng.random() < self.loss:
+            self._stats.dropped_out += 1
             return
-        datagram = b"".join(kept)
         if self.latency_s:
-            self._delayed.append((time.monotonic() + self.latency_s, datagram))
+            self._delayed.append((time.monotonic() + self.latency_s, data))
         else:
-            self.transport.send(datagram)
+            self.transport.send(data)
 
     def _flush_delayed(self) -> None:
         now = time.monotonic()
@@ -427,7 +419,7 @@ class Link:
             elif text.startswith(ml.TEXT_NOT_FLOWN):
                 self._not_flown = text
             elif text.startswith(ml.TEXT_OUT_OF_SEQUENCE):
-                self._sequence_errors.append(text)
+                self._sequence_error = text
         elif kind == "PARAM_VALUE":
             self.parameters[msg.param_id] = float(msg.param_value)
             self._param_count = msg.param_count
@@ -448,8 +440,6 @@ class Link:
             parts[ml.POWER_NAME].value, parts[ml.ENERGY_NAME].value,
         )  # fmt: skip
         self._bundles += 1
-        if self._stream_answers is not None:
-            self._stream_answers[t] = telemetry
         if self.telemetry is None or t >= self.telemetry.time_boot_ms:
             self.telemetry = telemetry
 
@@ -670,102 +660,77 @@ class Link:
 
         ``yaw=None`` sends a position-only setpoint (type mask 3576; the vehicle keeps its
         yaw setpoint). Raises :class:`SetpointRefused`, :class:`LinkError` (out of sequence)
-        or :class:`LinkTimeout`. A stream of one tick (:meth:`stream`).
+        or :class:`LinkTimeout`. Equivalent to :meth:`begin_step` then :meth:`end_step`.
         """
-        return self.stream([(x, y, z, yaw)])[0]
+        self.begin_step(x, y, z, yaw)
+        return self.end_step()
 
-    def stream(self, targets: Sequence[Target]) -> list[Telemetry]:
-        """Lockstep: fly one control period per target, ``targets[i]`` = (x, y, z, yaw or
-        None) in tick i; the telemetry after each tick, in order.
+    def begin_step(self, x: float, y: float, z: float, yaw: float | None = None) -> None:
+        """Lockstep, first half of :meth:`step`: send the setpoint, do not wait.
 
-        Tick i is SET_POSITION_TARGET_LOCAL_NED stamped t_0 + i·T (t_0 the simulated time of
-        the latest telemetry, T the vehicle's control period), so the vehicle sees one
-        setpoint per period of simulated time, each its own lockstep step, exactly as from
-        :meth:`step` called once per tick. Up to :data:`cosim.mavlink.MAX_STREAM_BATCH` ticks
-        travel in one datagram and are answered together (one round trip instead of one per
-        tick); each tick is still its own modelled datagram for the injected loss and in the
-        tlog. After ``timeout_s`` the ticks not yet answered are sent again (a tick lost on
-        the way makes the vehicle refuse the ones after it as out of sequence; a lost answer
-        is re-sent by the vehicle from its memory of recent steps), up to ``retries`` times.
-        T is learnt from the first tick the link ever flies, which goes alone. Raises as
-        :meth:`step`.
+        The caller may do work of its own that does not depend on this step's telemetry
+        (the master computes its next decision) while the vehicle steps, then collects the
+        telemetry with :meth:`end_step`. One step at a time: the next setpoint is stamped
+        with the simulated time this step's telemetry reports.
         """
+        if self._step_in_flight is not None:
+            raise LinkError("a step is already in flight: call end_step() first")
         if self.telemetry is None:
             self.sync()
-        targets = list(targets)
-        flown: list[Telemetry] = []
-        if self._period_ms is None and targets:
-            flown += self._fly(targets[:1])
-            targets = targets[1:]
-        for first in range(0, len(targets), ml.MAX_STREAM_BATCH):
-            flown += self._fly(targets[first : first + ml.MAX_STREAM_BATCH])
-        return flown
-
-    def _fly(self, targets: Sequence[Target]) -> list[Telemetry]:
-        """One datagram of ticks (:meth:`stream`), resent until every tick is answered."""
         assert self.telemetry is not None
-        t0, period = self.telemetry.time_boot_ms, self._period_ms
-        assert period is not None or len(targets) == 1
-        times = [t0 + i * (period or 0) for i in range(len(targets))]
-        answers: dict[int, Telemetry] = {}  # bundles by time_boot_ms, filled by _bundle_part
-        self._stream_answers = answers
+        self._step_in_flight = _StepInFlight(
+            self.telemetry.time_boot_ms, (x, y, z, yaw), time.monotonic()
+        )
+        self._send_step_setpoint(self._step_in_flight)
 
-        def answer(i: int) -> Telemetry | None:
-            if period is not None:
-                return answers.get(times[i] + period)
-            later = [t for t in answers if t > t0]  # the first tick: the next time reported
-            return answers[min(later)] if later else None
+    def _send_step_setpoint(self, flight: _StepInFlight) -> None:
+        self._refusal = self._not_flown = self._sequence_error = None
+        self._send(self._setpoint(flight.t0, *flight.target))
+        flight.sent_at = time.monotonic()
 
-        waiting = list(range(len(targets)))
+    def end_step(self) -> Telemetry:
+        """Lockstep, second half of :meth:`step`: wait for the telemetry, resending on loss.
 
-        def done() -> bool | None:
-            if self._refusal or self._not_flown or self._stray_sequence(times):
+        Each attempt waits until ``timeout_s`` after its setpoint was sent (time the caller
+        spent between :meth:`begin_step` and this call counts), then resends, up to
+        ``retries`` times.
+        """
+        flight = self._step_in_flight
+        if flight is None:
+            raise LinkError("no step in flight: call begin_step() first")
+        t0 = flight.t0
+
+        def done() -> Telemetry | bool | None:
+            if self._refusal or self._not_flown or self._sequence_error:
                 return True
-            return True if all(answer(i) is not None for i in waiting) else None
+            tel = self.telemetry
+            return tel if tel is not None and tel.time_boot_ms > t0 else None
 
         try:
             for attempt in range(self.retries + 1):
                 if attempt:
-                    self._stats.resent += len(waiting)
-                self._refusal = self._not_flown = None
-                self._sequence_errors.clear()
-                self._send_many([self._setpoint(times[i], *targets[i]) for i in waiting])
-                self._pump(done, self.timeout_s)
+                    self._stats.resent += 1
+                    self._send_step_setpoint(flight)
+                remaining = flight.sent_at + self.timeout_s - time.monotonic()
+                result = self._pump(done, max(0.0, remaining))
                 if self._refusal is not None or self._not_flown is not None:
                     self._stats.refused += 1
                     raise SetpointRefused(self._refusal or self._not_flown)
-                stray = self._stray_sequence(times)
-                if stray is not None:
+                if self._sequence_error is not None:
                     self._stats.refused += 1
-                    raise LinkError(f"the vehicle is not in step with the link: {stray}")
-                answered = sum(answer(i) is not None for i in waiting)
-                self._stats.acknowledged += answered
-                self._stats.steps += answered
-                waiting = [i for i in waiting if answer(i) is None]
-                if not waiting:
-                    flown = [answer(i) for i in range(len(targets))]
-                    if period is None:
-                        self._period_ms = flown[0].time_boot_ms - t0
-                    return flown  # type: ignore[return-value]
+                    raise LinkError(
+                        f"the vehicle is not in step with the link: {self._sequence_error}"
+                    )
+                if isinstance(result, Telemetry):
+                    self._stats.acknowledged += 1
+                    self._stats.steps += 1
+                    return result
                 self._stats.lost += 1
         finally:
-            self._stream_answers = None
+            self._step_in_flight = None
         raise LinkTimeout(
-            f"no telemetry for the step at time_boot_ms={times[waiting[0]]} after "
-            f"{self.retries + 1} attempts"
+            f"no telemetry for the step at time_boot_ms={t0} after {self.retries + 1} attempts"
         )
-
-    def _stray_sequence(self, times: Sequence[int]) -> str | None:
-        """An out-of-sequence refusal of one of this stream's ticks (stamped with one of
-        ``times``) that a lost tick does not explain: the vehicle is at a time that is none
-        of the stream's, so the two disagree on time. (A refusal of a tick after a lost one
-        names the lost tick's time; a late one of an earlier stream names none of ours.)"""
-        ours = set(times)
-        for text in self._sequence_errors:
-            named = ml.out_of_sequence_times(text)
-            if named is None or (named[0] in ours and named[1] not in ours):
-                return text
-        return None
 
     def send_setpoint(self, x: float, y: float, z: float, yaw: float | None = None) -> None:
         """Realtime: send one setpoint (stamped with the link's own clock), no waiting."""

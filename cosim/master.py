@@ -14,18 +14,15 @@ setpoint stream periods T_s = T / N), following DESIGN.md "One co-simulation ste
    latency of the scenario's hardware, memristive tiles or digital platform) + the link's
    one-way latency (``[link] setpoint_latency_s``). The companion streams its current
    setpoint every T_s (signed MAVLink 2 SET_POSITION_TARGET_LOCAL_NED, one lockstep step of
-   the vehicle each; the step's N ticks are known at the decision and travel in one batch,
-   :meth:`cosim.link.Link.stream`); decision k's setpoint is streamed from the first stream
-   tick at or after t_k + L_k, so the vehicle flies the previous setpoint meanwhile.
-   L_k > T is a *deadline miss*: the setpoint lands in a later period (decisions are
-   pipelined: each starts at its period's start on that instant's telemetry; a setpoint
-   older than the one streamed is dropped);
+   the vehicle each); decision k's setpoint is streamed from the first stream tick at or after
+   t_k + L_k, so the vehicle flies the previous setpoint meanwhile. L_k > T is a *deadline
+   miss*: the setpoint lands in a later period (decisions are pipelined: each starts at its
+   period's start on that instant's telemetry; a setpoint older than the one streamed is
+   dropped);
 4. the vehicle flies the N stream ticks; a flown position inside a static obstacle at any tick
-   is a crash there (the step ends at that tick and its row is that tick's; the vehicle,
-   which knows no obstacles, has flown the rest of the batch, seen in the tlog only); at the
-   end of the step the world takes the flown position back: the flown voxel, collisions
-   with static and moving obstacles (the world's rules, :meth:`nav.world.World.arrive`),
-   goal and reward, and the step's row.
+   is a crash there (the step ends at that tick); at the end of the step the world takes the
+   flown position back: the flown voxel, collisions with static and moving obstacles (the
+   world's rules, :meth:`nav.world.World.arrive`), goal and reward, and the step's row.
 
 The loop strictly alternates: every decision reads the telemetry it depends on, and the
 vehicle steps exactly once per streamed setpoint.
@@ -455,15 +452,13 @@ class CoSimulation:
             )
             pending.append(decision)
             energy_before = telemetry.energy_j
-            ticks = []  # the setpoint streamed at each tick of this step
+            crashed = False
             for tick in range(step * n_ticks, (step + 1) * n_ticks):
                 for due in [p for p in pending if p.step * n_ticks + p.delay_ticks <= tick]:
                     pending.remove(due)
                     if due.step > streamed_step:
                         streamed, streamed_step = due.target, due.step
-                ticks.append((*streamed, None))
-            crashed = False
-            for telemetry in link.stream(ticks):  # one round trip for the step's ticks
+                telemetry = link.step(*streamed)
                 flown_cell = voxel_of(telemetry.position, self.cell_m)
                 if world.in_bounds(flown_cell) and world.occupancy[flown_cell]:
                     crashed = True  # inside a static obstacle: the flight ends here

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import re
 
 os.environ["MAVLINK20"] = "1"
 
@@ -67,7 +66,6 @@ __all__ = [
     "CUSTOM_MODE_TAKEOFF",
     "ENERGY_NAME",
     "MAV_CMD_SIM_RESET",
-    "MAX_STREAM_BATCH",
     "MODE_NAMES",
     "POWER_NAME",
     "SETPOINT_TYPE_MASKS",
@@ -79,8 +77,6 @@ __all__ = [
     "base_mode_flags",
     "dialect",
     "mavutil",
-    "out_of_sequence_reason",
-    "out_of_sequence_times",
     "parse_address",
     "px4_custom_mode",
     "read_tlog",
@@ -162,30 +158,6 @@ ENERGY_NAME = "motion_E"
 #: STATUSTEXT prefixes by which the vehicle tells a companion why a setpoint did nothing.
 TEXT_SETPOINT_REFUSED = "setpoint refused: "
 TEXT_OUT_OF_SEQUENCE = "out of sequence: "
-
-
-def out_of_sequence_reason(got_ms: int, want_ms: int) -> str:
-    """The reason of a lockstep setpoint refused as out of sequence (after
-    :data:`TEXT_OUT_OF_SEQUENCE`): it was stamped ``got_ms``, the vehicle is at ``want_ms``."""
-    return f"t={got_ms}, want {want_ms}"
-
-
-_OUT_OF_SEQUENCE = re.compile(
-    re.escape(TEXT_OUT_OF_SEQUENCE) + r"t=(0|[1-9][0-9]*), want (0|[1-9][0-9]*)"
-)
-
-
-def out_of_sequence_times(text: str) -> tuple[int, int] | None:
-    """(the setpoint's time, the vehicle's time) [ms] an out-of-sequence STATUSTEXT names
-    (:func:`out_of_sequence_reason`), or None if ``text`` is not one."""
-    match = _OUT_OF_SEQUENCE.fullmatch(text)
-    return None if match is None else (int(match[1]), int(match[2]))
-
-
-#: Most lockstep setpoints a companion sends in one datagram (:meth:`cosim.link.Link.stream`),
-#: and so the most recent steps whose replies the vehicle keeps for a resend: 16 signed
-#: SET_POSITION_TARGET_LOCAL_NED of 78 bytes are 1,248 bytes, within one 1,400-byte datagram.
-MAX_STREAM_BATCH = 16
 #: STATUSTEXT prefix of a lockstep setpoint that was received (PX4's offboard "proof of
 #: life") but not flown, because the vehicle is disarmed or not in OFFBOARD.
 TEXT_NOT_FLOWN = "setpoint not flown: "

@@ -80,13 +80,10 @@ Behaviour (system 1, component 1 = autopilot by default):
   with the bundle stamped with the new simulated time; disarmed or in another mode it is
   kept (the proof of life that lets OFFBOARD be entered), time does not move, and the
   answer is STATUSTEXT ``setpoint not flown: not armed`` / ``... mode LOITER``. A repeat of
-  the setpoint of one of the latest :data:`cosim.mavlink.MAX_STREAM_BATCH` steps (same
-  time, sender and content: a resend after a lost reply) re-sends that step's reply, signed
-  afresh, without advancing; any other ``time_boot_ms`` is refused with ``out of sequence:
-  t=<got>, want <expected>``. So every step happens exactly once however many datagrams are
-  lost, and a run is reproducible. A datagram may carry several setpoints (a companion's
-  batch of stream ticks, :meth:`cosim.link.Link.stream`): they are handled in order, each
-  its own step with its reply in its own datagram. TAKEOFF and
+  the previous step's setpoint (same time, sender and content: a resend after a lost reply)
+  re-sends that step's reply, signed afresh, without advancing; any other ``time_boot_ms``
+  is refused with ``out of sequence: t=<got>, want <expected>``. So every step happens
+  exactly once however many datagrams are lost, and a run is reproducible. TAKEOFF and
   LAND make no progress in lockstep (no setpoint is flown there).
 * Realtime: :meth:`Vehicle.tick` (the server calls it) advances one control period per
   period of wall-clock time, flying the latest setpoint in OFFBOARD and the mode's own
@@ -255,8 +252,7 @@ class Vehicle:
         self.hold = (x, y, z, yaw)
         self.n_steps = 0
         self.sim_ms = 0
-        # the replies of the latest MAX_STREAM_BATCH steps, by their setpoint's identity
-        self._recent_steps: OrderedDict[tuple[Any, ...], list[Any]] = OrderedDict()
+        self._last_step: tuple[tuple[Any, ...], list[Any]] | None = None
         self.mode = ml.CUSTOM_MODE_HOLD  # a reset is a fresh boot: HOLD, no setpoint stream
         self.failsafe = False  # set by an offboard loss, cleared by the next mode switch
         self._last_setpoint_t: float | None = None  # vehicle time of the latest setpoint [s]
@@ -767,12 +763,11 @@ class Vehicle:
     def _setpoint(self, msg: Any, now: float) -> None:
         cfg = self.config
         identity = self._setpoint_identity(msg)
-        replies = self._recent_steps.get(identity) if cfg.lockstep else None
-        if replies is not None:
-            # A resend of a recent step's setpoint: its reply was lost; send that reply
+        if cfg.lockstep and self._last_step is not None and identity == self._last_step[0]:
+            # A resend of the previous step's setpoint: its reply was lost; send that reply
             # again, signed afresh (the original bytes would be rejected as a replay).
             self.stats.setpoints_duplicate += 1
-            for reply in replies:
+            for reply in self._last_step[1]:
                 self._emit(reply)
             return
         reason = None
@@ -792,7 +787,7 @@ class Vehicle:
         if cfg.lockstep and msg.time_boot_ms != (self.sim_ms & 0xFFFFFFFF):
             self.stats.setpoints_out_of_sequence += 1
             self._refuse(
-                ml.out_of_sequence_reason(msg.time_boot_ms, self.sim_ms),
+                f"t={msg.time_boot_ms}, want {self.sim_ms}",
                 now,
                 ml.TEXT_OUT_OF_SEQUENCE,
             )
@@ -810,9 +805,7 @@ class Vehicle:
             return
         self._flush()  # anything queued before the step travels on its own
         self._advance()
-        self._recent_steps[identity] = list(self._pending_messages)
-        while len(self._recent_steps) > ml.MAX_STREAM_BATCH:
-            self._recent_steps.popitem(last=False)
+        self._last_step = (identity, list(self._pending_messages))
         self._flush()
 
     @staticmethod

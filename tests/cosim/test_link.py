@@ -76,50 +76,10 @@ def test_ten_percent_loss_every_step_completes(make_vehicle, key_file) -> None:
     assert stats.rejected == 0 and stats.malformed == 0
 
 
-def ticks(targets: list[tuple[float, float, float]]) -> list[tuple[float, float, float, None]]:
-    return [(*t, None) for t in targets]
-
-
-def test_stream_flies_the_steps_of_step_in_batched_datagrams(make_vehicle, key) -> None:
-    """One stream = step() once per tick, with the ticks in one datagram per
-    MAX_STREAM_BATCH (after the link's first tick, which goes alone: it learns the period)."""
-    with Link.in_process(make_vehicle(key), key) as link:
-        clean = fly(link, TARGETS)
-    vehicle = make_vehicle(key)
-    with Link.in_process(vehicle, key) as link:
-        fly(link, [])
-        before, sent = vehicle.stats.datagrams_in, link.stats.sent
-        acknowledged = link.stats.acknowledged
-        streamed = link.stream(ticks(TARGETS))
-        batches = 1 + math.ceil((len(TARGETS) - 1) / ml.MAX_STREAM_BATCH)
-        assert vehicle.stats.datagrams_in - before == batches
-        assert link.stats.steps == vehicle.counters()["steps"] == len(TARGETS)
-        # every tick sent once and answered once
-        assert link.stats.sent - sent == link.stats.acknowledged - acknowledged == len(TARGETS)
-    assert streamed == clean
-
-
-def test_stream_under_loss_resends_only_what_was_not_answered(make_vehicle, key) -> None:
-    """30 % loss each way: a lost tick makes the vehicle refuse the ticks after it as out of
-    sequence (not fatal: it wants a tick the link is sending), a lost answer is re-sent from
-    the vehicle's memory; every step still happens once, with step()'s telemetry."""
-    with Link.in_process(make_vehicle(key), key) as link:
-        clean = fly(link, TARGETS)
-    vehicle = make_vehicle(key)
-    with Link.in_process(vehicle, key, loss=0.3, seed=3, retries=30) as link:
-        fly(link, [])
-        streamed = []
-        for k in range(0, len(TARGETS), 8):
-            streamed += link.stream(ticks(TARGETS[k : k + 8]))
-        stats = link.stats
-    assert streamed == clean
-    assert stats.steps == vehicle.counters()["steps"] == len(TARGETS)
-    counters = vehicle.counters()
-    assert counters["setpoints_out_of_sequence"] > 0 and counters["setpoints_duplicate"] > 0
-    assert stats.resent >= stats.lost > 0
-
-
-def test_stream_over_udp_with_loss_matches_step(make_vehicle, key_file) -> None:
+def test_split_step_over_udp_with_loss_matches_step(make_vehicle, key_file) -> None:
+    """begin_step / work / end_step, as the master overlaps its next decision with the
+    vehicle's step: the same telemetry as step(), under loss, with work longer than the
+    retransmission timeout between the halves."""
     path, key = key_file
     with Link.in_process(make_vehicle(key), key) as link:
         clean = fly(link, TARGETS)
@@ -128,22 +88,27 @@ def test_stream_over_udp_with_loss_matches_step(make_vehicle, key_file) -> None:
         Link.udp(proc.address, key, loss=0.2, seed=5, timeout_s=0.02, retries=30) as link,
     ):
         fly(link, [])
-        streamed = []
-        for k in range(0, len(TARGETS), 4):
-            streamed += link.stream(ticks(TARGETS[k : k + 4]))
+        split = []
+        for k, target in enumerate(TARGETS):
+            link.begin_step(*target)
+            if k % 10 == 0:
+                time.sleep(0.03)  # the caller's own work outlasts the timeout
+            split.append(link.end_step())
         stats = link.stats
-    assert streamed == clean
-    assert stats.steps == len(TARGETS) and stats.resent >= stats.lost > 0
+    assert split == clean
+    assert stats.steps == len(TARGETS) and stats.resent == stats.lost > 0
 
 
-def test_a_stream_out_of_step_with_the_vehicle_fails_at_once(make_vehicle, key) -> None:
-    vehicle = make_vehicle(key)
-    with Link.in_process(vehicle, key) as link:
-        fly(link, TARGETS[:2])
-        vehicle.sim_ms += 1000  # the vehicle's time moves behind the link's back
-        with pytest.raises(LinkError, match="not in step with the link: out of sequence"):
-            link.stream(ticks(TARGETS[2:6]))
-        assert link.stats.resent == 0 and vehicle.n_steps == 2
+def test_split_step_is_one_step_at_a_time(make_vehicle, key) -> None:
+    with Link.in_process(make_vehicle(key), key) as link:
+        fly(link, [])
+        with pytest.raises(LinkError, match="no step in flight"):
+            link.end_step()
+        link.begin_step(1.0, 0.0, -10.0)
+        with pytest.raises(LinkError, match="already in flight"):
+            link.begin_step(2.0, 0.0, -10.0)
+        assert link.end_step().time_boot_ms == 100
+        assert link.step(2.0, 0.0, -10.0).time_boot_ms == 200
 
 
 def test_in_process_loss_is_retried_too(make_vehicle, key) -> None:

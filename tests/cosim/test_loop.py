@@ -179,56 +179,16 @@ def test_a_platform_slower_than_the_decision_period_misses_deadlines(
     )
 
 
-#: A vehicle twice as fast deciding twice as often, 5 stream ticks per decision.
-FAST = "decision_period_s = 0.5\nsetpoint_period_s = 0.1\nv_max_xy_mps = 4.0\nv_max_z_mps = 2.0"
-
-
 def test_period_and_stream_fields_set_the_lockstep(tmp_path, checkpoint):
-    out, steps, _ = fly(tmp_path, checkpoint, name="fast", vehicle=FAST)
+    vehicle = (
+        "decision_period_s = 0.5\nsetpoint_period_s = 0.1\nv_max_xy_mps = 4.0\nv_max_z_mps = 2.0"
+    )
+    out, steps, _ = fly(tmp_path, checkpoint, name="fast", vehicle=vehicle)
     through = ~steps.flown_collision
     assert (steps.t_s[through] == (steps.step[through] + 1) * 0.5).all()
-    # every decision streams its 5 ticks (in one batch: a crash at a tick inside the last
-    # one ends its row there, the vehicle has flown the batch)
-    assert len(_setpoints_by_tick(out)) == 5 * len(steps) >= round(steps.t_s.max() / 0.1)
+    ticks = round(steps.t_s.max() / 0.1)
+    assert len(_setpoints_by_tick(out)) == ticks
     assert list(steps.setpoint_delay_s) == pytest.approx([0.2] * len(steps))  # tick 2
-
-
-def test_batched_ticks_give_the_rows_of_tick_by_tick_steps(tmp_path, checkpoint, monkeypatch):
-    """Each decision's ticks travel in one batch (Link.stream); sending them one datagram and
-    one round trip per tick gives the same steps.csv, byte for byte, with a crash at a tick
-    inside a decision (its row is that tick's): a policy that always flies south runs into
-    the walls map's wall at y = 20."""
-    import dataclasses
-
-    import numpy as np
-
-    from cosim.inference import QEngine
-    from cosim.link import Link
-
-    infer = QEngine.infer
-
-    def south(self, obs):  # action 1 (y - 1), whatever the network says
-        return dataclasses.replace(infer(self, obs), q=np.eye(6)[1])
-
-    monkeypatch.setattr(QEngine, "infer", south)
-    text = scenario_text(checkpoint, vehicle=FAST).replace(
-        'dynamic = "table7"', 'dynamic = "none"\nmap = "walls"'
-    )
-    runs = {}
-    for name in ("batched", "tick_by_tick"):
-        if name == "tick_by_tick":
-            monkeypatch.setattr(
-                Link, "stream", lambda link, targets: [link._fly([t])[0] for t in targets]
-            )
-        path = tmp_path / f"{name}.toml"
-        path.write_text(text.replace("max_steps = 10", "max_steps = 30"))
-        assert main([str(path), "--out", str(tmp_path / name), "--quiet"]) == 0
-        runs[name] = (tmp_path / name / "steps.csv").read_bytes()
-    steps = pd.read_csv(tmp_path / "batched" / "steps.csv")
-    last = steps.iloc[-1]
-    assert last.flown_collision and last.y == 20  # flown into the wall ...
-    assert last.t_s != (last.step + 1) * 0.5  # ... at a tick inside the decision
-    assert runs["batched"] == runs["tick_by_tick"]
 
 
 def test_under_wind_the_flown_voxel_leaves_the_commanded_one_and_the_world_follows(

@@ -6,9 +6,6 @@ import random
 import secrets
 from typing import Any
 
-from hypothesis import given
-from hypothesis import strategies as st
-
 from cosim import mavlink as ml
 
 d = ml.dialect
@@ -138,18 +135,3 @@ def test_a_codec_drops_its_own_frames_sent_back() -> None:
     # same system, another component: not a reflection
     sibling = ml.Codec(1, 191, key, link_id=1)
     assert len(vehicle.parse(sibling.pack(sibling.mav.heartbeat_encode(18, 8, 0, 0, 4)))) == 1
-
-
-@given(
-    st.integers(0, 2**32 - 1),
-    st.integers(0, 2**32 - 1),
-)
-def test_out_of_sequence_texts_name_both_times_and_fit_one_statustext(got, want) -> None:
-    text = ml.TEXT_OUT_OF_SEQUENCE + ml.out_of_sequence_reason(got, want)
-    assert len(text) <= 50 and ml.out_of_sequence_times(text) == (got, want)
-
-
-@given(st.text(max_size=60))
-def test_other_texts_are_not_out_of_sequence_refusals(text) -> None:
-    named = ml.out_of_sequence_times(text)
-    assert named is None or ml.TEXT_OUT_OF_SEQUENCE + ml.out_of_sequence_reason(*named) == text

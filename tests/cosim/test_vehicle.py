@@ -480,23 +480,6 @@ def test_lockstep_steps_once_per_setpoint(make_vehicle, raw_peer, key) -> None:
     assert vehicle.sim_ms == 2250 and heartbeats == 2
 
 
-def test_lockstep_replays_the_replies_of_the_latest_steps(make_vehicle, raw_peer, key) -> None:
-    """A resend of any of the latest MAX_STREAM_BATCH steps' setpoints (a batch whose answer
-    was lost) gets that step's reply again without stepping; an older one is out of
-    sequence."""
-    vehicle = make_vehicle(key, period_s=0.05)
-    peer = raw_peer(vehicle, key)
-    peer.arm_guided()
-    n = ml.MAX_STREAM_BATCH + 1
-    replies = [peer.setpoint(50 * k, k, 0, -10) for k in range(n)]
-    again = peer.setpoint(50, 1, 0, -10)  # step 1: the oldest one remembered
-    assert [m.to_dict() for m in again] == [m.to_dict() for m in replies[1]]
-    assert vehicle.n_steps == n and vehicle.counters()["setpoints_duplicate"] == 1
-    (text,) = peer.of_type(peer.setpoint(0, 0, 0, -10), "STATUSTEXT")  # step 0: forgotten
-    assert text.text == f"out of sequence: t=0, want {50 * n}"
-    assert ml.out_of_sequence_times(text.text) == (0, 50 * n) and vehicle.n_steps == n
-
-
 def test_lockstep_is_deterministic(make_vehicle, raw_peer, key) -> None:
     rng = random.Random(5)
     targets = [(rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-12, -8)) for _ in range(40)]
