@@ -863,3 +863,33 @@ def test_the_documented_px4_parameters_are_the_vehicles(make_vehicle, key) -> No
             checked += 1
     assert checked == 3  # MIS_TAKEOFF_ALT, NAV_MC_ALT_RAD, COM_DISARM_LAND
     assert params["COM_OF_LOSS_T"] == 1.0 and params["COM_OBL_RC_ACT"] == 5
+
+
+def test_every_handled_type_addressed_elsewhere_is_counted_foreign(
+    make_vehicle, raw_peer, key
+) -> None:
+    """The handler table's one check: each message type the vehicle handles, addressed to
+    another system or component, is counted ``foreign`` and does nothing."""
+    vehicle = make_vehicle(key)
+    peer = raw_peer(vehicle, key)
+    mav = peer.mav
+    elsewhere = [
+        mav.set_position_target_local_ned_encode(
+            0, 2, 1, d.MAV_FRAME_LOCAL_NED, ml.TYPE_MASK_POSITION,
+            0.0, 0.0, -10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ),
+        mav.command_long_encode(2, 1, d.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+        mav.command_int_encode(2, 1, 0, d.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0, 0),
+        mav.set_mode_encode(2, 1, ml.CUSTOM_MODE_OFFBOARD),
+        mav.param_request_list_encode(1, 7),
+        mav.param_request_read_encode(1, 7, b"SYSID_THISMAV", -1),
+        mav.param_set_encode(2, 1, b"SYSID_THISMAV", 5.0, d.MAV_PARAM_TYPE_REAL32),
+        mav.mission_request_list_encode(2, 1, 0),
+    ]  # fmt: skip
+    assert {m.get_type() for m in elsewhere} == set(vehicle._handlers) - {"HEARTBEAT"}
+    for k, msg in enumerate(elsewhere, 1):
+        peer.send(msg)
+        assert vehicle.stats.foreign == k
+    counters = vehicle.counters()
+    assert (counters["ignored"], counters["commands"], counters["setpoints_accepted"]) == (0, 0, 0)
+    assert not vehicle.armed and vehicle.mode == ml.CUSTOM_MODE_HOLD and not vehicle.peers
