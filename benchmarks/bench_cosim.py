@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import statistics
 import tempfile
@@ -58,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from memcosim.outputs import write_benchmark_json
 from memcosim.provenance import cpu_model
 
 TARGET_STEPS_PER_S = 1000.0
@@ -180,7 +180,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="100 steps instead of 1,000")
     parser.add_argument("--repeats", type=int, default=3, help="runs per configuration")
-    parser.add_argument("--json", help="write the figures as one flat JSON object")
+    parser.add_argument("--json", help="write the figures as a benchmark record (JSON)")
     args = parser.parse_args()
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
@@ -267,7 +267,7 @@ def main() -> None:
         f"of which FMU {local.get('fmu', 0.0):.0f}"
     )
     if args.json:
-        Path(args.json).write_text(json.dumps(figures, indent=2), encoding="utf-8")
+        write_benchmark_json(args.json, "bench_cosim", figures)
 
 
 if __name__ == "__main__":
