@@ -8,7 +8,7 @@ Each record is the object :func:`memcosim.provenance.benchmark_record` writes: t
 benchmark's name, UTC date, git commit, CPU model, cores, load average and versions beside
 its ``figures``. The page gives one section per record: that provenance, then the figures
 that travel between machines (ratios against a baseline measured in the same run, speed-ups
-and goals: keys containing ``ratio``, ``speedup``, ``goal``, ``floor`` or ``target``), then
+and goals: keys with the word ``ratio``, ``speedup``, ``goal``, ``target`` or ``met``), then
 every figure in a collapsed table. Nothing on the page is typed by hand; absolute figures
 are labelled with the CPU they were measured on.
 """
@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -30,8 +31,8 @@ __all__ = ["flatten", "headline", "read_record", "render_page"]
 
 #: The provenance fields a record must carry, beside ``figures``.
 REQUIRED = ("benchmark", "date_utc", "git_commit", "cpu_model", "cores", "versions")
-#: Substrings of the keys that travel between machines (ratios, goals).
-HEADLINE_WORDS = ("ratio", "speedup", "goal", "floor", "target")
+#: Words (``_``-separated parts) of the keys that travel between machines: ratios, goals.
+HEADLINE_WORDS = frozenset({"ratio", "speedup", "goal", "target", "met"})
 
 
 def read_record(path: str | Path) -> dict[str, Any]:
@@ -70,8 +71,9 @@ def flatten(figures: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str,
 
 
 def headline(figures: Mapping[str, Any]) -> list[tuple[str, Any]]:
-    """The figures that travel between machines: ratios, speed-ups, goals and floors."""
-    return [(k, v) for k, v in flatten(figures) if any(w in k for w in HEADLINE_WORDS)]
+    """The figures that travel between machines: keys with a word of :data:`HEADLINE_WORDS`
+    (ratios, speed-ups, goals and whether they were met)."""
+    return [(k, v) for k, v in flatten(figures) if HEADLINE_WORDS & set(re.split(r"[_.\[\]]", k))]
 
 
 def _format(value: Any) -> str:

@@ -16,8 +16,14 @@ def test_nested_figures_flatten_to_dotted_keys_labelled_by_config():
 
 
 def test_headline_keeps_ratios_and_goals_only():
-    figures = {"b1_ratio_vs_torch": 2.0, "goal_ratio": 3.0, "time_s": 0.1, "target_met": True}
-    assert [k for k, _ in headline(figures)] == ["b1_ratio_vs_torch", "goal_ratio", "target_met"]
+    figures = {"b1_ratio_vs_torch": 2.0, "goal_ratio": 3.0, "time_s": 0.1, "target_met": True,
+               "noise_floor_s": 1e-3, "metres": 2.0, "r[x].speedup": 1.9}  # fmt: skip
+    assert [k for k, _ in headline(figures)] == [
+        "b1_ratio_vs_torch",
+        "goal_ratio",
+        "target_met",
+        "r[x].speedup",
+    ]
 
 
 def test_page_from_written_records_names_cpu_commit_and_every_figure(tmp_path):
