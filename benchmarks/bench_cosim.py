@@ -223,7 +223,7 @@ def main() -> None:
         ),
         "cpu_model": cpu_model(),
         "target_steps_per_s": TARGET_STEPS_PER_S,
-        "goal_met": rate >= TARGET_STEPS_PER_S,
+        "target_met": rate >= TARGET_STEPS_PER_S,
         **{f"us_per_step_{k}": v for k, v in master.items()},
         "us_per_step_vehicle_in_process": local.get("vehicle", 0.0),
         "us_per_step_fmu_in_process": local.get("fmu", 0.0),
@@ -239,7 +239,8 @@ def main() -> None:
     print(
         "  end to end (vehicle process, signed MAVLink, FMU, memristive accelerator): "
         f"{rate:6.0f} steps/s (median {figures['steps_per_s_end_to_end_median']:.0f}; "
-        f"goal ≥ {TARGET_STEPS_PER_S:.0f}: {'met' if figures['goal_met'] else 'not met'})"
+        f"target ≥ {TARGET_STEPS_PER_S:.0f} on this CPU: "
+        f"{'met' if figures['target_met'] else 'not met'})"
     )
     print(
         f"  the same run including its setup (vehicle start, connect, per-episode commands, "

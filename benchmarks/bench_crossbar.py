@@ -278,7 +278,6 @@ def main() -> None:
         print(f"    signal + normals, the least a read with independent noise per output "
               f"costs: {per_output_floor / t_torch:.2f}× torch")  # fmt: skip
     figures["aihwkit"] = aihwkit_status
-    figures["goal_ratio_vs_torch_b1024"] = 3.0  # the accelerator issue's earlier goal
     cosim_step(figures, repeats_small)
     print("goals (issue #15), measured ratio against the goal:")
     for key, goal in GOALS.items():

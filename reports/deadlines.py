@@ -34,7 +34,8 @@ The crossover of an option is where T falls below its L: the notes give L per op
 largest swept period at which it missed and the smallest at which it did not, and how far
 below the shortest swept period its inference latency alone lies. Points that failed or
 are missing are counted (``points_not_ok``), not averaged. The same point (seed, period,
-hardware) found in two folders is counted once, from the first folder.
+hardware and any other swept field) found in two folders is counted once
+(:func:`reports.sweeps.unique_points`: its finished row, else the first folder's).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ import pandas as pd
 from accel.stats import binomial_ci95
 from cosim.sweepreport import grouped
 from reports.figures import Figure, _plt, save
-from reports.sweeps import read_sweep_csv
+from reports.sweeps import read_sweep_csv, unique_points
 from reports.tables import Section
 
 #: sweep.csv columns read here.
@@ -160,7 +161,8 @@ def read_deadline_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFr
         frames.append(frame)
     table = pd.concat(frames, ignore_index=True)
     table["hardware"] = [hardware(m, p) for m, p in zip(table[MODE], table[PLATFORM], strict=True)]
-    table = table.drop_duplicates(subset=["seed", PERIOD, "hardware"])
+    # a memristive point's digital_platform is only its comparison: one flight whatever it is
+    table = unique_points(table, key=["hardware", PERIOD], ignore=[MODE, PLATFORM])
     numeric = [c for c in REQUIRED if c not in ("seed", "status", MODE)]
     table[numeric] = table[numeric].apply(pd.to_numeric, errors="coerce")
     table["fixed_latency_s"] = (

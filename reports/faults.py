@@ -30,7 +30,8 @@ summary page's own grouping):
   inference, mean over chips ± CI, N.
 
 Points that failed or are missing are counted (``points_not_ok``), not averaged. The same
-point (seed and settings) found in two folders is counted once, from the first folder.
+point (seed and swept settings) found in two folders is counted once
+(:func:`reports.sweeps.unique_points`: its finished row, else the first folder's).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ import pandas as pd
 from accel.stats import binomial_ci95
 from cosim.sweepreport import grouped
 from reports.figures import Figure, _plt, save
-from reports.sweeps import read_sweep_csv
+from reports.sweeps import read_sweep_csv, unique_points
 from reports.tables import Section
 
 #: sweep.csv columns read here.
@@ -127,7 +128,7 @@ def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
     """
     frames = [read_sweep_csv(folder, REQUIRED) for folder in folders]
     table = pd.concat(frames, ignore_index=True)
-    table = table.drop_duplicates(subset=["seed", RATE_ON, RATE_OFF, FAULT_AWARE, REPAIR])
+    table = unique_points(table, key=[RATE_ON, RATE_OFF, FAULT_AWARE, REPAIR])
     table["mitigation"] = [
         mitigation(a, r) for a, r in zip(table[FAULT_AWARE], table[REPAIR], strict=True)
     ]

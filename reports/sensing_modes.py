@@ -18,7 +18,8 @@ Per mode, over the points whose status is ``ok``:
 
 This is the flight half of Table 3's claim: a mode's map quality (``nav.perception``) only
 matters if it changes what the agent does. Failed or missing points are counted, not
-averaged. The same point found in two folders is counted once.
+averaged. The same point found in two folders is counted once
+(:func:`reports.sweeps.unique_points`: its finished row, else the first folder's).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import pandas as pd
 
 from accel.stats import binomial_ci95, mean_ci95
 from reports.figures import Figure, _plt, save
-from reports.sweeps import read_sweep_csv
+from reports.sweeps import read_sweep_csv, unique_points
 from reports.tables import Section
 
 MODE = "world.sensing"
@@ -86,17 +87,37 @@ SENSING_NOTES = (
     "policy; the Clopper–Pearson interval pools the flown episodes as independent trials "
     "and is narrower than the spread between policies warrants. With a few seeds per mode a "
     "difference between modes has to be large to show.",
-    "The sensors are those of the sweep's scenario (the co-simulation's table1 preset): "
-    "there the three modes map nearly the same voxels (nav.perception's common-mask study), "
-    "so equal success is what the sensing model predicts, not evidence against fusion.",
+    "The sensors are those of the co-simulation (the table1 preset), under which the three "
+    "modes map nearly the same voxels (nav.perception's common-mask study): this section "
+    "tests whether the policies trained per mode fly differently, not whether the sensors "
+    "see differently.",
 )
+
+
+def overlap_note(frame: pd.DataFrame) -> str:
+    """Whether the modes' pooled-episode intervals overlap, from the rows."""
+    rows = frame.dropna(subset=["episodes_lo95", "episodes_hi95"])
+    if len(rows) < 2:
+        return "Fewer than two modes have flown episodes: no comparison between modes."
+    lo, hi = rows["episodes_hi95"].min(), rows["episodes_lo95"].max()
+    if hi <= lo:
+        return (
+            "The modes' pooled 95 % intervals all overlap (common range "
+            f"{hi:.2f}–{lo:.2f}): no difference in success between modes is resolved at this N."
+        )
+    best = rows.loc[rows["episodes_lo95"].idxmax(), "sensing"]
+    worst = rows.loc[rows["episodes_hi95"].idxmin(), "sensing"]
+    return (
+        f"{best}'s pooled 95 % interval lies above {worst}'s: their success differs at this N "
+        "(pooled episodes; the t intervals over seeds are the stricter test)."
+    )
 
 
 def read_sensing_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
     """The rows of every folder's ``sweep.csv`` (one line naming ``--sweep`` on a missing
     file or column, or on an unknown sensing mode)."""
     frames = [read_sweep_csv(folder, REQUIRED) for folder in folders]
-    table = pd.concat(frames, ignore_index=True).drop_duplicates(subset=["seed", MODE])
+    table = unique_points(pd.concat(frames, ignore_index=True), key=[MODE])
     unknown = sorted(set(table[MODE].astype(str)) - set(MODE_ORDER))
     if unknown:
         raise ValueError(f"--sweep: {MODE}: unknown mode(s) {', '.join(unknown)}")
@@ -142,7 +163,7 @@ def sensing_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     ):
         ax.bar(x + offset, frame[prefix], width=0.34, yerr=frame[f"{prefix}_ci95"].fillna(0.0),
                capsize=3, label=label)  # fmt: skip
-    ax.set_xticks(x, [f"{m} (N={n})" for m, n in zip(frame["sensing"], frame["points"],
+    ax.set_xticks(x, [f"{m} (N={n})" for m, n in zip(frame["sensing"], frame["success_rate_n"],
                                                        strict=True)])  # fmt: skip
     ax.set_ylabel("success rate [-]")
     ax.set_ylim(0.0, 1.15)
@@ -160,6 +181,6 @@ def sensing_section(table: pd.DataFrame, out_dir: Path | None) -> tuple[Section,
     frame = sensing_frame(table)
     section = Section(
         "sensing_sweep", "Policies trained per sensing mode", frame, SENSING_COLUMNS,
-        SENSING_NOTES,
+        (*SENSING_NOTES, overlap_note(frame)),
     )  # fmt: skip
     return section, sensing_figure(frame, out_dir)

@@ -46,6 +46,19 @@ def read_sweep_csv(folder: str | os.PathLike[str], required: Sequence[str] = ())
     return frame
 
 
+def unique_points(
+    table: pd.DataFrame, key: Sequence[str] = (), ignore: Sequence[str] = ()
+) -> pd.DataFrame:
+    """``table`` with one row per point: rows that agree on the seed, on the columns ``key``
+    and on every swept field (a column with a dot in its name) not in ``ignore`` are one
+    point, kept from its finished (``status`` ``ok``) row if it has one, else its first."""
+    swept = [c for c in table.columns if "." in c and c not in (*key, *ignore)]
+    unfinished = (table["status"] != "ok").to_numpy()
+    order = sorted(range(len(table)), key=lambda i: unfinished[i])  # stable: ok rows first
+    kept = table.iloc[order].drop_duplicates(subset=["seed", *key, *swept])
+    return kept.sort_index()
+
+
 def sections_of(folders: Sequence[str | os.PathLike[str]]) -> dict[str, list[str]]:
     """The folders grouped by the section they feed (:data:`SECTION_FIELDS`), in order.
 

@@ -77,8 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--period", type=positive_float, default=VehicleConfig.period_s, help="control period (s)"
     )
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id")
-    p.add_argument("--compid", type=int, default=1, help="MAVLink component id")
+    p.add_argument("--sysid", type=int, default=VehicleConfig.system_id, help="MAVLink system id")
+    p.add_argument(
+        "--compid", type=int, default=VehicleConfig.component_id, help="MAVLink component id"
+    )
     p.add_argument(
         "--home",
         type=_floats(3, "lat,lon,alt"),

@@ -32,6 +32,9 @@ def _overriding_fields():
 
 @pytest.mark.parametrize(("key", "f"), _overriding_fields(), ids=lambda v: str(v)[:40])
 def test_each_override_shares_the_default_of_the_field_it_overrides(key, f):
+    """A field's first override path gives its default (``overriding`` reads it), so there
+    this checks the type and the ``because`` fields; the ``also`` paths are checked for real.
+    The build tests below compare the configurations independently of the declarations."""
     because = f.metadata["because"]
     for path in f.metadata["overrides"]:
         target = config_default(path)

@@ -60,17 +60,3 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask):
     for path in written:
         assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask, path.name
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in written)
-
-
-def test_cpu_model_is_the_first_model_name_of_proc_cpuinfo():
-    from pathlib import Path
-
-    from memcosim.provenance import cpu_model
-
-    model = cpu_model()
-    assert model and "\n" not in model
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.is_file():
-        names = [line.partition(":")[2].strip() for line in cpuinfo.read_text().splitlines()
-                 if line.split(":")[0].strip() == "model name"]  # fmt: skip
-        assert not names or model == names[0]

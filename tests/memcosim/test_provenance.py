@@ -38,3 +38,17 @@ def test_benchmark_record_keeps_figures_apart_from_provenance():
     assert dt.datetime.fromisoformat(record["date_utc"]).tzinfo is not None
     with pytest.raises(ValueError, match="benchmark"):
         benchmark_record("", {})
+
+
+def test_cpu_model_is_the_first_model_name_of_proc_cpuinfo():
+    from pathlib import Path
+
+    from memcosim.provenance import cpu_model
+
+    model = cpu_model()
+    assert model and "\n" not in model
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        names = [line.partition(":")[2].strip() for line in cpuinfo.read_text().splitlines()
+                 if line.split(":")[0].strip() == "model name"]  # fmt: skip
+        assert not names or model == names[0]

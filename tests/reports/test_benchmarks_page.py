@@ -57,7 +57,7 @@ SCALARS = st.none() | st.booleans() | st.floats() | st.text()
 @given(
     st.recursive(
         SCALARS,
-        lambda inner: st.lists(inner) | st.dictionaries(st.text(max_size=9), inner),
+        lambda inner: st.one_of(st.lists(inner), st.dictionaries(st.text(max_size=9), inner)),
         max_leaves=8,
     )
 )

@@ -12,6 +12,7 @@ from scipy import stats
 import reports.build as rb
 from reports.sensing_modes import (
     SENSING_COLUMNS,
+    overlap_note,
     read_sensing_sweeps,
     sensing_figure,
     sensing_frame,
@@ -110,3 +111,25 @@ def test_figure_has_one_bar_pair_per_mode(tmp_path):
     figure = sensing_figure(frame, tmp_path)
     assert (tmp_path / "figures" / "sensing_sweep.png").stat().st_size > 0
     assert "N seeds" in figure.caption
+
+
+def _rows(*intervals):
+    return pd.DataFrame(
+        [{"sensing": m, "episodes_lo95": lo, "episodes_hi95": hi}
+         for m, (lo, hi) in zip(("single", "dual", "multi"), intervals, strict=False)]
+    )  # fmt: skip
+
+
+def test_overlap_note_follows_the_intervals():
+    assert "all overlap" in overlap_note(_rows((0.5, 1.0), (0.3, 0.9), (0.6, 1.0)))
+    assert overlap_note(_rows((0.7, 1.0), (0.0, 0.4))).startswith("single's pooled")
+    assert "Fewer than two" in overlap_note(_rows((0.5, 1.0)))
+
+
+def test_a_finished_rerun_in_a_later_folder_replaces_an_unfinished_point(tmp_path):
+    first = _sweep_csv(tmp_path / "a")
+    first.loc[0, "status"] = "missing"
+    first.to_csv(tmp_path / "a" / "sweep.csv", index=False)
+    _sweep_csv(tmp_path / "b")
+    table = read_sensing_sweeps([tmp_path / "a", tmp_path / "b"])
+    assert len(table) == 9 and (table["status"] == "ok").all()
