@@ -84,7 +84,9 @@ def _format(value: Any) -> str:
     if isinstance(value, float):
         if not math.isfinite(value):
             return str(value)
-        return f"{value:.3g}" if value == 0 or 1e-3 <= abs(value) < 1e6 else f"{value:.3e}"
+        if 1e3 <= abs(value) < 1e6:
+            return f"{value:.0f}"
+        return f"{value:.3g}" if value == 0 or 1e-3 <= abs(value) < 1e3 else f"{value:.3e}"
     if isinstance(value, list):
         return ", ".join(_format(v) for v in value)
     return str(value).replace("|", "\\|")

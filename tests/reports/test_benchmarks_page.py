@@ -74,7 +74,8 @@ def test_page_renders_every_value_kind():
               "cpu_model": "CPU", "cores": 2, "versions": {"python": "3.11"},
               "load_average_1min": None,
               "figures": {"r_ratio": float("nan"), "big": 1.5e9, "ok": False, "l": [1, 2.5],
-                          "pipe": "a|b"}}  # fmt: skip
+                          "k": 2690.4, "pipe": "a|b"}}  # fmt: skip
     page = render_page([record], "cmd")
     assert "| `r_ratio` | nan |" in page and "1.500e+09" in page and "| `ok` | no |" in page
     assert "1, 2.5" in page and "a\\|b" in page and "load average —" in page
+    assert "| `k` | 2690 |" in page
