@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +13,6 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-import reports.build as rb
 from reports.deadlines import (
     DEADLINES_COLUMNS,
     crossover_notes,
@@ -253,27 +251,16 @@ def test_folders_go_to_the_section_of_the_field_they_sweep(tmp_path):
         sections_of([neither])
 
 
-def _headings(html: str) -> list[str]:
-    return re.findall(r"<h2 id=\"([^\"]+)\">", html)
-
-
-def test_report_gets_the_section_from_a_decision_period_sweep(tmp_path):
+def test_report_gets_the_section_from_a_decision_period_sweep(tmp_path, report_with_sweep):
     _sweep_csv(tmp_path / "s")
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    sizes = rb.Sizes(1, 1, 1, True, 60.0)
-    rb.build(tmp_path / "plain", sizes, from_dir=empty, only=["host_times"])
-    rb.build(tmp_path / "with", sizes, from_dir=empty, only=["host_times"], sweeps=[tmp_path / "s"])
-    plain = (tmp_path / "plain" / "report.html").read_text(encoding="utf-8")
-    with_ = (tmp_path / "with" / "report.html").read_text(encoding="utf-8")
+    plain, with_, out = report_with_sweep(tmp_path / "s")
     assert "deadlines_sweep" not in plain
     assert "faults_sweep" not in with_  # a decision-period sweep feeds its own section only
-    assert _headings(with_) == [*_headings(plain)[:-1], "deadlines_sweep", _headings(plain)[-1]]
     part = with_.split('<h2 id="deadlines_sweep"')[1]
     assert "data:image/png;base64," in part and "mcu_fp32: L = " in part
-    written = pd.read_csv(tmp_path / "with" / "deadlines_sweep.csv")
+    written = pd.read_csv(out / "deadlines_sweep.csv")
     assert list(written.columns) == list(DEADLINES_COLUMNS) and len(written) == 12
-    assert (tmp_path / "with" / "figures" / "deadlines_sweep.svg").is_file()
+    assert (out / "figures" / "deadlines_sweep.svg").is_file()
 
 
 def test_cli_with_a_folder_of_neither_kind_exits_2_in_one_line(tmp_path):

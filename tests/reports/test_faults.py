@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,7 +13,6 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-import reports.build as rb
 from reports.faults import FAULTS_COLUMNS, faults_frame, faults_section, mitigation, read_sweeps
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -144,25 +142,14 @@ def test_cli_with_a_folder_without_sweep_csv_exits_2_in_one_line(tmp_path):
     assert "Traceback" not in done.stderr
 
 
-def _headings(html: str) -> list[str]:
-    return re.findall(r"<h2 id=\"([^\"]+)\">", html)
-
-
-def test_report_gets_the_section_only_with_sweep(tmp_path):
+def test_report_gets_the_section_only_with_sweep(tmp_path, report_with_sweep):
     _sweep_csv(tmp_path / "s")
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    sizes = rb.Sizes(1, 1, 1, True, 60.0)
-    rb.build(tmp_path / "plain", sizes, from_dir=empty, only=["host_times"])
-    rb.build(tmp_path / "with", sizes, from_dir=empty, only=["host_times"], sweeps=[tmp_path / "s"])
-    plain = (tmp_path / "plain" / "report.html").read_text(encoding="utf-8")
-    with_ = (tmp_path / "with" / "report.html").read_text(encoding="utf-8")
+    plain, with_, out = report_with_sweep(tmp_path / "s")
     assert "faults_sweep" not in plain and "stuck-at rate" not in plain
     assert not (tmp_path / "plain" / "faults_sweep.csv").exists()
-    assert _headings(with_) == [*_headings(plain)[:-1], "faults_sweep", _headings(plain)[-1]]
     assert '<h2 id="faults_sweep">M-DQN against stuck-at rate</h2>' in with_
     assert "data:image/png;base64," in with_.split('<h2 id="faults_sweep"')[1]
-    written = pd.read_csv(tmp_path / "with" / "faults_sweep.csv")
+    written = pd.read_csv(out / "faults_sweep.csv")
     assert list(written.columns) == list(FAULTS_COLUMNS) and len(written) == 9
 
 

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 import pandas as pd
 import pytest
 from scipy import stats
 
-import reports.build as rb
 from reports.sensing_modes import (
     SENSING_COLUMNS,
     overlap_note,
@@ -90,19 +87,15 @@ def test_unknown_mode_or_missing_column_is_one_line(tmp_path):
         read_sensing_sweeps([tmp_path / "s"])
 
 
-def test_folder_goes_to_the_sensing_section_and_the_report_shows_it(tmp_path):
+def test_folder_goes_to_the_sensing_section_and_the_report_shows_it(tmp_path, report_with_sweep):
     _sweep_csv(tmp_path / "s")
     assert sections_of([tmp_path / "s"]) == {"sensing": [str(tmp_path / "s")]}
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    sizes = rb.Sizes(1, 1, 1, True, 60.0)
-    rb.build(tmp_path / "r", sizes, from_dir=empty, only=["host_times"], sweeps=[tmp_path / "s"])
-    html = (tmp_path / "r" / "report.html").read_text(encoding="utf-8")
-    assert "sensing_sweep" in re.findall(r"<h2 id=\"([^\"]+)\">", html)
+    plain, html, out = report_with_sweep(tmp_path / "s")
+    assert "sensing_sweep" not in plain
     assert "data:image/png;base64," in html.split('<h2 id="sensing_sweep"')[1]
-    written = pd.read_csv(tmp_path / "r" / "sensing_sweep.csv")
+    written = pd.read_csv(out / "sensing_sweep.csv")
     assert list(written["sensing"]) == ["single", "dual", "multi"]
-    assert (tmp_path / "r" / "figures" / "sensing_sweep.svg").is_file()
+    assert (out / "figures" / "sensing_sweep.svg").is_file()
 
 
 def test_figure_has_one_bar_pair_per_mode(tmp_path):
