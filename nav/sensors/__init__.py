@@ -894,17 +894,56 @@ class Imu:
         return ImuReading(np.array(delta), np.array(dr), self._yaw)
 
 
+class GpsFaults:
+    """The scheduled drift and the random outages of a GPS receiver, shared by
+    :class:`Gps` and :class:`nav.sensors.realistic.Gnss`.
+
+    ``offset_m`` [m] accumulates the commanded drift per step and returns to zero when the
+    drift stops; an outage starts with probability ``outage_rate`` per step and then lasts
+    ``outage_steps`` fixes.
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """No drift, no outage."""
+        self.offset_m = np.zeros(3)
+        self._outage_left = 0
+
+    def step(
+        self,
+        drift_m_per_step: Sequence[float] | None,
+        outage: bool,
+        rng: np.random.Generator,
+        outage_rate: float,
+        outage_steps: int,
+    ) -> bool:
+        """Advance one fix; ``True`` when this fix is lost (``outage`` forced, or a random
+        outage running). Draws one uniform from ``rng`` when ``outage_rate > 0``."""
+        if drift_m_per_step is not None:
+            self.offset_m = self.offset_m + np.asarray(drift_m_per_step)
+        elif self.offset_m.any():
+            self.offset_m = np.zeros(3)
+        if outage_rate > 0:
+            if self._outage_left == 0 and rng.random() < outage_rate:
+                self._outage_left = outage_steps
+            if self._outage_left > 0:
+                self._outage_left -= 1
+                outage = True
+        return outage
+
+
 class Gps:
     """GPS fixes with white noise, scheduled drift and outages."""
 
     def __init__(self, params: GpsParams) -> None:
         self.params = params
-        self.reset()
+        self._faults = GpsFaults()
 
     def reset(self) -> None:
         """Clear drift and outages."""
-        self._offset = np.zeros(3)
-        self._outage_left = 0
+        self._faults.reset()
 
     def measure(
         self,
@@ -916,20 +955,12 @@ class Gps:
         """A fix of the true ``position_m`` [m]; ``drift_m_per_step`` grows the offset (``None``
         resets it); ``outage`` forces no fix."""
         p = self.params
-        if drift_m_per_step is not None:
-            self._offset = self._offset + np.asarray(drift_m_per_step)
-        elif self._offset.any():
-            self._offset = np.zeros(3)
         noise = rng.standard_normal(3)
-        if p.outage_rate > 0:
-            if self._outage_left == 0 and rng.random() < p.outage_rate:
-                self._outage_left = p.outage_steps
-            if self._outage_left > 0:
-                self._outage_left -= 1
-                outage = True
-        if outage:
-            return GpsFix(np.full(3, np.nan), self._offset.copy())
-        return GpsFix(position_m + self._offset + p.noise_m * noise, self._offset.copy())
+        lost = self._faults.step(drift_m_per_step, outage, rng, p.outage_rate, p.outage_steps)
+        offset = self._faults.offset_m
+        if lost:
+            return GpsFix(np.full(3, np.nan), offset.copy())
+        return GpsFix(position_m + offset + p.noise_m * noise, offset.copy())
 
 
 class SensorSuite:
@@ -1069,6 +1100,7 @@ __all__ = [
     "Gnss",
     "GnssParams",
     "Gps",
+    "GpsFaults",
     "GpsFix",
     "GpsParams",
     "Imu",

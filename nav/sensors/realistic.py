@@ -76,6 +76,7 @@ from nav.sensors import (
     FREE,
     STATIC,
     Degradations,
+    GpsFaults,
     GpsFix,
     Imu,
     ImuParams,
@@ -704,14 +705,12 @@ class Gnss:
         self._sigma_b = np.array(params.bias_sigma_m)
         self._white = np.array(params.white_noise_m)
         self._bias = np.zeros(3)
-        self._offset = np.zeros(3)
-        self._outage_left = 0
+        self._faults = GpsFaults()
 
     def reset(self, rng: np.random.Generator) -> None:
         """New bias from the stationary distribution; no drift, no outage."""
         self._bias = self._sigma_b * rng.standard_normal(3)
-        self._offset = np.zeros(3)
-        self._outage_left = 0
+        self._faults.reset()
 
     @property
     def bias_m(self) -> np.ndarray:
@@ -729,25 +728,12 @@ class Gnss:
         p = self.params
         draws = rng.standard_normal(6)
         self._bias = self.phi * self._bias + self._sigma_b * math.sqrt(1 - self.phi**2) * draws[:3]
-        if drift_m_per_step is not None:
-            self._offset = self._offset + np.asarray(drift_m_per_step)
-        elif self._offset.any():
-            self._offset = np.zeros(3)
-        if p.outage_rate > 0:
-            if self._outage_left == 0 and rng.random() < p.outage_rate:
-                self._outage_left = p.outage_steps
-            if self._outage_left > 0:
-                self._outage_left -= 1
-                outage = True
-        if outage:
-            return GpsFix(np.full(3, np.nan), self._offset.copy())
-        fix = (
-            np.asarray(position_m, dtype=float)
-            + self._bias
-            + self._offset
-            + self._white * draws[3:]
-        )
-        return GpsFix(fix, self._offset.copy())
+        lost = self._faults.step(drift_m_per_step, outage, rng, p.outage_rate, p.outage_steps)
+        offset = self._faults.offset_m
+        if lost:
+            return GpsFix(np.full(3, np.nan), offset.copy())
+        fix = np.asarray(position_m, dtype=float) + self._bias + offset + self._white * draws[3:]
+        return GpsFix(fix, offset.copy())
 
 
 class RealisticSuite:
