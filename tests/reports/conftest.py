@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy import stats
 
 import reports.build as rb
 
@@ -36,3 +39,22 @@ def report_with_sweep(tmp_path: Path) -> Callable[[Path], tuple[str, str, Path]]
         return plain, with_, tmp_path / "with"
 
     return build
+
+
+def _t_interval(values: np.ndarray) -> tuple[float, float, int]:
+    values = values[np.isfinite(values)]
+    n = len(values)
+    if n < 2:
+        return (float(values.mean()) if n else math.nan), math.nan, n
+    if np.all(values == values[0]):
+        return float(values[0]), 0.0, n
+    half = stats.t.ppf(0.975, n - 1) * values.std(ddof=1) / math.sqrt(n)
+    return float(values.mean()), float(half), n
+
+
+@pytest.fixture
+def t_interval() -> Callable[[np.ndarray], tuple[float, float, int]]:
+    """The independent reference of the sections' means: ``(mean, 95 % Student-t half-width
+    t_{0.975, n-1}·s/√n from scipy, n)`` of the finite values (half-width NaN below two
+    values, 0 when all are equal)."""
+    return _t_interval

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import subprocess
 import sys
@@ -73,17 +72,6 @@ def _sweep_csv(folder: Path, seeds: int = 4, seed: int = 0) -> pd.DataFrame:
     return frame
 
 
-def _t_ci(values: np.ndarray) -> tuple[float, float, int]:
-    values = values[np.isfinite(values)]
-    n = len(values)
-    if n < 2:
-        return (float(values.mean()) if n else math.nan), math.nan, n
-    if np.all(values == values[0]):
-        return float(values[0]), 0.0, n
-    half = stats.t.ppf(0.975, n - 1) * values.std(ddof=1) / math.sqrt(n)
-    return float(values.mean()), float(half), n
-
-
 def _points_of(raw: pd.DataFrame, row: dict) -> pd.DataFrame:
     mode, platform, _ = next(o for o in OPTIONS if hardware(o[0], o[1]) == row["hardware"])
     return raw[
@@ -93,7 +81,7 @@ def _points_of(raw: pd.DataFrame, row: dict) -> pd.DataFrame:
     ]
 
 
-def test_rates_and_intervals_equal_an_independent_computation(tmp_path):
+def test_rates_and_intervals_equal_an_independent_computation(tmp_path, t_interval):
     raw = _sweep_csv(tmp_path / "s")
     frame = deadlines_frame(read_deadline_sweeps([tmp_path / "s"]))
     assert list(frame.columns) == list(DEADLINES_COLUMNS)
@@ -110,7 +98,7 @@ def test_rates_and_intervals_equal_an_independent_computation(tmp_path):
             "flight_time_s_success": ok["mean_steps_success"] * ok["vehicle.decision_period_s"],
         }
         for prefix, values in per_point.items():
-            mean, half, n = _t_ci(values.to_numpy(float))
+            mean, half, n = t_interval(values.to_numpy(float))
             assert row[f"{prefix}_n"] == n
             assert row[prefix] == pytest.approx(mean, nan_ok=True)
             assert row[f"{prefix}_ci95"] == pytest.approx(half, nan_ok=True)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import subprocess
 import sys
@@ -51,15 +50,6 @@ def _sweep_csv(folder: Path, seeds: int = 5, seed: int = 0) -> pd.DataFrame:
     return frame
 
 
-def _t_ci(values: np.ndarray) -> tuple[float, float, int]:
-    values = values[np.isfinite(values)]
-    n = len(values)
-    if n < 2:
-        return (float(values.mean()) if n else math.nan), math.nan, n
-    half = stats.t.ppf(0.975, n - 1) * values.std(ddof=1) / math.sqrt(n)
-    return float(values.mean()), float(half), n
-
-
 def _points_of(raw: pd.DataFrame, row: dict) -> pd.DataFrame:
     """The hand-made sweep's points of a table row (its mitigation and stuck-at rate)."""
     aware, repair = next(m for m in MITIGATIONS if mitigation(*m) == row["mitigation"])
@@ -70,7 +60,7 @@ def _points_of(raw: pd.DataFrame, row: dict) -> pd.DataFrame:
     ]
 
 
-def test_means_and_intervals_equal_an_independent_computation(tmp_path):
+def test_means_and_intervals_equal_an_independent_computation(tmp_path, t_interval):
     raw = _sweep_csv(tmp_path / "s")
     frame = faults_frame(read_sweeps([tmp_path / "s"]))
     assert list(frame.columns) == list(FAULTS_COLUMNS)
@@ -85,7 +75,7 @@ def test_means_and_intervals_equal_an_independent_computation(tmp_path):
             ("path_m_success", "mean_path_m_success", 1.0),
             ("inference_energy_per_step_uj", "inference_energy_per_step_j", 1e6),
         ):
-            mean, half, n = _t_ci(ok[column].to_numpy(float) * scale)
+            mean, half, n = t_interval(ok[column].to_numpy(float) * scale)
             assert row[f"{prefix}_n"] == n
             assert row[prefix] == pytest.approx(mean, nan_ok=True)
             assert row[f"{prefix}_ci95"] == pytest.approx(half, nan_ok=True)
