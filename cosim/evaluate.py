@@ -133,6 +133,7 @@ def evaluate(scenario: Scenario, out: Path, command: str) -> int:
     from cosim.master import program_engine
     from cosim.policy import (
         load_policy,
+        policy_fault_injection,
         policy_gnss,
         policy_name,
         policy_reward,
@@ -172,6 +173,7 @@ def evaluate(scenario: Scenario, out: Path, command: str) -> int:
         "policy_sensor_preset": policy_sensor_preset(scenario),
         "gnss": scenario.sensors.gnss if scenario.sensors.preset == "realistic" else None,
         "policy_gnss": policy_gnss(scenario),
+        **policy_fault_injection(scenario),
         "accelerator": scenario.accelerator.mode,
         "seed": scenario.seed,
         "episodes": len(episodes),

@@ -76,6 +76,19 @@ def policy_gnss(scenario: Scenario) -> str | None:
     return str(policy_training_spec(scenario).get("gnss") or DEFAULT_GNSS)
 
 
+def policy_fault_injection(scenario: Scenario) -> dict[str, float]:
+    """The stuck-at rates [-] the scenario's policy was trained with by fault-injection
+    training (``nav.train --algo mdqn --stuck-on-rate R --stuck-off-rate R``: the sidecar's
+    ``train_spec.mdqn.hardware``), as summary.json records them: ``policy_stuck_on_rate``
+    (devices stuck at Ron) and ``policy_stuck_off_rate`` (at Roff); 0 for a policy trained
+    without faults."""
+    hardware = (policy_training_spec(scenario).get("mdqn") or {}).get("hardware") or {}
+    return {
+        "policy_stuck_on_rate": float(hardware.get("stuck_on_rate", 0.0)),
+        "policy_stuck_off_rate": float(hardware.get("stuck_off_rate", 0.0)),
+    }
+
+
 def load_policy(scenario: Scenario) -> Any:
     """The :class:`nav.agents.DQNAgent` the scenario flies (greedy; no exploration)."""
     from nav.agents import DQNAgent

@@ -187,6 +187,8 @@ def comparison_line(result: Any) -> str:
 
 
 def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
+    from cosim.policy import policy_fault_injection
+
     episodes = pd.DataFrame(result.episodes)
     steps = pd.DataFrame(result.steps)
     ok = episodes[episodes["success"]] if len(episodes) else episodes
@@ -202,6 +204,7 @@ def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
         "policy_sensor_preset": result.policy_sensor_preset,
         "gnss": scenario.sensors.gnss if scenario.sensors.preset == "realistic" else None,
         "policy_gnss": result.policy_gnss,
+        **policy_fault_injection(scenario),
         "accelerator": scenario.accelerator.mode,
         "seed": scenario.seed,
         "episodes": len(episodes),

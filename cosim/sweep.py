@@ -77,6 +77,8 @@ SUMMARY_COLUMNS = (
     ("policy_sensor_preset", ("policy_sensor_preset",)),
     ("gnss", ("gnss",)),
     ("policy_gnss", ("policy_gnss",)),
+    ("policy_stuck_on_rate", ("policy_stuck_on_rate",)),
+    ("policy_stuck_off_rate", ("policy_stuck_off_rate",)),
     ("episodes_flown", ("episodes",)),
     ("success_rate", ("success_rate",)),
     ("collisions", ("collisions",)),
@@ -102,6 +104,8 @@ SUMMARY_COLUMNS = (
 #: and the programming's measured host time [s].
 EVALUATE_COLUMNS = (
     ("episodes_run", ("episodes",)),
+    ("policy_stuck_on_rate", ("policy_stuck_on_rate",)),
+    ("policy_stuck_off_rate", ("policy_stuck_off_rate",)),
     ("success_rate", ("success_rate",)),
     ("collisions", ("collisions",)),
     ("boundary_violations", ("boundary_violations",)),

@@ -85,6 +85,8 @@ PERMUTE = "accelerator.permute_hidden"
 SPREAD = "accelerator.d2d"
 ADC_BITS = "accelerator.adc_bits"
 LINE_R = "accelerator.r_line_ohm"
+#: The stuck-at rates the flown policy was trained with (fault-injection training; 0: none).
+POLICY_RATE_ON = "policy_stuck_on_rate"
 #: The mitigation's fields. One a sweep does not vary is not a column of its sweep.csv: its
 #: value (the same for every point) is read from a finished point's summary.json
 #: (``scenario_config``), else the default here (None: required).
@@ -94,6 +96,9 @@ AXES = {SPREAD: "programming_spread", ADC_BITS: "adc_bits"}
 #: The crossbar's line resistance per wire segment (0: no IR drop), read like a mitigation
 #: field (empty when neither sweep.csv nor a summary.json has it) and kept apart.
 LINE_R_COLUMN = "r_line_ohm"
+#: The table's column of the policy's training stuck-at-Ron rate [%] (0: trained without
+#: faults; sweeps older than the sweep.csv column count as 0).
+POLICY_RATE_COLUMN = "policy_stuck_on_rate_pct"
 REQUIRED = (
     "seed",
     "status",
@@ -117,8 +122,11 @@ EPISODES_RUN, EPISODES_FLOWN = "episodes_run", "episodes_flown"
 FAULTS_COLUMNS = {
     "run": "flown (the co-simulation with the vehicle) or evaluated (the chip in the "
     "navigation environment alone: no vehicle dynamics, link or decision latency)",
-    "mitigation": "naive, fault-aware, + spares, + permutation, + repair (from fault_aware, "
-    "spare_cols, permute_hidden and repair)",
+    "mitigation": "naive, fault-aware, + spares, + permutation, + fault-injection training, "
+    "+ repair (from fault_aware, spare_cols, permute_hidden, the policy's training faults and "
+    "repair)",
+    "policy_stuck_on_rate_pct": "stuck-at-Ron rate the policy was trained with by "
+    "fault-injection training [%] (0: trained without faults)",
     "programming_spread": "device-to-device spread accelerator.d2d when swept [-] (empty: the "
     "sweep scenario's)",
     "adc_bits": "ADC resolution accelerator.adc_bits when swept [bits] (empty: the sweep "
@@ -148,7 +156,7 @@ FAULTS_COLUMNS = {
     "weight_error_n": "chips averaged [-]",
 }
 #: What a line of the table and the figure is, beside the stuck-at rate.
-GROUPS = ("run", "mitigation", *AXES.values(), LINE_R_COLUMN)
+GROUPS = ("run", "mitigation", POLICY_RATE_COLUMN, *AXES.values(), LINE_R_COLUMN)
 #: Sentences under the section.
 FAULTS_NOTES = (
     "Each point is one chip instance (its seed: programming spread, stuck devices, read "
@@ -181,7 +189,13 @@ def _true(value: Any) -> bool:
     return str(value).strip().lower() in ("true", "1", "1.0")
 
 
-def mitigation(fault_aware: Any, repair: Any, spare_cols: Any = 0, permute: Any = False) -> str:
+def mitigation(
+    fault_aware: Any,
+    repair: Any,
+    spare_cols: Any = 0,
+    permute: Any = False,
+    policy_stuck_on_rate: Any = 0.0,
+) -> str:
     """The mitigation's name of a point (the module doc's table and additions)."""
     method = str(repair).strip()
     base = "fault-aware" if _true(fault_aware) else "naive"
@@ -189,6 +203,8 @@ def mitigation(fault_aware: Any, repair: Any, spare_cols: Any = 0, permute: Any 
         base += " + spares"
     if _true(permute):
         base += " + permutation"
+    if float(policy_stuck_on_rate) > 0:
+        base += " + fault-injection training"
     if method == "none":
         return base
     if method == "distill":
@@ -216,14 +232,20 @@ def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
                 frame[column] = _fixed_value(Path(folder), frame, column, default)
             elif default is not None:
                 frame[column] = frame[column].fillna(default)
+        rate = frame[POLICY_RATE_ON] if POLICY_RATE_ON in frame else pd.Series(np.nan, frame.index)
+        frame[POLICY_RATE_ON] = pd.to_numeric(rate, errors="coerce").fillna(0.0)
         frames.append(frame)
     table = pd.concat(frames, ignore_index=True)
-    table = unique_points(table, key=["run", RATE_ON, RATE_OFF, FAULT_AWARE, REPAIR])
+    table = unique_points(
+        table, key=["run", RATE_ON, RATE_OFF, FAULT_AWARE, REPAIR, POLICY_RATE_ON]
+    )
     columns = (table[FAULT_AWARE], table[REPAIR], table[SPARES], table[PERMUTE])
+    columns += (table[POLICY_RATE_ON],)
     table["mitigation"] = [mitigation(*point) for point in zip(*columns, strict=True)]
     for column, name in AXES.items():
         table[name] = pd.to_numeric(table[column]) if column in table else np.nan
     table[LINE_R_COLUMN] = pd.to_numeric(table[LINE_R], errors="coerce")
+    table[POLICY_RATE_COLUMN] = 100.0 * table[POLICY_RATE_ON]
     pairs = table.groupby([*GROUPS, RATE_ON], dropna=False)[RATE_OFF].nunique()
     if (pairs > 1).any():
         raise ValueError(
@@ -308,7 +330,9 @@ def _binomial(part: pd.DataFrame, rate: float) -> tuple[float, float]:
 
 def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     """``faults_sweep``: the three metrics against the stuck-at-Ron rate, one line per
-    mitigation, error bars the 95 % intervals."""
+    mitigation, error bars the 95 % intervals; one legend for the three panels, below them,
+    naming what tells the lines apart (what they all share is the figure's title), with N the
+    chips of the line's points (range over them)."""
     plt = _plt()
     panels = (
         ("success_rate", "success rate [-]"),
@@ -317,18 +341,15 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     )
     x_column, x_label, x_scale = figure_axis(frame)
     lines = [g for g in GROUPS if g != x_column]
+    groups = list(frame.groupby(lines, sort=True, dropna=False))
+    parts = [_line_parts(dict(zip(lines, key, strict=True))) for key, _ in groups]
+    shared = [p for p in parts[0][1:] if all(p in other for other in parts)] if parts else []
     fig, axes = plt.subplots(1, 3, figsize=(12.0, 3.6))
     for ax, (prefix, label) in zip(axes, panels, strict=True):
-        for key, rows in frame.groupby(lines, sort=True, dropna=False):
+        for (_, rows), names in zip(groups, parts, strict=True):
             rows = rows.sort_values(x_column)
-            named = dict(zip(lines, key, strict=True))
-            name = _line_label(
-                named["mitigation"] + (" (evaluated)" if named["run"] == "evaluated" else ""),
-                named.get(AXES[SPREAD], np.nan),
-                named.get(AXES[ADC_BITS], np.nan),
-                named.get(LINE_R_COLUMN, np.nan),
-            )
-            lo, hi = int(rows[f"{prefix}_n"].min()), int(rows[f"{prefix}_n"].max())
+            lo, hi = int(rows["success_rate_n"].min()), int(rows["success_rate_n"].max())
+            name = ", ".join([names[0], *(p for p in names[1:] if p not in shared)])
             yerr = rows[f"{prefix}_ci95"].fillna(0.0).to_numpy()
             if prefix == "success_rate" and rows["success_rate_lo95"].notna().all():
                 yerr = np.vstack([rows[prefix] - rows["success_rate_lo95"],
@@ -343,12 +364,18 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
             )
         ax.set_xlabel(x_label)
         ax.set_ylabel(label)
-        ax.legend(fontsize=7)
     axes[0].set_ylim(-0.05, 1.05)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    if shared:
+        fig.suptitle(", ".join(shared), fontsize=9)
+    columns = 2 if len(labels) > 3 else max(len(labels), 1)
+    fig.legend(handles, labels, loc="lower center", ncol=columns, fontsize=8, frameon=False)
+    rows_of_legend = -(-len(labels) // columns)
+    fig.tight_layout(rect=(0.0, 0.06 * rows_of_legend + 0.02, 1.0, 1.0))
     caption = (
-        f"M-DQN against {x_label.split(' [')[0]} over chip instances, N per line (range over "
-        "its points): "
+        f"M-DQN against {x_label.split(' [')[0]} over chip instances, N chips per line (range "
+        "over its points; the path panel averages only the chips that reached the goal: its N "
+        "is the table's path_m_success_n): "
         "success with its exact Clopper–Pearson 95 % interval when every chip flew one episode "
         "(else the Student-t one); path and energy, mean ± 95 % Student-t interval."
     )
@@ -373,17 +400,24 @@ def figure_axis(frame: pd.DataFrame) -> tuple[str, str, float]:
     return FIGURE_AXES[0]
 
 
-def _line_label(name: str, spread: float, adc_bits: float, r_line_ohm: float = np.nan) -> str:
-    """A figure line's name: the mitigation, the swept spread and ADC bits if any, and
-    "no IR drop" when the line resistance is 0."""
-    parts = [name]
+def _line_parts(named: dict[str, Any]) -> list[str]:
+    """A figure line's name in parts: the mitigation first, then how it was run, the swept
+    spread and ADC bits if any, the policy's training faults, and "no IR drop" when the line
+    resistance is 0."""
+    parts = [str(named["mitigation"])]
+    if named.get("run") == "evaluated":
+        parts.append("evaluated")
+    spread, adc_bits = named.get(AXES[SPREAD], np.nan), named.get(AXES[ADC_BITS], np.nan)
     if pd.notna(spread):
         parts.append(f"spread {100 * spread:g} %")
     if pd.notna(adc_bits):
         parts.append(f"{adc_bits:g}-bit ADC")
-    if r_line_ohm == 0:
+    trained_at = named.get(POLICY_RATE_COLUMN, 0.0)
+    if pd.notna(trained_at) and trained_at > 0:
+        parts.append(f"trained at {trained_at:g} % stuck at Ron")
+    if named.get(LINE_R_COLUMN) == 0:
         parts.append("no IR drop")
-    return ", ".join(parts)
+    return parts
 
 
 def faults_section(table: pd.DataFrame, out_dir: Path | None) -> tuple[Section, Figure]:

@@ -102,6 +102,26 @@ def test_evaluate_point_outputs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     assert summary["weight_error"]["all"] > 0 and summary["action"] == "evaluate"
     assert summary["accelerator"] == "memristive" and summary["policy_sensor_preset"] == "table1"
     assert summary["gnss"] is None  # table1 sensors carry no receiver
+    # the bundled static policy was trained hardware-aware, without stuck-at faults
+    assert (summary["policy_stuck_on_rate"], summary["policy_stuck_off_rate"]) == (0.0, 0.0)
+
+
+def test_the_policy_s_training_faults_are_read_from_its_sidecar(tmp_path: Path) -> None:
+    from cosim.policy import policy_fault_injection
+    from cosim.scenario import parse
+    from nav.agents import DQNAgent
+
+    checkpoint = tmp_path / "fi.pt"
+    hardware = {"stuck_on_rate": 0.0904, "stuck_off_rate": 0.0175, "fault_aware": True}
+    spec = {"algo": "mdqn", "mdqn": {"hardware": hardware}}
+    DQNAgent(4, 6, seed=0).save(checkpoint, extra={"train_spec": spec})
+    scenario = parse(f'[policy]\nname = "auto"\ncheckpoint = "{checkpoint}"\n')
+    assert policy_fault_injection(scenario) == {
+        "policy_stuck_on_rate": 0.0904,
+        "policy_stuck_off_rate": 0.0175,
+    }
+    bundled = policy_fault_injection(load_scenario("dynamic"))
+    assert bundled == {"policy_stuck_on_rate": 0.0, "policy_stuck_off_rate": 0.0}
 
 
 class _Agent:

@@ -107,6 +107,59 @@ def test_mitigation_names():
     assert mitigation(True, "none", "8", "True") == "fault-aware + spares + permutation"
     assert mitigation(True, "none", 0, True) == "fault-aware + permutation"
     assert mitigation(True, "distill", 4, True) == "fault-aware + spares + permutation + repair"
+    assert mitigation(True, "none", 0, False, 0.0904) == "fault-aware + fault-injection training"
+    assert mitigation(True, "distill", 8, True, "0.0904") == (
+        "fault-aware + spares + permutation + fault-injection training + repair"
+    )
+    assert mitigation(True, "none", 0, False, 0.0) == "fault-aware"
+
+
+def test_a_fault_injection_trained_policy_is_its_own_line(tmp_path):
+    """A folder whose policy was trained with stuck-at faults (sweep.csv's
+    policy_stuck_on_rate) is kept apart from the same chips flown by a policy trained without
+    (a folder older than the column counts as 0), named and given its training rate."""
+    _sweep_csv(tmp_path / "plain")
+    trained = _sweep_csv(tmp_path / "trained", seed=1)
+    trained["policy_stuck_on_rate"] = 0.0904
+    trained.to_csv(tmp_path / "trained" / "sweep.csv", index=False)
+    frame = faults_frame(read_sweeps([tmp_path / "plain", tmp_path / "trained"]))
+    assert len(frame) == 2 * len(RATES) * len(MITIGATIONS)
+    injected = frame[frame["mitigation"].str.contains("fault-injection training")]
+    assert len(injected) == len(RATES) * len(MITIGATIONS)
+    assert injected["policy_stuck_on_rate_pct"].to_numpy() == pytest.approx(9.04)
+    assert set(frame.drop(injected.index)["policy_stuck_on_rate_pct"]) == {0.0}
+    assert "naive + fault-injection training" in set(injected["mitigation"])
+
+
+def test_the_figure_legend_covers_no_panel(tmp_path, monkeypatch):
+    """One legend for the three panels, outside all of them, naming each line once; what every
+    line shares ("evaluated", "no IR drop") is the title, not repeated in the legend."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    import reports.faults
+
+    figures = []
+    real_save = reports.faults.save
+    monkeypatch.setattr(
+        reports.faults, "save", lambda fig, *args: (figures.append(fig), real_save(fig, *args))[1]
+    )
+    raw = _sweep_csv(tmp_path / "s")
+    raw["episodes_run"], raw["accelerator.r_line_ohm"] = 1, 0.0
+    raw.to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    faults_section(read_sweeps([tmp_path / "s"]), None)
+    (fig,) = figures
+    canvas = FigureCanvasAgg(fig)  # save closed the figure's own canvas
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    (legend,) = fig.legends
+    box = legend.get_window_extent(renderer)
+    for ax in fig.axes:
+        assert ax.get_legend() is None
+        assert not box.overlaps(ax.get_tightbbox(renderer))
+    labels = [text.get_text() for text in legend.get_texts()]
+    assert len(labels) == len(MITIGATIONS)
+    assert not any("evaluated" in label or "IR drop" in label for label in labels)
+    assert fig._suptitle.get_text() == "evaluated, no IR drop"
 
 
 def test_spares_permutation_spread_and_adc_bits_are_kept_apart(tmp_path):
@@ -342,7 +395,7 @@ def test_line_resistance_is_read_from_the_points_and_zero_is_stated(tmp_path):
     kept apart and gets no such note; a sweep recording neither leaves the column empty."""
     import json
 
-    from reports.faults import IR_DROP_NOTE, _line_label
+    from reports.faults import IR_DROP_NOTE, _line_parts
 
     def sweep(name: str, r_line: float | None) -> Path:
         raw = _sweep_csv(tmp_path / name)
@@ -364,5 +417,5 @@ def test_line_resistance_is_read_from_the_points_and_zero_is_stated(tmp_path):
         section, _ = faults_section(read_sweeps(folders), None)
         assert IR_DROP_NOTE not in section.notes
     assert section.frame["r_line_ohm"].isna().all()
-    assert _line_label("naive", np.nan, np.nan, 0.0) == "naive, no IR drop"
-    assert _line_label("naive", np.nan, np.nan, 0.67) == "naive"
+    assert _line_parts({"mitigation": "naive", "r_line_ohm": 0.0}) == ["naive", "no IR drop"]
+    assert _line_parts({"mitigation": "naive", "r_line_ohm": 0.67}) == ["naive"]
