@@ -239,8 +239,7 @@ def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
     table = unique_points(
         table, key=["run", RATE_ON, RATE_OFF, FAULT_AWARE, REPAIR, POLICY_RATE_ON]
     )
-    columns = (table[FAULT_AWARE], table[REPAIR], table[SPARES], table[PERMUTE])
-    columns += (table[POLICY_RATE_ON],)
+    columns = (table[c] for c in (FAULT_AWARE, REPAIR, SPARES, PERMUTE, POLICY_RATE_ON))
     table["mitigation"] = [mitigation(*point) for point in zip(*columns, strict=True)]
     for column, name in AXES.items():
         table[name] = pd.to_numeric(table[column]) if column in table else np.nan
