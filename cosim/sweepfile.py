@@ -136,6 +136,7 @@ MAX_POINTS = 100_000
 BUNDLED_SWEEPS = (
     "mdqn-stuck-at",
     "mdqn-stuck-at-chips",
+    "mdqn-stuck-at-chips-repair",
     "mdqn-stuck-at-small",
     "mdqn-mitigations-small",
     "mdqn-spread-adc-small",

@@ -638,3 +638,22 @@ def test_stuck_at_chips_sweep_is_the_ladder_it_claims() -> None:
         assert acc.repair == "none" and acc.r_line_ohm == 0.0
         assert acc.programming == "write_verify"
     assert len({p.id for p in spec.points}) == len(spec.points) == 100 * 4 * 4
+
+
+def test_stuck_at_chips_repair_sweep_repairs_the_top_rung_s_own_chips() -> None:
+    """Each point is the `mdqn-stuck-at-chips` top-rung point of its seed and rates with
+    repair on and nothing else changed, so the two folders hold the same chips."""
+    chips = load_sweep("mdqn-stuck-at-chips")
+    repaired = load_sweep("mdqn-stuck-at-chips-repair")
+    assert repaired.action == chips.action == "evaluate"
+
+    def key(p: Any) -> tuple[int, float, float]:
+        return p.seed, p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate
+
+    top = {key(p): p for p in chips.points if p.scenario.accelerator.permute_hidden}
+    assert len(repaired.points) == len(top) == 100 * 4
+    for p in repaired.points:
+        assert p.scenario.accelerator.repair == "distill"
+        unrepaired = dataclasses.replace(p.scenario.accelerator, repair="none")
+        assert unrepaired == top[key(p)].scenario.accelerator
+        assert dataclasses.replace(p.scenario, accelerator=unrepaired) == top[key(p)].scenario
