@@ -40,8 +40,9 @@ A sweep file has a ``[sweep]`` table and up to four tables of dotted scenario fi
 With ``action = "train_fly"`` a field ``train.NAME`` (``train.lr``) sets a training option
 in any of the four tables (``[train]`` holds :class:`nav.training.spec.TrainSpec` options), and
 each point first trains a policy (:func:`nav.training.runner.run_training`; its env, sensing
-mode, sensor preset and seed follow the point's scenario and seed unless ``[train]`` sets
-them), then flies the scenario with it.
+mode, sensor preset, GNSS receiver, control period (the scenario's decision period) and seed
+follow the point's scenario and seed unless ``[train]`` sets them), then flies the scenario
+with it.
 
 With ``action = "evaluate"`` each point programs the scenario's chip for its seed exactly as
 ``fly`` would (same programming flow, faults, spares, permutation, repair: the same
@@ -307,18 +308,26 @@ def _shared(base: Scenario, settings: dict[str, Any]) -> Scenario:
 
 
 def train_defaults(base: Scenario, seed: int, options: dict[str, Any]) -> dict[str, Any]:
-    """TrainSpec options of a point: the env, sensing mode, sensor preset, GNSS receiver and
-    seed follow the scenario and the point unless ``options`` set them (the receiver only
-    when not the default, so that the points of sweeps written before it keep their ids)."""
+    """TrainSpec options of a point: the env, sensing mode, sensor preset, GNSS receiver,
+    control period and seed follow the scenario and the point unless ``options`` set them.
+
+    The control period ``step_s`` is the scenario's ``vehicle.decision_period_s``, so the
+    policy trains on the per-step sensor noise it flies with (the IMU's and GNSS's per-step
+    sigma and correlation depend on it; :class:`nav.training.spec.TrainSpec`). The receiver
+    and the period are left out when they are TrainSpec's defaults, so that the points of
+    sweeps written before them keep their ids."""
     from nav.sensors import DEFAULT_GNSS
+    from nav.world import DEFAULT_STEP_S
 
     envs = {"table7": "dynamic", "crossing": "crossing-random"}
     scenario = envs.get(base.world.dynamic, "static")
+    period = base.vehicle.decision_period_s
     return {
         "scenario": scenario,
         "sensing": base.world.sensing,
         "sensor_preset": base.sensors.preset,
         **({"gnss": base.sensors.gnss} if base.sensors.gnss != DEFAULT_GNSS else {}),
+        **({"step_s": period} if period != DEFAULT_STEP_S else {}),
         "seed": seed,
         **options,
     }

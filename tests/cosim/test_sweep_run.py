@@ -285,6 +285,7 @@ def test_a_train_fly_point_trains_then_flies_its_own_policy(tmp_path: Path) -> N
     assert summary["policy"] == str(trained / "best.pt")
     spec = json.loads((trained / "summary.json").read_text())["spec"]
     assert spec["sensing"] == "single" and spec["seed"] == 2 and spec["episodes"] == 2
+    assert spec["step_s"] == 1.0  # trained at the period it flies at (the scenario's 1 s)
     # a rerun of a point whose flight is gone reuses its finished training
     stamp = (trained / "best.pt").stat().st_mtime_ns
     (out / "points" / table.loc[0, "id"] / "done.json").unlink()

@@ -434,6 +434,20 @@ def test_train_fly_points_carry_their_training_options() -> None:
     assert len({p.id for p in spec.points}) == 4
 
 
+def test_train_fly_points_train_at_their_decision_period() -> None:
+    """A train_fly point trains at the control period it flies at (its scenario's
+    vehicle.decision_period_s, swept or not) unless [train] step_s sets another."""
+    head = "[sweep]\nscenario = 'ideal'\naction = 'train_fly'\nseeds = [0]\n"
+    flown = load_scenario("ideal").vehicle.decision_period_s
+    (point,) = parse_sweep(head).points
+    assert point.train["step_s"] == flown == 1.0
+    slow = "[set]\n'world.mover_speed_mps' = 0.25\n"  # at most a cell per decision
+    swept = parse_sweep(head + slow + "[grid]\n'vehicle.decision_period_s' = [2.0, 3.0]\n")
+    assert [p.train["step_s"] for p in swept.points] == [2.0, 3.0]
+    (given,) = parse_sweep(head + "[train]\nstep_s = 0.2\n").points
+    assert given.train["step_s"] == 0.2
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
