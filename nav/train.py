@@ -11,6 +11,13 @@ same weights; :mod:`nav.training.resume`). A resumed run takes the checkpoint's 
 those given again, only ``--episodes`` (how many more), ``--eval-every`` and
 ``--eval-episodes`` may differ from the checkpoint's.
 
+``--init CKPT`` (a bundled policy name such as ``dynamic``, or a checkpoint path) starts a new
+run whose networks begin from that checkpoint's weights, with this command's options, a fresh
+optimizer and replay buffer, and ε from the schedule's start: a fine-tune
+(:mod:`nav.training.finetune`; e.g. of a trained policy with faults injected). The
+checkpoint's observation length, actions and ``--hidden`` widths must be the run's; the
+spec records ``init`` as given. Not with ``--resume``.
+
 ``--stuck-on-rate R`` and ``--stuck-off-rate R`` (fractions in [0, 1], default 0) train
 ``--algo mdqn`` with stuck-at faults injected, a new faulty chip per minibatch
 (:class:`nav.mdqn.NoiseModel`), ``--fault-aware`` for a chip whose pairs are programmed
@@ -85,6 +92,9 @@ def build_parser(*, defaults: bool = True) -> OneLineParser:
     p.add_argument(
         "--resume", metavar="CKPT", help="continue this checkpoint (its options by default)"
     )
+    p.add_argument(
+        "--init", metavar="CKPT", help="start a new run from this policy's or checkpoint's weights"
+    )
     p.add_argument("--out", metavar="DIR", required=True)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     if defaults:
@@ -135,6 +145,8 @@ def spec_from_args(args: argparse.Namespace) -> TrainSpec:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m nav.train``."""
     args = build_parser().parse_args(argv)
+    if args.init is not None and args.resume is not None:
+        raise ValueError("--init: not with --resume (a resumed run continues its own weights)")
     _fault_hardware(args)  # rejects misplaced fault options before anything runs
     if args.resume is None:
         spec = spec_from_args(args)

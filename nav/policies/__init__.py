@@ -42,8 +42,10 @@ figures.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.resources
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -69,20 +71,25 @@ def policy_path(name: str) -> Any:
     return importlib.resources.files(__name__) / f"{name}.pt"
 
 
+@contextlib.contextmanager
+def bundled_checkpoint(name: str) -> Iterator[Path]:
+    """The file path of the bundled ``NAME.pt`` (its sidecar beside it) while the context
+    lasts (raises ValueError for an unknown name)."""
+    policy_path(name)
+    with importlib.resources.as_file(importlib.resources.files(__name__)) as folder:
+        yield Path(folder) / f"{name}.pt"
+
+
 def load_bundled_policy(name: str) -> DQNAgent:
     """The bundled policy ``name`` (one of :data:`ALL_POLICIES`) as a :class:`DQNAgent`."""
-    package = importlib.resources.files(__name__)
-    policy_path(name)
-    with importlib.resources.as_file(package) as folder:
-        return DQNAgent.load(Path(folder) / f"{name}.pt", load_replay=False)
+    with bundled_checkpoint(name) as path:
+        return DQNAgent.load(path, load_replay=False)
 
 
 def bundled_sidecar(name: str) -> dict[str, Any]:
     """The sidecar of the bundled policy ``name`` (command, seed, config, summary figures)."""
-    package = importlib.resources.files(__name__)
-    policy_path(name)
-    with importlib.resources.as_file(package) as folder:
-        return read_sidecar(Path(folder) / f"{name}.json")
+    with bundled_checkpoint(name) as path:
+        return read_sidecar(path)
 
 
 def export_policy(

@@ -10,6 +10,9 @@ weight noise measured from the device model) and evaluated both in software and,
 ex situ on :class:`accel.network.MemristiveMLP` (:class:`nav.mdqn.MDQNHardware` defaults);
 :attr:`TrainSpec.mdqn` carries the keyword arguments of its :class:`nav.mdqn.NoiseModel`
 (stuck-at faults as ``{"hardware": {...}}``).
+
+A spec with :attr:`TrainSpec.init` starts its networks from a trained checkpoint's weights
+(a fine-tune, :mod:`nav.training.finetune`); everything else of the run is the spec's own.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ CLI_FIELDS = (
     "eval_episodes",
     "height_map",
     "step_s",
+    "init",
 )
 
 
@@ -152,6 +156,11 @@ class TrainSpec:
     mdqn : dict
         Keyword arguments of :class:`nav.mdqn.NoiseModel` for ``algo="mdqn"`` (default: none,
         σ measured from :class:`nav.mdqn.MDQNHardware`'s defaults).
+    init : str or None
+        The checkpoint whose online weights the run's online and target networks start from:
+        a bundled policy name (:data:`nav.policies.ALL_POLICIES`) or a path to a checkpoint,
+        recorded as given (:mod:`nav.training.finetune`; its obs_dim, n_actions and hidden
+        widths must be the run's). ``None`` (default): the seed's random initialisation.
     """
 
     scenario: str = "static"
@@ -176,6 +185,7 @@ class TrainSpec:
     gnss: str = DEFAULT_GNSS
     step_s: float = DEFAULT_STEP_S
     mdqn: dict[str, Any] = field(default_factory=dict)
+    init: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -213,6 +223,8 @@ class TrainSpec:
             raise ValueError(f"gnss {self.gnss!r} needs sensor_preset 'realistic'")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if self.init is not None and not (isinstance(self.init, str) and self.init):
+            raise ValueError(f"init must be a policy name or checkpoint path, got {self.init!r}")
         if not (math.isfinite(self.step_s) and self.step_s > 0):
             raise ValueError(f"step_s must be finite and > 0 [s], got {self.step_s}")
         if not (math.isfinite(self.lr) and self.lr > 0):
@@ -260,16 +272,17 @@ class TrainSpec:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON form. ``sensor_preset``, ``gnss`` and ``step_s`` are left out at their
-        defaults (``"table1"``, ``"consumer"``, 0.2 s), so that the specs recorded before the
-        fields existed (the bundled policies') still compare equal; reading them back gives the
-        defaults."""
+        """Plain-JSON form. ``sensor_preset``, ``gnss``, ``step_s`` and ``init`` are left out at
+        their defaults (``"table1"``, ``"consumer"``, 0.2 s, ``None``), so that the specs
+        recorded before the fields existed (the bundled policies') still compare equal; reading
+        them back gives the defaults."""
         data = asdict(self)
         data["hidden"] = list(self.hidden)
         defaults = (
             ("sensor_preset", DEFAULT_SENSOR_PRESET),
             ("gnss", DEFAULT_GNSS),
             ("step_s", DEFAULT_STEP_S),
+            ("init", None),
         )
         for name, default in defaults:
             if data[name] == default:
@@ -293,7 +306,12 @@ def agent_factory(spec: TrainSpec) -> Callable[..., DQNAgent]:
 
 
 def make_agent(spec: TrainSpec, env: gym.Env) -> DQNAgent:
-    """A fresh agent for ``spec`` and ``env`` (:func:`agent_factory`)."""
+    """A fresh agent for ``spec`` and ``env`` (:func:`agent_factory`), its networks started
+    from ``spec.init``'s weights when given (:func:`nav.training.finetune.start_from`)."""
     from nav.agents import env_dims
+    from nav.training.finetune import start_from
 
-    return agent_factory(spec)(*env_dims(env), spec.dqn_config(), seed=spec.seed)
+    agent = agent_factory(spec)(*env_dims(env), spec.dqn_config(), seed=spec.seed)
+    if spec.init is not None:
+        start_from(agent, spec.init)
+    return agent
