@@ -17,7 +17,9 @@
     inference using computational phase-change memory", Nat. Commun. 11, 2473 (2020)).
     With stuck-at rates in :attr:`NoiseModel.hardware` it also injects faults: every
     minibatch sees a freshly drawn faulty chip, each weight the value its pair then represents
-    (:func:`stuck_pair_weights`, fault-aware or naive programming).
+    (:func:`stuck_pair_weights`, fault-aware or naive programming), and the minibatch's TD
+    target values s′ through that same chip, so the loss fits the chip's own Bellman equation
+    Q_c(s, a) = r + γ·Q_c⁻(s′, a*) (:class:`HardwareAwareAgent`).
 (c) **In situ** — :class:`InSituAgent` keeps every weight of the (small) Q-network as a
     differential pair of simulated memristors (:class:`accel.device.DeviceArray`); each
     gradient step updates a high-precision digital copy of the weights (Adam), then
@@ -38,6 +40,8 @@ oxide RRAM arrays and named with their sources.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -373,10 +377,26 @@ class HardwareAwareAgent(DQNAgent):
     W̃ = F(W) + σ·√((a + |W|)² + a²)·Z, Z ~ N(0, 1) per weight (biases likewise, as the tiles
     store them), σ² = σ_G² + σ_read², a = max|W|·G_min/(G_max − G_min): the error of the
     differential-pair conductances the accelerator would hold. F is the identity, or with
-    the noise model's stuck-at rates the weights of a freshly drawn faulty chip
-    (:meth:`draw_chip`, :func:`stuck_pair_weights`). Acting, TD targets and the stored
-    weights are noise-free; only :meth:`train_q` perturbs. All draws come from
-    :attr:`noise_gen` (the chip's faults, then Z layer by layer).
+    the noise model's stuck-at rates the weights of a freshly drawn faulty chip c
+    (:meth:`draw_chip`, :func:`stuck_pair_weights`), one per minibatch. Acting and the stored
+    weights are noise- and fault-free.
+
+    The TD target (:meth:`bootstrap_q`) values s′ on the minibatch's chip c too:
+
+    y = r + γ·(1 − terminated)·Q(s′, a*; F_c(θ⁻)),  a* = argmax_a′ Q(s′, a′; F_c(θ))
+
+    (Double DQN; plain DQN: max_a′ Q(s′, a′; F_c(θ⁻))), F_c the stuck-at map of c applied to the
+    target network's weights (and, for a*, the online network's), without gradient. The network
+    being fitted is the chip's, so its Bellman equation must be the chip's,
+    Q_c(s, a) = r + γ·Q_c(s′, a*). Valuing s′ fault-free instead, with Q_c ≈ ρ·Q for a
+    chip-averaged ratio ρ < 1, makes the fixed point Q = (r + γ·Q′)/ρ, whose bootstrap factor
+    γ/ρ exceeds 1 when ρ < γ: Q then grows by ≈ γ/ρ per target sync instead of converging.
+    The Gaussian term is left out of the target (as it is without faults, where y is the
+    plain network's): it is zero-mean per weight, so it shifts E[Q] only at second order in σ
+    and cannot set up that ratio; drawing it for y would add variance to the targets, not
+    change their mean to first order. Without stuck-at rates y is :class:`DQNAgent`'s,
+    bit for bit. All draws come from :attr:`noise_gen`: per minibatch the chip's faults, then Z
+    layer by layer.
 
     Attributes
     ----------
@@ -403,6 +423,7 @@ class HardwareAwareAgent(DQNAgent):
         self.weight_sigma = math.hypot(sigma, self.noise.hardware.read_sigma_c2c)
         self._mapping = self.noise.hardware.tile_config().mapping
         self.noise_gen = torch.Generator().manual_seed(seed + 0x5EED)
+        self._chip: list[tuple[torch.Tensor, torch.Tensor]] | None = None
 
     @classmethod
     def for_env(
@@ -437,18 +458,58 @@ class HardwareAwareAgent(DQNAgent):
                 out.append((state[0], state[1]))
         return out
 
+    @contextmanager
+    def on_chip(self, chip: list[tuple[torch.Tensor, torch.Tensor]]) -> Iterator[None]:
+        """Within the block, :meth:`train_q` and :meth:`bootstrap_q` use ``chip`` (stuck-at
+        states as :meth:`draw_chip` returns them; ``[]``: fault-free) instead of drawing one."""
+        previous, self._chip = self._chip, chip
+        try:
+            yield
+        finally:
+            self._chip = previous
+
+    def update(self) -> dict[str, float]:
+        """:meth:`DQNAgent.update` on one chip: drawn once (:meth:`draw_chip`, before the
+        Gaussian noise of :meth:`train_q`, as a lone :meth:`train_q` draws it), the loss's Q
+        and the TD target's bootstrap term both see it (:meth:`on_chip`)."""
+        with self.on_chip(self.draw_chip()):
+            return super().update()
+
     def train_q(self, obs: torch.Tensor) -> torch.Tensor:
-        """Q values with the perturbed weights W̃ and biases b̃ in every Linear layer (a new
-        chip per call when faults are injected)."""
-        chip = iter(self.draw_chip())
+        """Q values with the perturbed weights W̃ and biases b̃ in every Linear layer, on the
+        chip of :meth:`on_chip`, else a new chip per call when faults are injected."""
+        chip = self._chip if self._chip is not None else self.draw_chip()
+        return self._chip_q(self.online, obs, chip, noisy=True)
+
+    def bootstrap_q(self, net: nn.Module, next_obs: np.ndarray) -> np.ndarray:
+        """Q(s′, ·) of ``net`` for the TD target: on the chip of :meth:`on_chip` when it has
+        faults (``net``'s weights through :func:`stuck_pair_weights` with that chip's states,
+        without Gaussian noise, no gradient), else fault-free (:meth:`DQNAgent.bootstrap_q`)."""
+        if not self._chip:
+            return super().bootstrap_q(net, next_obs)
+        with torch.no_grad():
+            return self._chip_q(net, torch.from_numpy(next_obs), self._chip, noisy=False).numpy()
+
+    def _chip_q(
+        self,
+        net: nn.Module,
+        obs: torch.Tensor,
+        chip: list[tuple[torch.Tensor, torch.Tensor]],
+        *,
+        noisy: bool,
+    ) -> torch.Tensor:
+        """``net``'s Q values with each Linear layer's weights (bias as the last column) those
+        of ``chip``'s pairs (:func:`stuck_pair_weights`; ``[]``: as trained), plus with
+        ``noisy`` the Gaussian term σ·√((a + |W|)² + a²)·Z drawn from :attr:`noise_gen`."""
+        layers = iter(chip)
         fault_aware = self.noise.hardware.fault_aware
         h = obs
-        for module in self.online:
+        for module in net:
             if isinstance(module, nn.Linear):
                 w: torch.Tensor = module.weight
                 b: torch.Tensor = module.bias
                 both = torch.cat([w.detach(), b.detach()[:, None]], dim=1)
-                states = next(chip, None)
+                states = next(layers, None)
                 if states is not None:
                     eff = stuck_pair_weights(
                         torch.cat([w, b[:, None]], dim=1),
@@ -457,10 +518,12 @@ class HardwareAwareAgent(DQNAgent):
                         fault_aware=fault_aware,
                     )
                     w, b = eff[:, :-1], eff[:, -1]
-                scale = self.weight_sigma * weight_error_scale(both, self._mapping)
-                z = torch.randn(both.shape, generator=self.noise_gen)
-                noise = scale * z
-                h = F.linear(h, w + noise[:, :-1], b + noise[:, -1])
+                if noisy:
+                    scale = self.weight_sigma * weight_error_scale(both, self._mapping)
+                    z = torch.randn(both.shape, generator=self.noise_gen)
+                    noise = scale * z
+                    w, b = w + noise[:, :-1], b + noise[:, -1]
+                h = F.linear(h, w, b)
             else:
                 h = module(h)
         return h

@@ -409,6 +409,14 @@ class DQNAgent:
         """Online Q values used for the loss (override to inject noise, etc.)."""
         return self.online(obs)
 
+    def bootstrap_q(self, net: nn.Module, next_obs: np.ndarray) -> np.ndarray:
+        """Q values of the next states s′ (float32, (B, obs_dim)) that :meth:`td_targets`
+        bootstraps from, through ``net`` (:attr:`target`, or :attr:`online` for Double DQN's
+        argmax), without gradient, as numpy (override to value s′ otherwise, e.g. on a faulty
+        chip)."""
+        views = self._online_views if net is self.online else self._target_views
+        return self._forward_numpy(net, views, next_obs)
+
     def td_targets(
         self,
         rewards: Any,
@@ -420,19 +428,19 @@ class DQNAgent:
 
         DQN: y = r + γ·max_a′ Q(s′, a′; θ⁻); Double DQN: y = r + γ·Q(s′, argmax_a′ Q(s′, a′; θ);
         θ⁻). The bootstrap term is dropped where ``terminated``; the max/argmax range over the
-        actions ``next_mask`` allows.
+        actions ``next_mask`` allows. Q(s′, ·) comes from :meth:`bootstrap_q`.
         """
         r = np.asarray(rewards, dtype=np.float32).reshape(-1)
         s2 = np.asarray(next_obs, dtype=np.float32).reshape(len(r), -1)
         done = np.asarray(terminated, dtype=bool).reshape(-1)
-        q_target = self._forward_numpy(self.target, self._target_views, s2)
+        q_target = self.bootstrap_q(self.target, s2)
         allowed = None if next_mask is None else np.asarray(next_mask, dtype=bool)
         if allowed is not None and allowed.all():  # all allowed: nothing to mask
             allowed = None
         if allowed is not None:
             allowed = allowed.reshape(q_target.shape)
         if self.config.double:
-            q_online = self._forward_numpy(self.online, self._online_views, s2)
+            q_online = self.bootstrap_q(self.online, s2)
             if allowed is not None:
                 q_online = np.where(allowed, q_online, -np.inf)
             a_star = q_online.argmax(axis=1)
