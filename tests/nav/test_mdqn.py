@@ -3,6 +3,8 @@ in-situ training."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 import torch
@@ -334,3 +336,93 @@ def test_noise_model_rejects_bad_stuck_rates():
 def test_mdqn_hardware_passes_fault_aware_to_the_crossbar():
     assert MDQNHardware(fault_aware=True).tile_config().crossbar.fault_aware
     assert not MDQNHardware().tile_config().crossbar.fault_aware
+
+
+def _chip_forward(net, x, chip):
+    """Independent chip forward: each Linear's (weight | bias) through stuck_pair_weights."""
+    linears = [m for m in net if isinstance(m, torch.nn.Linear)]
+    h = torch.as_tensor(x, dtype=torch.float32)
+    for k, lin in enumerate(linears):
+        both = torch.cat([lin.weight.detach(), lin.bias.detach()[:, None]], dim=1)
+        eff = stuck_pair_weights(both, *chip[k], MappingConfig(), fault_aware=True)
+        h = torch.nn.functional.linear(h, eff[:, :-1], eff[:, -1])
+        if k + 1 < len(linears):
+            h = torch.relu(h)
+    return h.numpy()
+
+
+@pytest.mark.parametrize("double", [False, True])
+def test_td_target_values_next_states_on_the_chip_of_the_minibatchs_train_q(double):
+    def make():
+        hw = MDQNHardware(
+            read_sigma_c2c=0.0, stuck_on_rate=0.2, stuck_off_rate=0.1, fault_aware=True
+        )
+        cfg = DQNConfig(hidden=(16,), batch_size=8, learning_starts=8, double=double)
+        return HardwareAwareAgent(10, 4, cfg, seed=5, noise=NoiseModel(0.0, hw))
+
+    agent, twin = make(), make()
+    for a in (agent, twin):
+        _feed(a, 30, np.random.default_rng(3))
+        with torch.no_grad():  # a target network unlike the online one
+            for p in a.target.parameters():
+                p.mul_(1.5)
+    chip = twin.draw_chip()  # the chip and batch agent.update() will draw
+    b = twin.replay.sample(8)
+    q_t = _chip_forward(agent.target, b.next_obs, chip)
+    chooser = _chip_forward(agent.online, b.next_obs, chip) if double else q_t
+    v = q_t[np.arange(8), chooser.argmax(axis=1)]
+    y_ref = b.rewards + agent.config.gamma * np.where(b.terminated, 0.0, v)
+    with agent.on_chip(chip):
+        y = agent.td_targets(b.rewards, b.next_obs, b.terminated, b.next_mask).numpy()
+    np.testing.assert_allclose(y, y_ref, rtol=1e-5, atol=1e-5)
+    # the update's loss: the chip's Q(s, a) against that target, one chip for both
+    q_sa = _chip_forward(agent.online, b.obs, chip)[np.arange(8), b.actions]
+    loss_ref = float(np.mean((q_sa - y_ref) ** 2))
+    fault_free_y = agent.td_targets(b.rewards, b.next_obs, b.terminated, b.next_mask).numpy()
+    assert float(np.mean((q_sa - fault_free_y) ** 2)) != pytest.approx(loss_ref, rel=1e-3)
+    assert agent.update()["loss"] == pytest.approx(loss_ref, rel=1e-5)
+
+
+class _FaultFreeTargetAgent(HardwareAwareAgent):
+    """The former target: s′ valued by the fault-free target network whatever the chip."""
+
+    bootstrap_q = DQNAgent.bootstrap_q
+
+
+@pytest.mark.parametrize(
+    ("cls", "grows"), [(HardwareAwareAgent, False), (_FaultFreeTargetAgent, True)]
+)
+def test_a_fault_free_target_diverges_and_the_chips_target_converges(cls, grows):
+    # One state, one action, reward 1, never terminal; Q = w + b (a linear layer on x = 1).
+    # Stuck-on only, fault-aware: each of w, b is kept with probability q = 1 − p, else 0
+    # (stuck_pair_weights' table). Between syncs SGD reaches the chip-averaged loss's
+    # minimiser, w = b with (1 + q)·w = 1 + γ·(1 + q)·w⁻ for the chip's target and
+    # 1 + γ·2w⁻ for the fault-free one (w⁻ = b⁻ the target network's). Fault-free target:
+    # Q_{k+1} = 2(1 + γ·Q_k)/(1 + q), growing ×2γ/(1 + q) = 1.2 per sync; the chip's:
+    # Q_{k+1} = 2/(1 + q) + γ·Q_k, converging to 2/((1 + q)(1 − γ)).
+    gamma, p, syncs, every = 0.9, 0.5, 8, 250
+    hw = MDQNHardware(read_sigma_c2c=0.0, stuck_on_rate=p, fault_aware=True)
+    cfg = DQNConfig(
+        gamma=gamma,
+        lr=0.02,
+        hidden=(),
+        batch_size=1,
+        learning_starts=1,
+        optimizer="sgd",
+        max_grad_norm=None,
+        target_update_every=every,
+        target_update_unit="updates",
+    )
+    agent = cls(1, 1, cfg, seed=0, noise=NoiseModel(0.0, hw))
+    agent.replay.add(np.ones(1), 0, 1.0, np.ones(1), False)
+    q = 1.0 - p
+    values = [float(agent.network_q([1.0])[0])]
+    for _ in range(syncs):
+        for _ in range(every):
+            agent.update()
+        values.append(float(agent.target(torch.ones(1, 1))[0, 0]))
+    for before, after in itertools.pairwise(values[1:]):
+        expected = 2 * (1 + gamma * before) / (1 + q) if grows else 2 / (1 + q) + gamma * before
+        assert after == pytest.approx(expected, rel=0.12)  # SGD noise: one chip per update
+    limit = 2 / ((1 + q) * (1 - gamma))
+    assert (values[-1] > limit) if grows else (max(values) < limit)
