@@ -481,7 +481,7 @@ class HardwareAwareAgent(DQNAgent):
         chip = self._chip if self._chip is not None else self.draw_chip()
         return self._chip_q(self.online, obs, chip, noisy=True)
 
-    def bootstrap_q(self, net: nn.Module, next_obs: np.ndarray) -> np.ndarray:
+    def bootstrap_q(self, net: nn.Sequential, next_obs: np.ndarray) -> np.ndarray:
         """Q(s′, ·) of ``net`` for the TD target: on the chip of :meth:`on_chip` when it has
         faults (``net``'s weights through :func:`stuck_pair_weights` with that chip's states,
         without Gaussian noise, no gradient), else fault-free (:meth:`DQNAgent.bootstrap_q`)."""
@@ -492,7 +492,7 @@ class HardwareAwareAgent(DQNAgent):
 
     def _chip_q(
         self,
-        net: nn.Module,
+        net: nn.Sequential,
         obs: torch.Tensor,
         chip: list[tuple[torch.Tensor, torch.Tensor]],
         *,

@@ -409,7 +409,7 @@ class DQNAgent:
         """Online Q values used for the loss (override to inject noise, etc.)."""
         return self.online(obs)
 
-    def bootstrap_q(self, net: nn.Module, next_obs: np.ndarray) -> np.ndarray:
+    def bootstrap_q(self, net: nn.Sequential, next_obs: np.ndarray) -> np.ndarray:
         """Q values of the next states s′ (float32, (B, obs_dim)) that :meth:`td_targets`
         bootstraps from, through ``net`` (:attr:`target`, or :attr:`online` for Double DQN's
         argmax), without gradient, as numpy (override to value s′ otherwise, e.g. on a faulty
