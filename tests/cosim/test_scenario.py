@@ -348,13 +348,15 @@ def test_the_fmu_s_own_gain_would_end_a_move_nearly_half_a_cell_short():
 
 
 def test_faults_carries_the_top_rung_and_faults_naive_none():
-    """``faults``: the top rung of mdqn-stuck-at-chips (fault-aware + spares + permutation);
-    ``faults-naive``: the same chip, world and link, nothing mitigated."""
+    """``faults``: the top rung of mdqn-stuck-at-chips-repair (fault-aware + spares +
+    permutation + repair); ``faults-naive``: the same chip, world and link, nothing
+    mitigated."""
     import dataclasses
 
     best, naive = load_scenario("faults"), load_scenario("faults-naive")
     acc = best.accelerator
     assert (acc.fault_aware, acc.spare_cols > 0, acc.permute_hidden) == (True, True, True)
+    assert acc.repair == "distill"
     off = naive.accelerator
     assert (off.fault_aware, off.spare_cols, off.permute_hidden, off.repair) == (
         False, 0, False, "none",
