@@ -343,7 +343,10 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     groups = list(frame.groupby(lines, sort=True, dropna=False))
     parts = [_line_parts(dict(zip(lines, key, strict=True))) for key, _ in groups]
     shared = [p for p in parts[0][1:] if all(p in other for other in parts)] if parts else []
-    fig, axes = plt.subplots(1, 3, figsize=(12.0, 3.6))
+    columns = 2 if len(groups) > 3 else max(len(groups), 1)
+    legend_in = 0.2 * -(-len(groups) // columns) + 0.1  # the legend's rows below the panels
+    height_in = 3.4 + legend_in
+    fig, axes = plt.subplots(1, 3, figsize=(12.0, height_in))
     for ax, (prefix, label) in zip(axes, panels, strict=True):
         for (_, rows), names in zip(groups, parts, strict=True):
             rows = rows.sort_values(x_column)
@@ -367,10 +370,8 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     handles, labels = axes[0].get_legend_handles_labels()
     if shared:
         fig.suptitle(", ".join(shared), fontsize=9)
-    columns = 2 if len(labels) > 3 else max(len(labels), 1)
     fig.legend(handles, labels, loc="lower center", ncol=columns, fontsize=8, frameon=False)
-    rows_of_legend = -(-len(labels) // columns)
-    fig.tight_layout(rect=(0.0, 0.06 * rows_of_legend + 0.02, 1.0, 1.0))
+    fig.tight_layout(rect=(0.0, legend_in / height_in, 1.0, 1.0))
     caption = (
         f"M-DQN against {x_label.split(' [')[0]} over chip instances, N chips per line (range "
         "over its points; the path panel averages only the chips that reached the goal: its N "

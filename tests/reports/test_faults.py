@@ -162,6 +162,42 @@ def test_the_figure_legend_covers_no_panel(tmp_path, monkeypatch):
     assert fig._suptitle.get_text() == "evaluated, no IR drop"
 
 
+def test_many_lines_keep_the_legend_off_the_panels(tmp_path, monkeypatch):
+    """A spread x ADC sweep draws a line per combination: the figure grows to hold the
+    legend's rows rather than squeezing it onto the panels."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    import reports.faults
+
+    figures = []
+    real_save = reports.faults.save
+    monkeypatch.setattr(
+        reports.faults, "save", lambda fig, *args: (figures.append(fig), real_save(fig, *args))[1]
+    )
+    rows = [
+        {"seed": s, "accelerator.fault_aware": True, "accelerator.repair": "none",
+         "accelerator.d2d": d2d, "accelerator.adc_bits": bits,
+         "accelerator.stuck_on_rate": on, "accelerator.stuck_off_rate": off, "status": "ok",
+         "success_rate": float(s % 2), "mean_path_m_success": 62.0,
+         "inference_energy_per_step_j": 3e-8}
+        for s in range(2) for d2d in (0.02, 0.05, 0.1) for bits in (4, 6, 8)
+        for on, off in RATES
+    ]  # fmt: skip
+    (tmp_path / "s").mkdir()
+    pd.DataFrame(rows).to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    faults_section(read_sweeps([tmp_path / "s"]), None)
+    (fig,) = figures
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    (legend,) = fig.legends
+    assert len(legend.get_texts()) == 9
+    box = legend.get_window_extent(renderer)
+    assert box.y0 >= 0  # inside the figure
+    for ax in fig.axes:
+        assert not box.overlaps(ax.get_tightbbox(renderer))
+
+
 def test_spares_permutation_spread_and_adc_bits_are_kept_apart(tmp_path):
     """A sweep over the mapping ladder, two spreads and two ADC resolutions: one row per
     combination and rate, each counting exactly its own points."""
