@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -131,9 +132,8 @@ def test_a_fault_injection_trained_policy_is_its_own_line(tmp_path):
     assert "naive + fault-injection training" in set(injected["mitigation"])
 
 
-def test_the_figure_legend_covers_no_panel(tmp_path, monkeypatch):
-    """One legend for the three panels, outside all of them, naming each line once; what every
-    line shares ("evaluated", "no IR drop") is the title, not repeated in the legend."""
+def _drawn_faults_figure(folder: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[Any, Any]:
+    """The faults section's figure of the sweep in ``folder``, drawn: (figure, renderer)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     import reports.faults
@@ -143,14 +143,20 @@ def test_the_figure_legend_covers_no_panel(tmp_path, monkeypatch):
     monkeypatch.setattr(
         reports.faults, "save", lambda fig, *args: (figures.append(fig), real_save(fig, *args))[1]
     )
-    raw = _sweep_csv(tmp_path / "s")
-    raw["episodes_run"], raw["accelerator.r_line_ohm"] = 1, 0.0
-    raw.to_csv(tmp_path / "s" / "sweep.csv", index=False)
-    faults_section(read_sweeps([tmp_path / "s"]), None)
+    faults_section(read_sweeps([folder]), None)
     (fig,) = figures
     canvas = FigureCanvasAgg(fig)  # save closed the figure's own canvas
     canvas.draw()
-    renderer = canvas.get_renderer()
+    return fig, canvas.get_renderer()
+
+
+def test_the_figure_legend_covers_no_panel(tmp_path, monkeypatch):
+    """One legend for the three panels, outside all of them, naming each line once; what every
+    line shares ("evaluated", "no IR drop") is the title, not repeated in the legend."""
+    raw = _sweep_csv(tmp_path / "s")
+    raw["episodes_run"], raw["accelerator.r_line_ohm"] = 1, 0.0
+    raw.to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    fig, renderer = _drawn_faults_figure(tmp_path / "s", monkeypatch)
     (legend,) = fig.legends
     box = legend.get_window_extent(renderer)
     for ax in fig.axes:
@@ -165,15 +171,6 @@ def test_the_figure_legend_covers_no_panel(tmp_path, monkeypatch):
 def test_many_lines_keep_the_legend_off_the_panels(tmp_path, monkeypatch):
     """A spread x ADC sweep draws a line per combination: the figure grows to hold the
     legend's rows rather than squeezing it onto the panels."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    import reports.faults
-
-    figures = []
-    real_save = reports.faults.save
-    monkeypatch.setattr(
-        reports.faults, "save", lambda fig, *args: (figures.append(fig), real_save(fig, *args))[1]
-    )
     rows = [
         {"seed": s, "accelerator.fault_aware": True, "accelerator.repair": "none",
          "accelerator.d2d": d2d, "accelerator.adc_bits": bits,
@@ -185,11 +182,7 @@ def test_many_lines_keep_the_legend_off_the_panels(tmp_path, monkeypatch):
     ]  # fmt: skip
     (tmp_path / "s").mkdir()
     pd.DataFrame(rows).to_csv(tmp_path / "s" / "sweep.csv", index=False)
-    faults_section(read_sweeps([tmp_path / "s"]), None)
-    (fig,) = figures
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()
-    renderer = canvas.get_renderer()
+    fig, renderer = _drawn_faults_figure(tmp_path / "s", monkeypatch)
     (legend,) = fig.legends
     assert len(legend.get_texts()) == 9
     box = legend.get_window_extent(renderer)
