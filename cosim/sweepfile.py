@@ -141,6 +141,7 @@ BUNDLED_SWEEPS = (
     "mdqn-stuck-at-small",
     "mdqn-mitigations-small",
     "mdqn-spread-adc-small",
+    "mdqn-spread-adc-chips",
     "table9-lr",
     "sensing-modes",
     "sensing-modes-realistic",

@@ -671,3 +671,26 @@ def test_stuck_at_chips_repair_sweep_repairs_the_top_rung_s_own_chips() -> None:
         unrepaired = dataclasses.replace(p.scenario.accelerator, repair="none")
         assert unrepaired == top[key(p)].scenario.accelerator
         assert dataclasses.replace(p.scenario, accelerator=unrepaired) == top[key(p)].scenario
+
+
+def test_spread_adc_chips_sweep_holds_the_ladder_s_chips_at_its_own_settings() -> None:
+    """The 5 % / 8-bit point of `mdqn-spread-adc-chips` is the top-rung 2.26 % point of
+    `mdqn-stuck-at-chips` (same scenario per seed), and the other points differ from it only
+    in the swept spread and ADC resolution."""
+    chips = load_sweep("mdqn-stuck-at-chips")
+    spread_adc = load_sweep("mdqn-spread-adc-chips")
+    assert spread_adc.action == chips.action == "evaluate"
+    top = {
+        p.seed: p.scenario
+        for p in chips.points
+        if p.scenario.accelerator.permute_hidden and p.scenario.accelerator.stuck_on_rate == 0.0226
+    }
+    assert len(spread_adc.points) == len(top) * 9 == 900
+    axes = set()
+    for p in spread_adc.points:
+        acc = p.scenario.accelerator
+        axes.add((acc.d2d, acc.adc_bits))
+        base = top[p.seed].accelerator
+        twin = dataclasses.replace(base, d2d=acc.d2d, adc_bits=acc.adc_bits)
+        assert p.scenario == dataclasses.replace(top[p.seed], accelerator=twin)
+    assert axes == {(d, b) for d in (0.02, 0.05, 0.1) for b in (4, 6, 8)}
