@@ -57,7 +57,7 @@ from accel.mapping import MappingConfig, map_weights, weights_from_conductances
 from accel.network import MemristiveMLP
 from accel.programming import WriteVerifyConfig, write_verify
 from nav.agents import DQNAgent, DQNConfig, evaluate
-from nav.agents.dqn import clip_gradients
+from nav.agents.dqn import QFunction, clip_gradients
 
 
 @dataclass(frozen=True)
@@ -467,6 +467,21 @@ class HardwareAwareAgent(DQNAgent):
             yield
         finally:
             self._chip = previous
+
+    def chip_q_function(self, chip: list[tuple[torch.Tensor, torch.Tensor]]) -> QFunction:
+        """A :attr:`q_function` hook acting through ``chip`` (:meth:`draw_chip`): the online
+        network's Q(s, ·) with the weights of the chip's pairs plus the Gaussian term, a fresh
+        Z per call (the training noise model: programming and read error lumped into one σ),
+        without gradient; one observation (n_in,) or a batch (B, n_in)."""
+
+        def q(obs: Any) -> np.ndarray:
+            x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            single = x.ndim == 1
+            with torch.no_grad():
+                out = self._chip_q(self.online, x[None] if single else x, chip, noisy=True)
+            return (out[0] if single else out).numpy()
+
+        return q
 
     def update(self) -> dict[str, float]:
         """:meth:`DQNAgent.update` on one chip: drawn once (:meth:`draw_chip`, before the

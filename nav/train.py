@@ -24,6 +24,13 @@ spec records ``init`` as given. Not with ``--resume``.
 around their known stuck devices; the ex-situ evaluation then runs on a chip with those
 faults. They go into the spec's ``mdqn`` (``{"hardware": {...}}``) and need ``--algo mdqn``.
 
+``--objective distill`` (with ``--init TEACHER --algo mdqn`` and fault options) fine-tunes the
+teacher by fault-injection distillation rather than TD learning: a student fitted to the
+teacher's advantages on a new faulty chip per minibatch, on states the student meets on drawn
+chips (:mod:`nav.training.distill`; ``--episodes`` student episodes, a round of fitting every
+``--eval-every``, greedy evaluation on ``--eval-episodes`` drawn chips). Not with
+``--resume``.
+
 A progress bar (episodes, last return and success) is shown on a terminal unless ``--quiet``.
 Bad options exit with status 2 and one line naming the option.
 """
@@ -53,6 +60,7 @@ from nav.training.spec import (
     ALGOS,
     CLI_FIELDS,
     FUSION,
+    OBJECTIVES,
     REWARD_DESIGNS,
     SCENARIOS,
     SENSING,
@@ -81,6 +89,9 @@ def build_parser(*, defaults: bool = True) -> OneLineParser:
     p.add_argument("--eval-episodes", type=positive_int)
     p.add_argument("--height-map", metavar="MAP", help="map name or file")
     p.add_argument("--step-s", type=positive_float, help="control period [s] (default 0.2)")
+    p.add_argument(
+        "--objective", choices=OBJECTIVES, help="td (default) or distill (needs --init, mdqn)"
+    )
     p.add_argument("--stuck-on-rate", type=unit_interval, help="mdqn: devices stuck at 1/Ron [-]")
     p.add_argument("--stuck-off-rate", type=unit_interval, help="mdqn: devices stuck at 1/Roff [-]")
     p.add_argument(

@@ -19,6 +19,9 @@ With an output directory a run writes:
   step from the ledger, programming energy, weight error) of the final policy, and
   ``mdqn_best``: the same for the best greedy evaluation's policy.
 
+A spec with ``objective="distill"`` runs :func:`nav.training.distill.run_distillation`
+instead, which writes the same files (its module doc says what they hold).
+
 Greedy evaluation (:func:`nav.training.metrics.greedy_stats`): every ``eval_every`` episodes
 and after the last, ``eval_episodes`` episodes at ε = 0 on a separate env with the evaluation
 cap, sensor-noise seeds ``seed + 1000003 + k``. The figures' definitions are
@@ -93,6 +96,12 @@ def run_training(
     Inputs are checked before ``out`` is created.
     """
     command = command if command is not None else shlex.join([sys.executable, *sys.argv])
+    if spec.objective == "distill":
+        from nav.training.distill import run_distillation
+
+        if resume is not None:
+            raise ValueError("--resume: a distillation cannot be continued; --init a new one")
+        return TrainResult(*run_distillation(spec, out, command=command))
     env = spec.make_env(training=True)
     eval_env = spec.make_env(training=False)
     agent = make_agent(spec, env) if resume is None else load_for_resume(spec, resume, env)
@@ -180,14 +189,7 @@ def run_training(
         "resumed_from": None if resume is None else str(resume),
         "command": command,
     }
-    if spec.algo == "mdqn":
-        from nav.mdqn import NoiseModel, ex_situ_evaluation
-
-        hw = NoiseModel(**spec.mdqn).hardware  # the chip trained for
-        summary["mdqn"] = ex_situ_evaluation(agent, eval_env, spec.eval_episodes, eval_seed, hw)
-        best = DQNAgent(agent.obs_dim, agent.n_actions, agent.config, seed=agent.seed)
-        best.online.load_state_dict(best_state)
-        summary["mdqn_best"] = ex_situ_evaluation(best, eval_env, spec.eval_episodes, eval_seed, hw)
+    summary.update(mdqn_summary(agent, best_state, eval_env, spec, eval_seed))
     if out_dir is not None:
         extra = sidecar_extra(spec, 0.0, env)
         agent.save(out_dir / "last.pt", command=command, save_replay=True, extra=extra)
@@ -195,6 +197,26 @@ def run_training(
         write_figure(out_dir / "learning_curve.png", learning_curve_figure(frame, spec))
         write_json(out_dir / "summary.json", summary)
     return TrainResult(agent, frame, summary)
+
+
+def mdqn_summary(
+    agent: DQNAgent, best_state: dict[str, Any], eval_env: Any, spec: TrainSpec, eval_seed: int
+) -> dict[str, Any]:
+    """For ``algo="mdqn"``, the summary's ``mdqn`` and ``mdqn_best``: the ex-situ evaluation
+    (:func:`nav.mdqn.ex_situ_evaluation`) of the final network and of the weights
+    ``best_state`` on a chip with the spec's noise model's hardware; {} for other algos."""
+    if spec.algo != "mdqn":
+        return {}
+    from nav.mdqn import NoiseModel, ex_situ_evaluation
+
+    hw = NoiseModel(**spec.mdqn).hardware  # the chip trained for
+    final = ex_situ_evaluation(agent, eval_env, spec.eval_episodes, eval_seed, hw)
+    best = DQNAgent(agent.obs_dim, agent.n_actions, agent.config, seed=agent.seed)
+    best.online.load_state_dict(best_state)
+    return {
+        "mdqn": final,
+        "mdqn_best": ex_situ_evaluation(best, eval_env, spec.eval_episodes, eval_seed, hw),
+    }
 
 
 def _progress_bar(total: int, enabled: bool) -> Any:

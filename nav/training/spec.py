@@ -13,6 +13,8 @@ ex situ on :class:`accel.network.MemristiveMLP` (:class:`nav.mdqn.MDQNHardware` 
 
 A spec with :attr:`TrainSpec.init` starts its networks from a trained checkpoint's weights
 (a fine-tune, :mod:`nav.training.finetune`); everything else of the run is the spec's own.
+``objective="distill"`` fine-tunes that checkpoint by fault-injection distillation instead of
+TD learning (:mod:`nav.training.distill`).
 """
 
 from __future__ import annotations
@@ -47,6 +49,9 @@ SCENARIOS = {
 #: Algorithms: DQN, Double DQN, M-DQN (Double DQN with hardware-aware noise injection,
 #: evaluated ex situ on the memristive accelerator, :mod:`nav.mdqn`).
 ALGOS = ("dqn", "ddqn", "mdqn")
+#: Training objectives: TD learning (DQN's), or fault-injection distillation of the ``init``
+#: checkpoint (:mod:`nav.training.distill`).
+OBJECTIVES = ("td", "distill")
 #: Sensing modes the trainer accepts (the env's, without the sensor-less ``truth``).
 SENSING = ("single", "dual", "multi")
 #: Fusion wiring: ``data`` — the plain agent on the env's (data-level fused) observation;
@@ -77,6 +82,7 @@ CLI_FIELDS = (
     "height_map",
     "step_s",
     "init",
+    "objective",
 )
 
 
@@ -161,6 +167,12 @@ class TrainSpec:
         a bundled policy name (:data:`nav.policies.ALL_POLICIES`) or a path to a checkpoint,
         recorded as given (:mod:`nav.training.finetune`; its obs_dim, n_actions and hidden
         widths must be the run's). ``None`` (default): the seed's random initialisation.
+    objective : str
+        One of :data:`OBJECTIVES`: ``"td"`` (default), or ``"distill"``, which needs
+        ``algo="mdqn"`` and ``init`` (the teacher) and runs :mod:`nav.training.distill`.
+    distill : dict
+        Keyword arguments of :class:`nav.training.distill.DistillConfig` for
+        ``objective="distill"`` (default: none, its defaults).
     """
 
     scenario: str = "static"
@@ -186,6 +198,8 @@ class TrainSpec:
     step_s: float = DEFAULT_STEP_S
     mdqn: dict[str, Any] = field(default_factory=dict)
     init: str | None = None
+    objective: str = "td"
+    distill: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -198,6 +212,7 @@ class TrainSpec:
             "loss": ("huber", "mse"),
             "sensor_preset": SENSOR_PRESETS,
             "gnss": GNSS_RECEIVERS,
+            "objective": OBJECTIVES,
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -225,6 +240,16 @@ class TrainSpec:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if self.init is not None and not (isinstance(self.init, str) and self.init):
             raise ValueError(f"init must be a policy name or checkpoint path, got {self.init!r}")
+        if self.objective == "distill" and (self.algo != "mdqn" or self.init is None):
+            raise ValueError(
+                "objective 'distill' needs algo 'mdqn' (its noise model) and init (the teacher)"
+            )
+        if self.distill and self.objective != "distill":
+            raise ValueError("distill options need objective 'distill'")
+        if self.distill:
+            from nav.training.distill import DistillConfig
+
+            DistillConfig(**self.distill)  # rejects bad options with its own message
         if not (math.isfinite(self.step_s) and self.step_s > 0):
             raise ValueError(f"step_s must be finite and > 0 [s], got {self.step_s}")
         if not (math.isfinite(self.lr) and self.lr > 0):
@@ -272,8 +297,9 @@ class TrainSpec:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON form. ``sensor_preset``, ``gnss``, ``step_s`` and ``init`` are left out at
-        their defaults (``"table1"``, ``"consumer"``, 0.2 s, ``None``), so that the specs
+        """Plain-JSON form. ``sensor_preset``, ``gnss``, ``step_s``, ``init``, ``objective`` and
+        ``distill`` are left out at their defaults (``"table1"``, ``"consumer"``, 0.2 s, ``None``,
+        ``"td"``, ``{}``), so that the specs
         recorded before the fields existed (the bundled policies') still compare equal; reading
         them back gives the defaults."""
         data = asdict(self)
@@ -283,6 +309,8 @@ class TrainSpec:
             ("gnss", DEFAULT_GNSS),
             ("step_s", DEFAULT_STEP_S),
             ("init", None),
+            ("objective", "td"),
+            ("distill", {}),
         )
         for name, default in defaults:
             if data[name] == default:
