@@ -138,6 +138,7 @@ BUNDLED_SWEEPS = (
     "mdqn-stuck-at",
     "mdqn-stuck-at-chips",
     "mdqn-stuck-at-chips-repair",
+    "mdqn-stuck-at-chips-fi",
     "mdqn-stuck-at-small",
     "mdqn-mitigations-small",
     "mdqn-spread-adc-small",

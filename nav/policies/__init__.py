@@ -27,7 +27,12 @@ command with ``--seed 3`` and ``--seed 4``, whatever they learned, so that studi
 the spread over training seeds (``reports.build`` flies each); their sidecars hold their
 commands and figures.
 
-Both see the env's default observation (``sensing="multi"``, patch half-size (4, 4, 1), 331
+``dynamic_fi`` is ``dynamic`` made tolerant of stuck-at faults by fault-injection
+distillation (:mod:`nav.training.distill`) at the stuck-at rates measured on a 4 Mb HfO2
+RRAM chip (9.04 % at Ron, 1.75 % at Roff; C.-Y. Chen et al., IEEE Trans. Computers 64(1),
+2015), fault-aware pairs (:data:`FAULT_TOLERANT`; its sidecar holds the command and figures).
+
+All see the env's default observation (``sensing="multi"``, patch half-size (4, 4, 1), 331
 values) and act greedily with :meth:`~nav.agents.DQNAgent.act` (``epsilon=0``). Each file
 pair ``NAME.pt`` + ``NAME.json`` is a regular :mod:`nav.agents.checkpoint` checkpoint, exported
 from the run's ``best.pt`` by :func:`export_policy`, which keeps the weights, counters and
@@ -60,8 +65,14 @@ TRAINING_SEEDS = {
     "dynamic": ("dynamic", "dynamic_s3", "dynamic_s4"),
     "crossing-random": ("crossing", "crossing_s3", "crossing_s4"),
 }
+#: Fault-tolerant policies, each with its training env (``nav.train --env``): distilled by
+#: ``nav.train --objective distill`` from that env's policy.
+FAULT_TOLERANT = {"dynamic_fi": "dynamic"}
 #: Every bundled policy name.
-ALL_POLICIES = tuple(name for names in TRAINING_SEEDS.values() for name in names)
+ALL_POLICIES = (
+    *(name for names in TRAINING_SEEDS.values() for name in names),
+    *FAULT_TOLERANT,
+)
 
 
 def policy_path(name: str) -> Any:

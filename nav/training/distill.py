@@ -166,7 +166,7 @@ def run_distillation(
         if (k + 1) % spec.eval_every == 0 or k + 1 == spec.episodes:
             row["mean_loss"] = _fit(student, teacher, states, optimizer, batches, config)
             round_losses.append(row["mean_loss"])
-            rate, length = _greedy_on_chips(student, eval_env, spec.eval_episodes, eval_seed)
+            rate, length = greedy_on_chips(student, eval_env, spec.eval_episodes, eval_seed)
             row["greedy_success"], row["greedy_path_length"] = rate, length
             key = (rate, -length if not math.isnan(length) else -math.inf, k)
             if best_key is None or key >= best_key:
@@ -238,7 +238,7 @@ def _fit(
     return total / config.steps
 
 
-def _greedy_on_chips(
+def greedy_on_chips(
     student: HardwareAwareAgent, env: Any, chips: int, seed: int
 ) -> tuple[float, float]:
     """Greedy episodes of the student, episode k on its own freshly drawn chip with sensor

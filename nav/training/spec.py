@@ -299,12 +299,11 @@ class TrainSpec:
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form. ``sensor_preset``, ``gnss``, ``step_s``, ``init``, ``objective`` and
         ``distill`` are left out at their defaults (``"table1"``, ``"consumer"``, 0.2 s, ``None``,
-        ``"td"``, ``{}``), so that the specs
-        recorded before the fields existed (the bundled policies') still compare equal; reading
-        them back gives the defaults."""
+        ``"td"``, ``{}``), so that the specs recorded before the fields existed (the bundled
+        policies') still compare equal; reading them back gives the defaults."""
         data = asdict(self)
         data["hidden"] = list(self.hidden)
-        defaults = (
+        defaults: tuple[tuple[str, Any], ...] = (
             ("sensor_preset", DEFAULT_SENSOR_PRESET),
             ("gnss", DEFAULT_GNSS),
             ("step_s", DEFAULT_STEP_S),

@@ -694,3 +694,22 @@ def test_spread_adc_chips_sweep_holds_the_ladder_s_chips_at_its_own_settings() -
         twin = dataclasses.replace(base, d2d=acc.d2d, adc_bits=acc.adc_bits)
         assert p.scenario == dataclasses.replace(top[p.seed], accelerator=twin)
     assert axes == {(d, b) for d in (0.02, 0.05, 0.1) for b in (4, 6, 8)}
+
+
+def test_stuck_at_chips_fi_sweep_flies_the_distilled_policy_on_the_top_rung_s_own_chips() -> None:
+    """Each point is the `mdqn-stuck-at-chips` top-rung point of its seed and rates with the
+    fault-injection-distilled policy instead of the scenario's, nothing else changed."""
+    chips = load_sweep("mdqn-stuck-at-chips")
+    fi = load_sweep("mdqn-stuck-at-chips-fi")
+    assert fi.action == chips.action == "evaluate"
+
+    def key(p: Any) -> tuple[int, float, float]:
+        return p.seed, p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate
+
+    top = {key(p): p for p in chips.points if p.scenario.accelerator.permute_hidden}
+    assert len(fi.points) == len(top) == 100 * 4
+    for p in fi.points:
+        assert p.scenario.policy.name == "dynamic_fi"
+        twin = top[key(p)].scenario
+        assert p.scenario == dataclasses.replace(twin, policy=p.scenario.policy)
+        assert twin.policy.name == "auto"

@@ -12,6 +12,7 @@ import nav  # noqa: F401  (registers the env ids)
 from nav.agents import DQNAgent
 from nav.policies import (
     ALL_POLICIES,
+    FAULT_TOLERANT,
     POLICY_NAMES,
     TRAINING_SEEDS,
     bundled_sidecar,
@@ -44,6 +45,8 @@ def _fly(agent: DQNAgent, env_id: str, seed: int) -> tuple[bool, int]:
 
 
 def _scenario(name):
+    if name in FAULT_TOLERANT:
+        return FAULT_TOLERANT[name]
     return next(s for s, names in TRAINING_SEEDS.items() if name in names)
 
 
@@ -135,3 +138,25 @@ def test_retraining_the_dynamic_policy_with_its_command_succeeds(tmp_path):
     # with this environment's numpy it reached the goal in 5 of 10 evaluation episodes.
     assert g.success >= 0.5
     assert g.path_length <= 1.1 * optimal_path_length(spec.make_env(training=False))
+
+
+@pytest.mark.parametrize("name", list(FAULT_TOLERANT))
+def test_fault_tolerant_policy_flies_drawn_faulty_chips_its_teacher_does_not(name):
+    """Distilled from its env's policy at the rates its sidecar records: on 10 chips drawn at
+    those rates (one generator seed for both), it reaches the goal more often than its teacher."""
+    from nav.mdqn import HardwareAwareAgent, NoiseModel
+    from nav.training.distill import greedy_on_chips
+
+    spec = TrainSpec(**bundled_sidecar(name)["extra"]["source"]["train_spec"])
+    assert spec.objective == "distill" and spec.init in TRAINING_SEEDS[FAULT_TOLERANT[name]]
+    assert spec.mdqn["hardware"]["stuck_on_rate"] > 0
+    env = spec.make_env(training=False)
+    rates = []
+    for policy in (spec.init, name):
+        agent = load_bundled_policy(policy)
+        chip = HardwareAwareAgent(agent.obs_dim, agent.n_actions, agent.config, seed=99,
+                                  noise=NoiseModel(**spec.mdqn))  # fmt: skip
+        chip.online.load_state_dict(agent.online.state_dict())
+        rates.append(greedy_on_chips(chip, env, 10, seed=5000)[0])
+    teacher, student = rates
+    assert student >= teacher + 0.3, rates
