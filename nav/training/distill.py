@@ -46,7 +46,6 @@ figures are the co-simulation's (``cosim.sweep``'s ``evaluate`` action).
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -61,7 +60,6 @@ from memcosim.outputs import prepare_out_dir, write_csv, write_figure, write_jso
 from nav.agents import DQNAgent, run_episode
 from nav.env import grid_env
 from nav.mdqn import HardwareAwareAgent
-from nav.training.metrics import convergence_episode, optimal_path_length
 from nav.training.resume import sidecar_extra
 from nav.training.spec import TrainSpec, make_agent
 
@@ -111,7 +109,13 @@ def run_distillation(
 ) -> tuple[HardwareAwareAgent, pd.DataFrame, dict[str, Any]]:
     """Distil ``spec.init`` into a fault-tolerant student as the module doc says; with ``out``
     write its files. Returns the student, the episode table and the summary."""
-    from nav.training.runner import EPISODE_COLUMNS, learning_curve_figure, mdqn_summary
+    from nav.training.runner import (
+        EPISODE_COLUMNS,
+        BestPolicy,
+        greedy_summary,
+        learning_curve_figure,
+        mdqn_summary,
+    )
 
     config = DistillConfig(**spec.distill)
     env = spec.make_env(training=True)
@@ -137,9 +141,7 @@ def run_distillation(
         )
     rows: list[dict[str, Any]] = []
     round_losses: list[float] = []
-    best_key: tuple[float, float, int] | None = None
-    best_eval = (0.0, math.nan)
-    best_state: dict[str, Any] = {}
+    best = BestPolicy(spec, env, out_dir, command)
     eval_seed = spec.seed + 1_000_003
     env_steps, began = 0, time.perf_counter()
     for k in range(spec.episodes):
@@ -168,32 +170,15 @@ def run_distillation(
             round_losses.append(row["mean_loss"])
             rate, length = greedy_on_chips(student, eval_env, spec.eval_episodes, eval_seed)
             row["greedy_success"], row["greedy_path_length"] = rate, length
-            key = (rate, -length if not math.isnan(length) else -math.inf, k)
-            if best_key is None or key >= best_key:
-                best_key, best_eval = key, (rate, length)
-                best_state = copy.deepcopy(student.online.state_dict())
-                if out_dir is not None:
-                    extra = sidecar_extra(spec, rate, env)
-                    student.save(out_dir / "best.pt", command=command, extra=extra)
+            best.offer(student, rate, length, k)
         rows.append(row)
     student.q_function = None
     frame = pd.DataFrame(rows, columns=list(EPISODE_COLUMNS))
-    final_rate, final_len = frame["greedy_success"].iloc[-1], frame["greedy_path_length"].iloc[-1]
     summary: dict[str, Any] = {
-        "greedy_success": float(final_rate),
-        "greedy_path_length": None if math.isnan(final_len) else float(final_len),
+        **greedy_summary(frame, best, eval_env, spec),
         "greedy_on": f"{spec.eval_episodes} chips drawn from the training noise model",
-        "best_greedy_success": float(best_eval[0]),
-        "best_greedy_path_length": None if math.isnan(best_eval[1]) else float(best_eval[1]),
-        "optimal_path_length": optimal_path_length(eval_env),
-        "episodes": len(frame),
-        "seed": spec.seed,
         "env_steps": int(env_steps),
         "env_steps_per_s": env_steps / (time.perf_counter() - began),
-        "convergence_episode": convergence_episode(
-            frame["success"].tolist(), spec.convergence_window, spec.convergence_threshold
-        ),
-        "train_success_rate": float(frame["success"].mean()),
         "distill": {
             **asdict(config),
             "states": len(states),
@@ -202,7 +187,7 @@ def run_distillation(
         "spec": spec.to_dict(),
         "resumed_from": None,
         "command": command,
-        **mdqn_summary(student, best_state, eval_env, spec, eval_seed),
+        **mdqn_summary(student, best.state, eval_env, spec, eval_seed),
     }
     if out_dir is not None:
         student.save(out_dir / "last.pt", command=command, extra=sidecar_extra(spec, 0.0, env))

@@ -107,9 +107,7 @@ def run_training(
     agent = make_agent(spec, env) if resume is None else load_for_resume(spec, resume, env)
     out_dir = prepare_out_dir(out) if out is not None else None  # once the inputs are valid
     rows: list[dict[str, Any]] = []
-    best_key: tuple[float, float, int] | None = None
-    best_eval = (0.0, math.nan)
-    best_state: dict[str, Any] = {}
+    best = BestPolicy(spec, env, out_dir, command)
     eval_seed = spec.seed + 1_000_003  # sensor-noise seeds of evaluation, apart from training
     bar = _progress_bar(spec.episodes, progress)
     steps = 0
@@ -149,13 +147,7 @@ def run_training(
             rate, length = g.success, g.path_length
             row["greedy_success"], row["greedy_path_length"] = rate, length
             row["greedy_local_minimum_rate"] = g.local_minimum_rate
-            key = (rate, -length if not math.isnan(length) else -math.inf, k)
-            if best_key is None or key >= best_key:
-                best_key, best_eval = key, (rate, length)
-                best_state = copy.deepcopy(agent.online.state_dict())
-                if out_dir is not None:
-                    extra = sidecar_extra(spec, rate, env)
-                    agent.save(out_dir / "best.pt", command=command, extra=extra)
+            best.offer(agent, rate, length, k)
         rows.append(row)
         if bar is not None:
             bar.set_postfix(ret=f"{stats.episode_return:.1f}", win=int(row["success"]))
@@ -163,12 +155,61 @@ def run_training(
     if bar is not None:
         bar.close()
     frame = pd.DataFrame(rows, columns=list(EPISODE_COLUMNS))
-    final_rate, final_len = frame["greedy_success"].iloc[-1], frame["greedy_path_length"].iloc[-1]
     summary = {
+        **greedy_summary(frame, best, eval_env, spec),
+        "env_steps": int(steps),
+        "env_steps_per_s": steps / t_train if t_train > 0 else math.nan,
+        "local_minima_per_episode": float(frame["local_minima"].mean()),
+        "greedy_local_minimum_rate": float(frame["greedy_local_minimum_rate"].iloc[-1]),
+        "first_greedy_success_episode": first_full_success_episode(frame),
+        "spec": spec.to_dict(),
+        "resumed_from": None if resume is None else str(resume),
+        "command": command,
+    }
+    summary.update(mdqn_summary(agent, best.state, eval_env, spec, eval_seed))
+    if out_dir is not None:
+        extra = sidecar_extra(spec, 0.0, env)
+        agent.save(out_dir / "last.pt", command=command, save_replay=True, extra=extra)
+        write_csv(out_dir / "episodes.csv", frame)
+        write_figure(out_dir / "learning_curve.png", learning_curve_figure(frame, spec))
+        write_json(out_dir / "summary.json", summary)
+    return TrainResult(agent, frame, summary)
+
+
+class BestPolicy:
+    """The best greedy evaluation of a run so far: the highest success, then the shortest
+    path, then the latest; its weights, and (with an output folder) its ``best.pt``."""
+
+    def __init__(self, spec: TrainSpec, env: Any, out_dir: Path | None, command: str) -> None:
+        self.spec, self.env, self.out_dir, self.command = spec, env, out_dir, command
+        self.key: tuple[float, float, int] | None = None
+        self.success, self.path_length = 0.0, math.nan
+        self.state: dict[str, Any] = {}
+
+    def offer(self, agent: DQNAgent, success: float, path_length: float, episode: int) -> None:
+        """Keep ``agent``'s online weights if this evaluation (success rate, mean path of the
+        successful episodes [steps], NaN if none) is at least as good as the best so far."""
+        key = (success, -path_length if not math.isnan(path_length) else -math.inf, episode)
+        if self.key is not None and key < self.key:
+            return
+        self.key, self.success, self.path_length = key, success, path_length
+        self.state = copy.deepcopy(agent.online.state_dict())
+        if self.out_dir is not None:
+            extra = sidecar_extra(self.spec, success, self.env)
+            agent.save(self.out_dir / "best.pt", command=self.command, extra=extra)
+
+
+def greedy_summary(
+    frame: pd.DataFrame, best: BestPolicy, eval_env: Any, spec: TrainSpec
+) -> dict[str, Any]:
+    """The summary's fields every run has, from its ``episodes.csv`` frame: the final and the
+    best greedy evaluation, the optimum, convergence, episodes, seed, training success."""
+    final_rate, final_len = frame["greedy_success"].iloc[-1], frame["greedy_path_length"].iloc[-1]
+    return {
         "greedy_success": float(final_rate),
         "greedy_path_length": None if math.isnan(final_len) else float(final_len),
-        "best_greedy_success": float(best_eval[0]),
-        "best_greedy_path_length": None if math.isnan(best_eval[1]) else float(best_eval[1]),
+        "best_greedy_success": float(best.success),
+        "best_greedy_path_length": None if math.isnan(best.path_length) else best.path_length,
         "optimal_path_length": optimal_path_length(eval_env),
         "convergence_episode": convergence_episode(
             frame["success"].tolist(), spec.convergence_window, spec.convergence_threshold
@@ -179,24 +220,8 @@ def run_training(
         ),
         "episodes": len(frame),
         "seed": spec.seed,
-        "env_steps": int(steps),
-        "env_steps_per_s": steps / t_train if t_train > 0 else math.nan,
         "train_success_rate": float(frame["success"].mean()),
-        "local_minima_per_episode": float(frame["local_minima"].mean()),
-        "greedy_local_minimum_rate": float(frame["greedy_local_minimum_rate"].iloc[-1]),
-        "first_greedy_success_episode": first_full_success_episode(frame),
-        "spec": spec.to_dict(),
-        "resumed_from": None if resume is None else str(resume),
-        "command": command,
     }
-    summary.update(mdqn_summary(agent, best_state, eval_env, spec, eval_seed))
-    if out_dir is not None:
-        extra = sidecar_extra(spec, 0.0, env)
-        agent.save(out_dir / "last.pt", command=command, save_replay=True, extra=extra)
-        write_csv(out_dir / "episodes.csv", frame)
-        write_figure(out_dir / "learning_curve.png", learning_curve_figure(frame, spec))
-        write_json(out_dir / "summary.json", summary)
-    return TrainResult(agent, frame, summary)
 
 
 def mdqn_summary(

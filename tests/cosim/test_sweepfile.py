@@ -654,44 +654,44 @@ def test_stuck_at_chips_sweep_is_the_ladder_it_claims() -> None:
     assert len({p.id for p in spec.points}) == len(spec.points) == 100 * 4 * 4
 
 
+def _chip(p: Any) -> tuple[int, float, float]:
+    """A point's chip instance: its seed and stuck-at rates."""
+    return p.seed, p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate
+
+
+def _top_rung_of_the_chips_ladder() -> dict[tuple[int, float, float], Any]:
+    """`mdqn-stuck-at-chips`'s top-rung (+ permutation) scenario of each chip (:func:`_chip`)."""
+    chips = load_sweep("mdqn-stuck-at-chips")
+    assert chips.action == "evaluate"
+    return {_chip(p): p.scenario for p in chips.points if p.scenario.accelerator.permute_hidden}
+
+
 def test_stuck_at_chips_repair_sweep_repairs_the_top_rung_s_own_chips() -> None:
     """Each point is the `mdqn-stuck-at-chips` top-rung point of its seed and rates with
     repair on and nothing else changed, so the two folders hold the same chips."""
-    chips = load_sweep("mdqn-stuck-at-chips")
     repaired = load_sweep("mdqn-stuck-at-chips-repair")
-    assert repaired.action == chips.action == "evaluate"
-
-    def key(p: Any) -> tuple[int, float, float]:
-        return p.seed, p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate
-
-    top = {key(p): p for p in chips.points if p.scenario.accelerator.permute_hidden}
-    assert len(repaired.points) == len(top) == 100 * 4
+    top = _top_rung_of_the_chips_ladder()
+    assert repaired.action == "evaluate" and len(repaired.points) == len(top) == 100 * 4
     for p in repaired.points:
         assert p.scenario.accelerator.repair == "distill"
         unrepaired = dataclasses.replace(p.scenario.accelerator, repair="none")
-        assert unrepaired == top[key(p)].scenario.accelerator
-        assert dataclasses.replace(p.scenario, accelerator=unrepaired) == top[key(p)].scenario
+        assert unrepaired == top[_chip(p)].accelerator
+        assert dataclasses.replace(p.scenario, accelerator=unrepaired) == top[_chip(p)]
 
 
 def test_spread_adc_chips_sweep_holds_the_ladder_s_chips_at_its_own_settings() -> None:
     """The 5 % / 8-bit point of `mdqn-spread-adc-chips` is the top-rung 2.26 % point of
     `mdqn-stuck-at-chips` (same scenario per seed), and the other points differ from it only
     in the swept spread and ADC resolution."""
-    chips = load_sweep("mdqn-stuck-at-chips")
     spread_adc = load_sweep("mdqn-spread-adc-chips")
-    assert spread_adc.action == chips.action == "evaluate"
-    top = {
-        p.seed: p.scenario
-        for p in chips.points
-        if p.scenario.accelerator.permute_hidden and p.scenario.accelerator.stuck_on_rate == 0.0226
-    }
+    assert spread_adc.action == "evaluate"
+    top = {k[0]: v for k, v in _top_rung_of_the_chips_ladder().items() if k[1] == 0.0226}
     assert len(spread_adc.points) == len(top) * 9 == 900
     axes = set()
     for p in spread_adc.points:
         acc = p.scenario.accelerator
         axes.add((acc.d2d, acc.adc_bits))
-        base = top[p.seed].accelerator
-        twin = dataclasses.replace(base, d2d=acc.d2d, adc_bits=acc.adc_bits)
+        twin = dataclasses.replace(top[p.seed].accelerator, d2d=acc.d2d, adc_bits=acc.adc_bits)
         assert p.scenario == dataclasses.replace(top[p.seed], accelerator=twin)
     assert axes == {(d, b) for d in (0.02, 0.05, 0.1) for b in (4, 6, 8)}
 
@@ -699,17 +699,9 @@ def test_spread_adc_chips_sweep_holds_the_ladder_s_chips_at_its_own_settings() -
 def test_stuck_at_chips_fi_sweep_flies_the_distilled_policy_on_the_top_rung_s_own_chips() -> None:
     """Each point is the `mdqn-stuck-at-chips` top-rung point of its seed and rates with the
     fault-injection-distilled policy instead of the scenario's, nothing else changed."""
-    chips = load_sweep("mdqn-stuck-at-chips")
     fi = load_sweep("mdqn-stuck-at-chips-fi")
-    assert fi.action == chips.action == "evaluate"
-
-    def key(p: Any) -> tuple[int, float, float]:
-        return p.seed, p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate
-
-    top = {key(p): p for p in chips.points if p.scenario.accelerator.permute_hidden}
-    assert len(fi.points) == len(top) == 100 * 4
+    top = _top_rung_of_the_chips_ladder()
+    assert fi.action == "evaluate" and len(fi.points) == len(top) == 100 * 4
     for p in fi.points:
-        assert p.scenario.policy.name == "dynamic_fi"
-        twin = top[key(p)].scenario
-        assert p.scenario == dataclasses.replace(twin, policy=p.scenario.policy)
-        assert twin.policy.name == "auto"
+        assert p.scenario.policy.name == "dynamic_fi" and top[_chip(p)].policy.name == "auto"
+        assert p.scenario == dataclasses.replace(top[_chip(p)], policy=p.scenario.policy)
