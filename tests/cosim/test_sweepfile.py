@@ -659,18 +659,25 @@ def _chip(p: Any) -> tuple[int, float, float]:
     return p.seed, p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate
 
 
-def _top_rung_of_the_chips_ladder() -> dict[tuple[int, float, float], Any]:
-    """`mdqn-stuck-at-chips`'s top-rung (+ permutation) scenario of each chip (:func:`_chip`)."""
+def _chips_ladder_rung(spares: bool = True) -> dict[tuple[int, float, float], Any]:
+    """`mdqn-stuck-at-chips`'s scenario of each chip (:func:`_chip`) on its top rung (fault-aware
+    + spares + permutation) or, without ``spares``, on its fault-aware rung."""
     chips = load_sweep("mdqn-stuck-at-chips")
     assert chips.action == "evaluate"
-    return {_chip(p): p.scenario for p in chips.points if p.scenario.accelerator.permute_hidden}
+    rung = (True, 8, True) if spares else (True, 0, False)
+    return {
+        _chip(p): p.scenario
+        for p in chips.points
+        if (p.scenario.accelerator.fault_aware, p.scenario.accelerator.spare_cols,
+            p.scenario.accelerator.permute_hidden) == rung
+    }  # fmt: skip
 
 
 def test_stuck_at_chips_repair_sweep_repairs_the_top_rung_s_own_chips() -> None:
     """Each point is the `mdqn-stuck-at-chips` top-rung point of its seed and rates with
     repair on and nothing else changed, so the two folders hold the same chips."""
     repaired = load_sweep("mdqn-stuck-at-chips-repair")
-    top = _top_rung_of_the_chips_ladder()
+    top = _chips_ladder_rung()
     assert repaired.action == "evaluate" and len(repaired.points) == len(top) == 100 * 4
     for p in repaired.points:
         assert p.scenario.accelerator.repair == "distill"
@@ -685,7 +692,7 @@ def test_spread_adc_chips_sweep_holds_the_ladder_s_chips_at_its_own_settings() -
     in the swept spread and ADC resolution."""
     spread_adc = load_sweep("mdqn-spread-adc-chips")
     assert spread_adc.action == "evaluate"
-    top = {k[0]: v for k, v in _top_rung_of_the_chips_ladder().items() if k[1] == 0.0226}
+    top = {k[0]: v for k, v in _chips_ladder_rung().items() if k[1] == 0.0226}
     assert len(spread_adc.points) == len(top) * 9 == 900
     axes = set()
     for p in spread_adc.points:
@@ -696,12 +703,14 @@ def test_spread_adc_chips_sweep_holds_the_ladder_s_chips_at_its_own_settings() -
     assert axes == {(d, b) for d in (0.02, 0.05, 0.1) for b in (4, 6, 8)}
 
 
-def test_stuck_at_chips_fi_sweep_flies_the_distilled_policy_on_the_top_rung_s_own_chips() -> None:
-    """Each point is the `mdqn-stuck-at-chips` top-rung point of its seed and rates with the
-    fault-injection-distilled policy instead of the scenario's, nothing else changed."""
+def test_stuck_at_chips_fi_sweep_flies_the_distilled_policy_on_the_ladder_s_own_chips() -> None:
+    """Each point is the `mdqn-stuck-at-chips` point of its seed, rates and rung (fault-aware,
+    or fault-aware + spares + permutation) with the fault-injection-distilled policy instead
+    of the scenario's, nothing else changed."""
     fi = load_sweep("mdqn-stuck-at-chips-fi")
-    top = _top_rung_of_the_chips_ladder()
-    assert fi.action == "evaluate" and len(fi.points) == len(top) == 100 * 4
+    top, fault_aware = _chips_ladder_rung(), _chips_ladder_rung(spares=False)
+    assert fi.action == "evaluate" and len(fi.points) == len(top) + len(fault_aware) == 800
     for p in fi.points:
-        assert p.scenario.policy.name == "dynamic_fi" and top[_chip(p)].policy.name == "auto"
-        assert p.scenario == dataclasses.replace(top[_chip(p)], policy=p.scenario.policy)
+        rung = top if p.scenario.accelerator.spare_cols else fault_aware
+        assert p.scenario.policy.name == "dynamic_fi" and rung[_chip(p)].policy.name == "auto"
+        assert p.scenario == dataclasses.replace(rung[_chip(p)], policy=p.scenario.policy)
