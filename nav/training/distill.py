@@ -66,10 +66,9 @@ from nav.training.spec import TrainSpec, make_agent
 
 @dataclass(frozen=True)
 class DistillConfig:
-    """Options of a distillation run (``TrainSpec.distill``); ours, from the prototype that
-    first flew: at 9.04 % / 1.75 % stuck at Ron / Roff, fault-aware pairs, the bundled
-    ``dynamic`` policy's greedy success on drawn chips rose from 0.1 to 0.6–0.7 within six
-    rounds of these settings.
+    """Options of a distillation run (``TrainSpec.distill``). Defaults: ours, chosen in a short
+    trial on the bundled ``dynamic`` policy at a measured chip's stuck-at rates; what they gave
+    there is in ``dynamic_fi``'s sidecar (:mod:`nav.policies`).
 
     Attributes
     ----------
