@@ -143,6 +143,7 @@ BUNDLED_SWEEPS = (
     "mdqn-mitigations-small",
     "mdqn-spread-adc-small",
     "mdqn-spread-adc-chips",
+    "mdqn-spread-adc-chips-fi",
     "table9-lr",
     "sensing-modes",
     "sensing-modes-realistic",

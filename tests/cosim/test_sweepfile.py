@@ -714,3 +714,14 @@ def test_stuck_at_chips_fi_sweep_flies_the_distilled_policy_on_the_ladder_s_own_
         rung = top if p.scenario.accelerator.spare_cols else fault_aware
         assert p.scenario.policy.name == "dynamic_fi" and rung[_chip(p)].policy.name == "auto"
         assert p.scenario == dataclasses.replace(rung[_chip(p)], policy=p.scenario.policy)
+
+
+def test_spread_adc_chips_fi_sweep_is_the_spread_adc_sweep_flying_the_distilled_policy() -> None:
+    plain = {(p.seed, p.scenario.accelerator.d2d, p.scenario.accelerator.adc_bits): p.scenario
+             for p in load_sweep("mdqn-spread-adc-chips").points}  # fmt: skip
+    fi = load_sweep("mdqn-spread-adc-chips-fi")
+    assert fi.action == "evaluate" and len(fi.points) == len(plain) == 900
+    for p in fi.points:
+        twin = plain[(p.seed, p.scenario.accelerator.d2d, p.scenario.accelerator.adc_bits)]
+        assert p.scenario.policy.name == "dynamic_fi" and twin.policy.name == "auto"
+        assert p.scenario == dataclasses.replace(twin, policy=p.scenario.policy)
