@@ -1,26 +1,41 @@
-"""A small batch's read of a layer as one compiled call (numba): the read of
-:mod:`accel.readpath`, fused.
+"""A layer's read as compiled loops (numba): the read of :mod:`accel.readpath`, fused.
 
-At batch 1 the arithmetic of a layer's read is a few tens of thousands of multiply-adds, and
-the ~25 array operations of :meth:`accel.readpath.ReadPath.read` (DAC conversion per phase,
-two stacked products, the square root, noise, saturation, rounding, phase subtraction,
-energy) cost far more in per-call overhead than in arithmetic. :func:`read_small` does the
-same computation in one compiled loop nest, for batches up to :data:`SMALL_BATCH` samples;
-larger batches keep the stacked BLAS products, which win once there is arithmetic to block.
+The read of a layer has three stages: the DAC conversion of the inputs (with the array
+energy, which depends on the codes only), the products (signal and exact-noise variance),
+and the conversion of the products into output codes (noise, saturation counts and clipping,
+rounding, phase subtraction, the layer's rescaled partial sums). Numpy does each stage as a
+handful of whole-array passes (:meth:`accel.readpath.ReadPath.read`, the stacked path); here
+each stage is one loop nest:
+
+* :func:`convert_inputs` — the DAC codes and the array energy;
+* :func:`small_products` — the products as loops;
+* :func:`convert_outputs` — everything after the products, one pass over the outputs.
+
+:func:`read_small` is the three in one compiled call, for batches of up to
+:data:`SMALL_BATCH` samples: at batch 1 a layer's read is a few tens of thousands of
+multiply-adds, and per-call overhead rather than arithmetic sets the time. Larger batches
+keep the stacked BLAS products, which win once there is arithmetic to block, and
+:meth:`~accel.readpath.ReadPath.read` calls :func:`convert_inputs` before them and
+:func:`convert_outputs` after them: the ~20 element-wise passes of the stacked path, each a
+trip through memory, become two.
 
 The equations are those of :mod:`accel.readpath`, in the same order and in the read's dtype:
 DAC codes c = rint(n·max(±x/s, 0)) (two-phase) or rint(n·x/s) (bipolar),
 a = Σ_i c_i·M_ij, a += √(Σ_i c_i²·Q_ij)·z, a += s_j·z' (second phases only for the samples
 that read them), saturation counted against the TIA and ADC limits and clipped, rint, phases
-subtracted; array energy Σ_p Σ_i c_pi²·e_i (per row block and phase in the dtype, summed in
-float64) or Σ_p c_pᵀ·S·c_p in float64. The normals z, z' are drawn by the caller from the
-read path's torch generator, in the order :meth:`~accel.readpath.ReadPath.read` draws them,
-so the noise stream is the same on both paths.
+subtracted, y = s_b·Σ_n a_n·k_n; array energy Σ_i e_i·Σ_p Σ_b c_pbi² (float64) or
+Σ_p c_pᵀ·S·c_p (float64). The normals z, z' are drawn by the caller from the read path's
+torch generator, in the order :meth:`~accel.readpath.ReadPath.read` draws them, so the noise
+stream is the same on every path.
 
-What differs is the order of the products' sums (a loop over rows here, BLAS's blocking
-there): results agree to the dtype's roundoff (tests/accel/test_readkernel.py), so an ADC
-output within roundoff of a rounding boundary can differ by one code between the two paths.
-Each path is deterministic, and a batch's size decides which one reads it.
+What differs from the stacked path is the order of sums: the products' in
+:func:`small_products` (a loop over rows there, BLAS's blocking in the stacked path; a large
+batch's products are the same BLAS calls on both paths) and the array energy's (here per row
+of the array over the batch, in float64: exact for integer codes, whose squares and their
+sums are integers below 2^53). Results agree to the dtype's roundoff
+(``tests/accel/test_readpath.py``), so an ADC output within roundoff of a rounding boundary
+can differ by one code between the small-batch kernel and the stacked path. Each path is
+deterministic, and a batch's size decides which one reads it.
 """
 
 from __future__ import annotations
@@ -34,7 +49,335 @@ import numpy as np
 SMALL_BATCH = 16
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def convert_inputs(
+    x: np.ndarray,
+    scale: np.ndarray,
+    abs_max: bool,
+    codes_per_sign: float,
+    phases: int,
+    full_blocks: int,
+    tail_rows: int,
+    stack: np.ndarray,
+    tail: np.ndarray,
+    squares: np.ndarray,
+    squares_tail: np.ndarray,
+    negative: np.ndarray,
+    reads: np.ndarray,
+    row_energy: np.ndarray,
+    source: np.ndarray,
+    code_sums: np.ndarray,
+) -> float:
+    """DAC codes of x (B, n_rows) over its scale (B, 1) (an empty scale: none), and the
+    array energy of reading them [J].
+
+    With ``abs_max`` the scale is first computed into ``scale``, s_b = max_i |x_bi| (1 for
+    an all-zero sample). Writes the codes c (:meth:`accel.readpath.ReadPath.dac`: rint(n·x̂),
+    x̂ itself for ``codes_per_sign`` 0, an ideal DAC; the phases x̂⁺ = max(x̂, 0) and
+    x̂⁻ = max(−x̂, 0) one batch after the other with ``phases`` 2) into ``stack`` (F, P·B, R)
+    and ``tail`` (P·B, r), and c² into ``squares`` and ``squares_tail`` (the same shapes;
+    empty: not written); which samples have a negative input per row block into
+    ``negative`` (B, n_r) and the phases each row block reads into ``reads`` (n_r,): B, plus
+    the samples with a negative input when P = 2.
+
+    The energy is Σ_n Σ_i e_ni·Σ_p Σ_b c_npbi² with the row energies ``row_energy``
+    (n_r, R) [J per squared code] (t_read·Δv²·Σ_k G_ik), the inner sums kept in
+    ``code_sums`` (n_r, R) (float64, overwritten), or, with a non-empty ``source``
+    (n_r, R, R) [J per squared code] (t_read·Δv²·S of a resistive network), Σ_p Σ_b
+    c_pbᵀ·S_n·c_pb, both in float64.
+    """
+    batch = x.shape[0]
+    rows = stack.shape[2] if full_blocks else tail_rows
+    n_blocks = full_blocks + (1 if tail_rows else 0)
+    if abs_max:
+        for b in range(batch):
+            peak_b = _abs_peak(x[b])
+            scale[b, 0] = peak_b if peak_b > 0 else 1.0
+    has_scale = scale.shape[0] > 0
+    has_squares = squares.size + squares_tail.size > 0
+    has_source = source.size > 0
+    typed = np.empty(2, dtype=stack.dtype)  # scalars in the read's dtype, as numpy's path has them
+    typed[0], typed[1] = 0.0, codes_per_sign
+    zero, n_codes = typed[0], typed[1]
+    code_sums[:] = 0.0
+    energy = 0.0
+    for n in range(n_blocks):
+        is_tail = n == full_blocks
+        r_n = tail_rows if is_tail else rows
+        base = n * rows
+        sums = code_sums[n]
+        reads[n] = batch
+        for b in range(batch):
+            inputs = x[b, base : base + r_n]
+            has_negative = _any_negative(inputs, zero)
+            negative[b, n] = has_negative
+            if phases == 2 and has_negative:
+                reads[n] += 1
+            for p in range(phases):
+                row = p * batch + b
+                c = tail[row] if is_tail else stack[n, row]
+                if has_scale:
+                    _quotient(c, inputs, scale[b, 0])
+                else:
+                    _copy(c, inputs)
+                if phases == 2:
+                    _positive_part(c, p == 1, zero)
+                if codes_per_sign:
+                    _round_codes(c, n_codes)
+                if has_squares:
+                    _product(squares_tail[row] if is_tail else squares[n, row], c, c)
+                if has_source:
+                    energy += _quadratic_form(c, source[n])
+                else:
+                    _add_squares(sums, c)
+        if not has_source:
+            for i in range(r_n):
+                energy += row_energy[n, i] * sums[i]
+    return energy
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def small_products(
+    batch: int,
+    phases: int,
+    full_blocks: int,
+    tail_rows: int,
+    stack: np.ndarray,
+    tail: np.ndarray,
+    signal_full: np.ndarray,
+    signal_tail: np.ndarray,
+    variance_full: np.ndarray,
+    variance_tail: np.ndarray,
+    a: np.ndarray,
+    spread: np.ndarray,
+) -> None:
+    """The products of the codes of :func:`convert_inputs` as loops: a_nbj = Σ_i c_nbi·M_nij
+    into ``a`` (n_r, P·B, n_out) and, with non-empty ``variance_*``, Σ_i c_nbi²·Q_nij into
+    ``spread`` (its shape) [codes, codes²]."""
+    n_blocks = full_blocks + (1 if tail_rows else 0)
+    rows = stack.shape[2] if full_blocks else tail_rows
+    has_variance = variance_full.size + variance_tail.size > 0
+    n_out = a.shape[2]
+    for n in range(n_blocks):
+        is_tail = n == full_blocks
+        r_n = tail_rows if is_tail else rows
+        for row in range(phases * batch):
+            acc = a[n, row]
+            acc[:] = 0.0
+            if has_variance:
+                spread[n, row] = 0.0
+            for i in range(r_n):
+                c = tail[row, i] if is_tail else stack[n, row, i]
+                if c == 0.0:
+                    continue
+                m = signal_tail[i] if is_tail else signal_full[n, i]
+                for j in range(n_out):
+                    acc[j] += c * m[j]
+                if has_variance:
+                    q = variance_tail[i] if is_tail else variance_full[n, i]
+                    c2 = c * c
+                    s = spread[n, row]
+                    for j in range(n_out):
+                        s[j] += c2 * q[j]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def convert_outputs(
+    batch: int,
+    phases: int,
+    a: np.ndarray,
+    spread: np.ndarray,
+    z_exact: np.ndarray,
+    out_sigma: np.ndarray,
+    z_out: np.ndarray,
+    negative: np.ndarray,
+    limits: np.ndarray,
+    quantise: bool,
+    out: np.ndarray,
+    rescale: np.ndarray,
+    scale: np.ndarray,
+    y: np.ndarray,
+) -> tuple[int, int]:
+    """The products ``a`` (n_r, P·B, n_out) [codes] to ADC codes, in place, in one pass.
+
+    Per output, in this order: a += √spread·z (``spread`` the variance sum Σ_i c_i²·Q_ij,
+    ``z_exact`` its normals, both (n_r, P·B, n_out); empty ``spread``: no exact noise);
+    a += s_j·z' (``out_sigma`` (n_r, 1, n_out) [codes], ``z_out`` as ``z_exact``; empty
+    ``out_sigma``: no output noise) on the first phase of every sample and on the second
+    only of those with ``negative`` (B, n_r); counted as TIA-saturated where
+    |a| > ``limits[0]`` and ADC-saturated where |a| > ``limits[1]`` ((3, n_r, n_out): TIA
+    limit, ADC limit (inf where the TIA clips first), clip level L [codes]), clipped to
+    [−L, L], rounded (``quantise``). With two phases the codes a_b − a_{B+b} go into ``out``
+    (n_r, B, n_out) (with one they stay in ``a``). With a non-empty ``rescale`` k
+    (n_r, 1, n_out), the layer's output y_bj = s_b·Σ_n a_nbj·k_nj (the digital rescaling
+    and partial sums, in that order; ``scale`` (B, 1) s_b, empty: 1) goes into ``y``
+    (B, n_out). Returns the TIA- and ADC-saturated output counts.
+    """
+    n_blocks = a.shape[0]
+    has_variance = spread.size > 0
+    has_out_noise = out_sigma.size > 0
+    has_rescale = rescale.size > 0
+    has_scale = scale.shape[0] > 0
+    codes = out if phases == 2 else a
+    # Counts per column (vectorised over columns), summed at the end: int32 holds any count
+    # of a batch that fits in memory (at most n_r·P·B per column).
+    counts = np.zeros((2, a.shape[2]), dtype=np.int32)
+    total = np.empty(a.shape[2], dtype=y.dtype)
+    for b in range(batch):
+        for n in range(n_blocks):
+            for p in range(phases):
+                row = p * batch + b
+                if has_variance:
+                    _add_root_product(a[n, row], spread[n, row], z_exact[n, row])
+                if has_out_noise and (p == 0 or negative[b, n]):
+                    _add_product(a[n, row], z_out[n, row], out_sigma[n, 0])
+                _saturate(a[n, row], limits[0, n], limits[1, n], limits[2, n], counts, quantise)
+            if phases == 2:
+                _difference(out[n, b], a[n, b], a[n, batch + b])
+        if has_rescale:
+            _product(total, codes[0, b], rescale[0, 0])
+            for n in range(1, n_blocks):
+                _add_product(total, codes[n, b], rescale[n, 0])
+            if has_scale:
+                _scale(total, scale[b, 0])
+            for j in range(total.size):  # y may be a strided view, whose rows do not vectorise
+                y[b, j] = total[j]
+    return int(counts[0].sum()), int(counts[1].sum())
+
+
+# Row operations of :func:`convert_outputs` on contiguous rows: loops over one row's columns
+# in functions of their own vectorise, where the same loops written inline under a branch do
+# not (and rows of a strided view, such as limits[:, n], do not either).
+_row_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+
+
+@_row_kernel
+def _add_root_product(v: np.ndarray, s: np.ndarray, z: np.ndarray) -> None:
+    """v += √s·z, element-wise."""
+    for j in range(v.size):
+        v[j] += np.sqrt(s[j]) * z[j]
+
+
+@_row_kernel
+def _add_product(v: np.ndarray, s: np.ndarray, z: np.ndarray) -> None:
+    """v += s·z, element-wise."""
+    for j in range(v.size):
+        v[j] += s[j] * z[j]
+
+
+@_row_kernel
+def _saturate(
+    v: np.ndarray,
+    tia_limit: np.ndarray,
+    adc_limit: np.ndarray,
+    clip: np.ndarray,
+    counts: np.ndarray,
+    quantise: bool,
+) -> None:
+    """Count |v| above ``tia_limit`` and ``adc_limit`` into ``counts`` (2, c) per column,
+    clip v to ±``clip`` and round it (``quantise``), in place."""
+    tia_counts, adc_counts = counts[0], counts[1]
+    for j in range(v.size):
+        magnitude = abs(v[j])
+        tia_counts[j] += np.int32(magnitude > tia_limit[j])
+        adc_counts[j] += np.int32(magnitude > adc_limit[j])
+        v[j] = max(min(v[j], clip[j]), -clip[j])
+    if quantise:
+        for j in range(v.size):
+            v[j] = np.rint(v[j])
+
+
+@_row_kernel
+def _difference(out: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
+    """out = first − second, element-wise."""
+    for j in range(out.size):
+        out[j] = first[j] - second[j]
+
+
+@_row_kernel
+def _product(out: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
+    """out = first·second, element-wise."""
+    for j in range(out.size):
+        out[j] = first[j] * second[j]
+
+
+@_row_kernel
+def _scale(v: np.ndarray, factor: float) -> None:
+    """v *= factor, in place."""
+    for j in range(v.size):
+        v[j] *= factor
+
+
+@_row_kernel
+def _abs_peak(v: np.ndarray) -> float:
+    """max_i |v_i|."""
+    peak = abs(v[0])
+    for i in range(1, v.size):
+        peak = max(peak, abs(v[i]))
+    return peak
+
+
+@_row_kernel
+def _any_negative(v: np.ndarray, zero: float) -> bool:
+    """Whether some v_i < 0."""
+    negative = False
+    for i in range(v.size):
+        negative |= v[i] < zero
+    return negative
+
+
+@_row_kernel
+def _quotient(out: np.ndarray, v: np.ndarray, divisor: float) -> None:
+    """out = v/divisor, element-wise."""
+    for i in range(out.size):
+        out[i] = v[i] / divisor
+
+
+@_row_kernel
+def _copy(out: np.ndarray, v: np.ndarray) -> None:
+    """out = v."""
+    for i in range(out.size):
+        out[i] = v[i]
+
+
+@_row_kernel
+def _positive_part(v: np.ndarray, negate: bool, zero: float) -> None:
+    """v = max(v, 0), or max(−v, 0) with ``negate``, in place."""
+    if negate:
+        for i in range(v.size):
+            v[i] = -v[i]
+    for i in range(v.size):
+        v[i] = max(v[i], zero)
+
+
+@_row_kernel
+def _round_codes(v: np.ndarray, n_codes: float) -> None:
+    """v = rint(n·v), in place."""
+    for i in range(v.size):
+        v[i] = np.rint(v[i] * n_codes)
+
+
+@_row_kernel
+def _add_squares(sums: np.ndarray, c: np.ndarray) -> None:
+    """sums_i += c_i² in float64."""
+    for i in range(c.size):
+        sums[i] += float(c[i]) * float(c[i])
+
+
+@_row_kernel
+def _quadratic_form(c: np.ndarray, source: np.ndarray) -> float:
+    """cᵀ·S·c over the first c.size rows and columns of S, in float64."""
+    total = 0.0
+    for i in range(c.size):
+        ci = float(c[i])
+        if ci == 0.0:
+            continue
+        for k in range(c.size):
+            total += ci * source[i, k] * float(c[k])
+    return total
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def read_small(
     x: np.ndarray,
     scale: np.ndarray,
@@ -51,144 +394,74 @@ def read_small(
     out_sigma: np.ndarray,
     z_out: np.ndarray,
     limits: np.ndarray,
-    safe_limit: float,
     quantise: bool,
     row_energy: np.ndarray,
     source: np.ndarray,
+    code_sums: np.ndarray,
     stack: np.ndarray,
     tail: np.ndarray,
     a: np.ndarray,
+    spread: np.ndarray,
     out: np.ndarray,
     negative: np.ndarray,
     reads: np.ndarray,
     rescale: np.ndarray,
     y: np.ndarray,
 ) -> tuple[float, int, int]:
-    """Read x (B, n_rows) over its scale (B, 1) (an empty scale: none) through a layer;
-    with ``abs_max`` the scale is first computed into ``scale``, s_b = max_i |x_bi| (1 for an
-    all-zero sample).
-
-    Writes the DAC codes into ``stack`` (F, P·B, R) and ``tail`` (P·B, r) as
-    :meth:`accel.readpath.ReadPath.dac` does, the raw outputs into ``a`` (n_r, P·B, n_out),
-    the ADC codes with phases subtracted into ``out`` (n_r, B, n_out) (P = 2; with one phase
-    they stay in ``a``), which samples have a negative input per row block into ``negative``
-    (B, n_r) and the phases each row block read into ``reads`` (n_r,).
-
-    ``codes_per_sign`` is 0 for an ideal DAC; empty ``variance_*``, ``out_sigma`` or
-    ``source`` arrays switch that term off. ``limits`` (3, n_r, n_out) holds the TIA limit,
-    the ADC limit (inf where the TIA clips first) and the clip level [codes]. With a
-    non-empty ``rescale`` (n_r, 1, n_out), the layer's output y_bj = s_b·Σ_n a_nbj·k_nj
-    (the digital rescaling and partial sums, in that order) goes into ``y`` (B, n_out).
-    Returns the array energy [J] and the TIA- and ADC-saturated output counts.
+    """Read x (B, n_rows) over its scale (B, 1) through a layer in one call:
+    :func:`convert_inputs`, :func:`small_products`, :func:`convert_outputs` (their
+    arguments; ``spread`` (n_r, P·B, n_out) is scratch, and ``variance_*`` and ``spread``
+    all empty switch the exact noise off). Returns the array energy [J] and the TIA- and
+    ADC-saturated output counts.
     """
+    empty = stack[:0, :0, :0]
+    energy = convert_inputs(
+        x,
+        scale,
+        abs_max,
+        codes_per_sign,
+        phases,
+        full_blocks,
+        tail_rows,
+        stack,
+        tail,
+        empty,
+        tail[:0, :0],
+        negative,
+        reads,
+        row_energy,
+        source,
+        code_sums,
+    )
     batch = x.shape[0]
-    rows = signal_full.shape[1] if full_blocks else tail_rows
-    n_blocks = full_blocks + (1 if tail_rows else 0)
-    n_out = a.shape[2]
-    if abs_max:
-        for b in range(batch):
-            peak_b = abs(x[b, 0])
-            for i in range(1, x.shape[1]):
-                peak_b = max(peak_b, abs(x[b, i]))
-            scale[b, 0] = peak_b if peak_b > 0 else 1.0
-    has_scale = scale.shape[0] > 0
-    has_variance = variance_full.size + variance_tail.size > 0
-    has_out_noise = out_sigma.size > 0
-    has_source = source.size > 0
-    typed = np.empty(2, dtype=a.dtype)  # scalars in the read's dtype, as numpy's path has them
-    typed[0], typed[1] = 0.0, codes_per_sign
-    zero, n_codes = typed[0], typed[1]
-    energy = 0.0
-    for n in range(n_blocks):
-        is_tail = n == full_blocks
-        r_n = tail_rows if is_tail else rows
-        base = n * rows
-        reads[n] = batch
-        for b in range(batch):
-            has_negative = False
-            for i in range(r_n):
-                v = x[b, base + i] / scale[b, 0] if has_scale else x[b, base + i]
-                if v < zero:
-                    has_negative = True
-                for p in range(phases):
-                    c = v if phases == 1 else (max(v, zero) if p == 0 else max(-v, zero))
-                    if codes_per_sign:
-                        c = np.rint(c * n_codes)
-                    if is_tail:
-                        tail[p * batch + b, i] = c
-                    else:
-                        stack[n, p * batch + b, i] = c
-            negative[b, n] = has_negative
-            if phases == 2 and has_negative:
-                reads[n] += 1
-        spread = np.empty(n_out, dtype=a.dtype)
-        for row in range(phases * batch):
-            acc = a[n, row]
-            acc[:] = zero
-            spread[:] = zero
-            block_energy = zero
-            for i in range(r_n):
-                c = tail[row, i] if is_tail else stack[n, row, i]
-                if c == zero:
-                    continue
-                m = signal_tail[i] if is_tail else signal_full[n, i]
-                for j in range(n_out):
-                    acc[j] += c * m[j]
-                if has_variance:
-                    q = variance_tail[i] if is_tail else variance_full[n, i]
-                    c2 = c * c
-                    for j in range(n_out):
-                        spread[j] += c2 * q[j]
-                if not has_source:
-                    block_energy += (c * c) * row_energy[n, i]
-            if has_source:
-                for i in range(r_n):
-                    ci = float(tail[row, i] if is_tail else stack[n, row, i])
-                    if ci == 0.0:
-                        continue
-                    for k in range(r_n):
-                        ck = float(tail[row, k] if is_tail else stack[n, row, k])
-                        energy += ci * source[n, i, k] * ck
-            else:
-                energy += float(block_energy)
-            if has_variance:
-                z = z_exact[n, row]
-                for j in range(n_out):
-                    acc[j] += np.sqrt(spread[j]) * z[j]
-            if has_out_noise and (row < batch or negative[row - batch, n]):
-                z = z_out[n, row]
-                sigma = out_sigma[n, 0]
-                for j in range(n_out):
-                    acc[j] += z[j] * sigma[j]
-    peak = zero
-    for n in range(n_blocks):
-        for row in range(phases * batch):
-            for j in range(n_out):
-                peak = max(peak, abs(a[n, row, j]))
-    tia_saturated, adc_saturated = 0, 0
-    if peak > safe_limit:
-        for n in range(n_blocks):
-            for row in range(phases * batch):
-                for j in range(n_out):
-                    magnitude = abs(a[n, row, j])
-                    tia_saturated += magnitude > limits[0, n, j]
-                    adc_saturated += magnitude > limits[1, n, j]
-                    a[n, row, j] = max(min(a[n, row, j], limits[2, n, j]), -limits[2, n, j])
-    if quantise:
-        for n in range(n_blocks):
-            for row in range(phases * batch):
-                for j in range(n_out):
-                    a[n, row, j] = np.rint(a[n, row, j])
-    if phases == 2:
-        for n in range(n_blocks):
-            for b in range(batch):
-                out[n, b] = a[n, b] - a[n, batch + b]
-    if rescale.size:
-        codes = out if phases == 2 else a
-        for b in range(batch):
-            for j in range(n_out):
-                total = codes[0, b, j] * rescale[0, 0, j]
-                for n in range(1, n_blocks):
-                    total += codes[n, b, j] * rescale[n, 0, j]
-                y[b, j] = total * scale[b, 0] if has_scale else total
+    small_products(
+        batch,
+        phases,
+        full_blocks,
+        tail_rows,
+        stack,
+        tail,
+        signal_full,
+        signal_tail,
+        variance_full,
+        variance_tail,
+        a,
+        spread,
+    )
+    tia_saturated, adc_saturated = convert_outputs(
+        batch,
+        phases,
+        a,
+        spread,
+        z_exact,
+        out_sigma,
+        z_out,
+        negative,
+        limits,
+        quantise,
+        out,
+        rescale,
+        scale,
+        y,
+    )
     return energy, tia_saturated, adc_saturated

@@ -76,12 +76,18 @@ import torch
 from numpy.typing import NDArray
 
 from accel.peripherals import DACConfig
-from accel.readkernel import SMALL_BATCH, read_small
+from accel.readkernel import SMALL_BATCH, convert_inputs, convert_outputs, read_small
 
 FloatArray = NDArray[np.float64]
 
 #: Floating-point types of the read path (``TileConfig.dtype``).
 DTYPES = ("float64", "float32")
+
+#: Whether batches of more than :data:`accel.readkernel.SMALL_BATCH` samples are read with
+#: the compiled passes of :mod:`accel.readkernel` around the BLAS products (``True``) or with
+#: numpy's element-wise passes (``False``: the stacked path, which bit-serial DACs always
+#: take, and which the tests hold the compiled passes to).
+FUSED = True
 
 
 def noise_generator(rng: np.random.Generator) -> torch.Generator:
@@ -187,13 +193,16 @@ class _Workspace(NamedTuple):
     spread: FloatArray
     normals: torch.Tensor
     normals_view: NDArray[np.float32]
+    second_normals: torch.Tensor | None
+    """The output noise's normals when the exact noise's take :attr:`normals`."""
+    second_normals_view: NDArray[np.float32] | None
     out: FloatArray
     scale: FloatArray
 
 
 class _KernelArrays(NamedTuple):
-    """What :func:`accel.readkernel.read_small` reads of a :class:`ReadPath`, and the small
-    arrays it writes, made once per programming state."""
+    """What the kernels of :mod:`accel.readkernel` read of a :class:`ReadPath`, and the
+    small arrays they write, made once per programming state."""
 
     codes_per_sign: float
     signal_full: FloatArray
@@ -204,9 +213,10 @@ class _KernelArrays(NamedTuple):
     limits: FloatArray
     row_energy: FloatArray
     source: FloatArray
+    code_sums: FloatArray
     no_scale: FloatArray
-    no_tail: FloatArray
-    no_rescale: FloatArray
+    empty_2d: FloatArray
+    empty_3d: FloatArray
     reads: NDArray[np.int64]
 
 
@@ -325,7 +335,7 @@ class ReadPath:
     def _small_batch_arrays(
         self, variance: FloatArray, out_sigma: FloatArray, source: FloatArray | None
     ) -> _KernelArrays:
-        """The constant arrays of :func:`accel.readkernel.read_small` (empty: term off)."""
+        """The constant arrays of the kernels of :mod:`accel.readkernel` (empty: term off)."""
         empty, empty_2d = np.zeros((0, 0, 0), self.dtype), np.zeros((0, 0), self.dtype)
         full, tail = self.signal
         var_full, var_tail = self.variance if self.variance is not None else (empty, None)
@@ -337,11 +347,12 @@ class ReadPath:
             variance_tail=var_tail if var_tail is not None else empty_2d,
             out_sigma=out_sigma.astype(self.dtype) if self.out_sigma is not None else empty,
             limits=np.stack([self.tia_limit[:, 0], self.adc_limit[:, 0], self.clip[:, 0]]),
-            row_energy=self.row_energy.astype(self.dtype),
+            row_energy=self.row_energy,
             source=source if source is not None else np.zeros((0, 0, 0)),
+            code_sums=np.zeros((self.n_blocks, self.rows)),
             no_scale=np.zeros((0, 1), self.dtype),
-            no_tail=empty_2d,
-            no_rescale=empty,
+            empty_2d=empty_2d,
+            empty_3d=empty,
             reads=np.zeros(self.n_blocks, dtype=np.int64),
         )
 
@@ -358,6 +369,8 @@ class ReadPath:
         if ws is None or ws.stack.shape[1] != rows or ws.out.shape[1] != batch:
             n, r, c = self.n_blocks, self.rows, self.n_out
             normals = torch.empty((n, rows, c), dtype=torch.float32)
+            both = self.variance is not None and self.out_sigma is not None
+            second = torch.empty((n, rows, c), dtype=torch.float32) if both else None
             full, tail = (self._full_blocks, rows, r), (rows, self.tail_rows)
             ws = _Workspace(
                 stack=np.zeros(full, self.dtype),
@@ -368,6 +381,8 @@ class ReadPath:
                 spread=np.zeros((n, rows, c), self.dtype),
                 normals=normals,
                 normals_view=normals.numpy(),
+                second_normals=second,
+                second_normals_view=None if second is None else second.numpy(),
                 out=np.zeros((n, batch, c), self.dtype),
                 scale=np.ones((batch, 1), self.dtype),
             )
@@ -480,8 +495,8 @@ class ReadPath:
         if (rescale is None) != (out is None):
             raise ValueError("rescale and out go together: give both or neither")
         batch = x.shape[0]
-        if batch <= SMALL_BATCH and not self.serial_bits:
-            return self._read_small(x, scale, rescale, out, abs_max)
+        if not self.serial_bits and (batch <= SMALL_BATCH or FUSED):
+            return self._read_compiled(x, scale, rescale, out, abs_max)
         if abs_max:
             if self._magnitudes.shape != x.shape:
                 self._magnitudes = np.empty(x.shape, self.dtype)
@@ -523,7 +538,21 @@ class ReadPath:
                 out *= scale
         return Read(a, reads, energy, tia_saturated, adc_saturated, codes)
 
-    def _read_small(
+    def _draw(self, ws: _Workspace) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """The normals of a read, drawn in :meth:`read`'s order (the exact noise's, then the
+        output noise's): views (n_r, P·B, n_out) of ``ws``'s buffers, z and z'."""
+        z_exact = z_out = ws.normals_view
+        if self.variance is not None:
+            ws.normals.normal_(generator=self.generator)
+        if self.out_sigma is not None:
+            if ws.second_normals is not None and ws.second_normals_view is not None:
+                ws.second_normals.normal_(generator=self.generator)  # exact noise's kept
+                z_out = ws.second_normals_view
+            else:
+                ws.normals.normal_(generator=self.generator)
+        return z_exact, z_out
+
+    def _read_compiled(
         self,
         x: FloatArray,
         scale: FloatArray | None,
@@ -531,50 +560,99 @@ class ReadPath:
         out: FloatArray | None,
         abs_max: bool,
     ) -> Read:
-        """:meth:`read` of a small batch through :func:`accel.readkernel.read_small`; the
-        normals are drawn here, in :meth:`read`'s order (exact, then output noise)."""
+        """:meth:`read` through the kernels of :mod:`accel.readkernel`: a batch of up to
+        :data:`accel.readkernel.SMALL_BATCH` samples in one call
+        (:func:`~accel.readkernel.read_small`), a larger one as
+        :func:`~accel.readkernel.convert_inputs`, the stacked BLAS products (:meth:`product`)
+        and :func:`~accel.readkernel.convert_outputs`. The normals come from :meth:`_draw`."""
         batch = x.shape[0]
         phases = 2 if self.two_phase and x.min() < 0 else 1
         ws = self._buffers(phases, batch)
-        z_exact = z_out = ws.normals_view
-        if self.variance is not None:
-            ws.normals.normal_(generator=self.generator)
-            if self.out_sigma is not None:
-                z_exact = z_exact.copy()
-        if self.out_sigma is not None:
-            ws.normals.normal_(generator=self.generator)
+        z_exact, z_out = self._draw(ws)
         k = self._kernel_arrays
         if abs_max:
             scale = ws.scale
-        energy, tia_saturated, adc_saturated = read_small(
-            x,
-            k.no_scale if scale is None else scale,
-            abs_max,
-            k.codes_per_sign,
-            phases,
-            self._full_blocks,
-            self.tail_rows,
-            k.signal_full,
-            k.signal_tail,
-            k.variance_full,
-            k.variance_tail,
-            z_exact,
-            k.out_sigma,
-            z_out,
-            k.limits,
-            self.safe_limit,
-            self.quantise,
-            k.row_energy,
-            k.source,
-            ws.stack,
-            k.no_tail if ws.tail is None else ws.tail,
-            ws.out_full,
-            ws.out,
-            np.empty((batch, self.n_blocks), dtype=np.bool_),
-            k.reads,
-            k.no_rescale if rescale is None else rescale,
-            k.no_tail if out is None else out,
-        )
+        scales = k.no_scale if scale is None else scale
+        tail = k.empty_2d if ws.tail is None else ws.tail
+        spread = k.empty_3d if self.variance is None else ws.spread
+        negative = np.empty((batch, self.n_blocks), dtype=np.bool_)
+        rescales = k.empty_3d if rescale is None else rescale
+        y = k.empty_2d if out is None else out
+        if batch <= SMALL_BATCH:
+            energy, tia_saturated, adc_saturated = read_small(
+                x,
+                scales,
+                abs_max,
+                k.codes_per_sign,
+                phases,
+                self._full_blocks,
+                self.tail_rows,
+                k.signal_full,
+                k.signal_tail,
+                k.variance_full,
+                k.variance_tail,
+                z_exact,
+                k.out_sigma,
+                z_out,
+                k.limits,
+                self.quantise,
+                k.row_energy,
+                k.source,
+                k.code_sums,
+                ws.stack,
+                tail,
+                ws.out_full,
+                spread,
+                ws.out,
+                negative,
+                k.reads,
+                rescales,
+                y,
+            )
+        else:
+            squares, squares_tail = k.empty_3d, k.empty_2d
+            if self.variance is not None:
+                squares = ws.squares
+                squares_tail = k.empty_2d if ws.tail_squares is None else ws.tail_squares
+            energy = convert_inputs(
+                x,
+                scales,
+                abs_max,
+                k.codes_per_sign,
+                phases,
+                self._full_blocks,
+                self.tail_rows,
+                ws.stack,
+                tail,
+                squares,
+                squares_tail,
+                negative,
+                k.reads,
+                k.row_energy,
+                k.source,
+                k.code_sums,
+            )
+            tails = [] if ws.tail is None else [ws.tail]
+            self.product([ws.stack, *tails], self.signal, ws.out_full)
+            if self.variance is not None:
+                square_tails = [] if ws.tail_squares is None else [ws.tail_squares]
+                self.product([ws.squares, *square_tails], self.variance, ws.spread)
+            tia_saturated, adc_saturated = convert_outputs(
+                batch,
+                phases,
+                ws.out_full,
+                spread,
+                z_exact,
+                k.out_sigma,
+                z_out,
+                negative,
+                k.limits,
+                self.quantise,
+                ws.out,
+                rescales,
+                scales,
+                y,
+            )
         codes = ws.out if phases == 2 else ws.out_full
         dac_codes = [ws.stack] if ws.tail is None else [ws.stack, ws.tail]
         reads = k.reads.copy()

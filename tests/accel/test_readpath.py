@@ -254,49 +254,121 @@ KERNEL_CASES = {
 }
 
 
+def assert_reads_agree(name, dtype, layer, x, compiled, stacked):
+    """Outputs y (B, n_out) and ledgers of the same reads through a compiled path and the
+    stacked path (the same noise draws): the same outputs but for summation order (one ADC
+    code at most, and only rarely), the same event counts, the same array energy to
+    rounding. ``x`` holds the inputs of the reads, one after another."""
+    (y_compiled, ledger_compiled), (y_stacked, ledger_stacked) = compiled, stacked
+    config = layer.config
+    tight = 1e-9 if dtype == "float64" else 1e-5
+    unit = max(tile.unit_a.max() for row in layer.tiles for tile in row)
+    code = layer.k_s_inv / config.dac.dac_v_max * unit
+    scale = np.maximum(np.abs(x).max(axis=1, keepdims=True), 1)
+    assert np.all(np.abs(y_compiled - y_stacked) <= len(layer.row_slices) * code * scale * 1.001)
+    assert np.mean(np.isclose(y_compiled, y_stacked, rtol=tight, atol=tight)) > 0.995
+    assert ledger_compiled.events == ledger_stacked.events
+    for component, energy in ledger_stacked.energy_j.items():
+        assert ledger_compiled.energy_j[component] == pytest.approx(energy, rel=tight, abs=0)
+    if name == "saturating":
+        assert ledger_compiled.events["adc_saturated"] > 0
+    if name.startswith("two_phase"):
+        reads, samples = ledger_compiled.events["array_reads"], len(y_compiled)
+        assert samples * layer.n_tiles < reads < 2 * samples * layer.n_tiles  # some 2nd phases
+
+
+def spied(monkeypatch, name):
+    """Replace ``accel.readpath``'s kernel ``name`` by a wrapper; returns the batch sizes
+    it was called with (its first argument's length, or the batch argument)."""
+    kernel = getattr(readkernel, name)
+    calls = []
+
+    def counted(*args):
+        first = args[0]
+        calls.append(first if isinstance(first, int) else first.shape[0])
+        return kernel(*args)
+
+    monkeypatch.setattr(readpath, name, counted)
+    return calls
+
+
+def read_layer(w, b, config, batches, x):
+    """A fresh layer (seeded programming and noise) reading x[:k] for each k of
+    ``batches``: the outputs, one read after another, and the ledger."""
+    generator = torch.Generator().manual_seed(7)
+    layer = TiledCrossbar(w, b, config, rng=np.random.default_rng(0), generator=generator)
+    ledger = Ledger()
+    outputs = [layer.matvec(x[:k], ledger) for k in batches]
+    return (np.concatenate(outputs), ledger), layer
+
+
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("name", sorted(KERNEL_CASES))
 def test_small_batch_kernel_equals_the_stacked_read(name, dtype, monkeypatch):
     """Batches of 1, 3 and SMALL_BATCH through the compiled kernel against the same reads
-    through the stacked products (the same noise draws): the same outputs but for
-    summation order (one ADC code at most, and only rarely), the same event counts, the same
-    array energy to rounding."""
+    through the stacked products (the same noise draws)."""
     w, b, x = layer_problem(n_out=150, n_in=300, batch=readkernel.SMALL_BATCH)
     x[::2] = np.abs(x[::2])  # samples with no second phase to read beside ones with one
     config = TileConfig(**{**KERNEL_CASES[name].__dict__, "dtype": dtype})
-    calls = []
+    batches = (1, 3, readkernel.SMALL_BATCH)
+    calls = spied(monkeypatch, "read_small")
+    monkeypatch.setattr(readpath, "SMALL_BATCH", readkernel.SMALL_BATCH)
+    compiled, layer = read_layer(w, b, config, batches, x)
+    assert calls == list(batches)  # the kernel read them
+    monkeypatch.setattr(readpath, "SMALL_BATCH", -1)
+    monkeypatch.setattr(readpath, "FUSED", False)
+    stacked, _ = read_layer(w, b, config, batches, x)
+    assert len(calls) == len(batches)  # the stacked products read these
+    inputs = np.concatenate([x[:k] for k in batches])
+    assert_reads_agree(name, dtype, layer, inputs, compiled, stacked)
 
-    def counted(*args):
-        calls.append(args[0].shape[0])
-        return readkernel.read_small(*args)
 
-    def run(small_batch: int):
-        monkeypatch.setattr(readpath, "SMALL_BATCH", small_batch)
-        generator = torch.Generator().manual_seed(7)
-        layer = TiledCrossbar(w, b, config, rng=np.random.default_rng(0), generator=generator)
-        ledger = Ledger()
-        outputs = [layer.matvec(x[:k], ledger) for k in (1, 3, readkernel.SMALL_BATCH)]
-        return np.concatenate(outputs), ledger, layer
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("name", sorted(KERNEL_CASES))
+def test_large_batch_fused_passes_equal_the_stacked_read(name, dtype, monkeypatch):
+    """Batches above SMALL_BATCH through the compiled passes around the BLAS products
+    (:func:`accel.readkernel.convert_inputs`, :func:`~accel.readkernel.convert_outputs`)
+    against the same reads through numpy's element-wise passes (the same products, the same
+    noise draws)."""
+    batch = readkernel.SMALL_BATCH + 24
+    w, b, x = layer_problem(n_out=150, n_in=300, batch=batch)
+    x[::2] = np.abs(x[::2])  # samples with no second phase to read beside ones with one
+    config = TileConfig(**{**KERNEL_CASES[name].__dict__, "dtype": dtype})
+    batches = (readkernel.SMALL_BATCH + 1, batch)
+    inputs_calls = spied(monkeypatch, "convert_inputs")
+    outputs_calls = spied(monkeypatch, "convert_outputs")
+    small_calls = spied(monkeypatch, "read_small")
+    fused, layer = read_layer(w, b, config, batches, x)
+    assert inputs_calls == outputs_calls == list(batches)  # the fused passes read them
+    monkeypatch.setattr(readpath, "FUSED", False)
+    stacked, _ = read_layer(w, b, config, batches, x)
+    assert len(outputs_calls) == len(batches) and not small_calls  # numpy's passes read these
+    inputs = np.concatenate([x[:k] for k in batches])
+    assert_reads_agree(name, dtype, layer, inputs, fused, stacked)
 
-    monkeypatch.setattr(readpath, "read_small", counted)
-    y_kernel, ledger_kernel, layer = run(readkernel.SMALL_BATCH)
-    assert calls == [1, 3, readkernel.SMALL_BATCH]  # the kernel read them
-    y_stacked, ledger_stacked, _ = run(-1)
-    assert len(calls) == 3  # the stacked products read these
-    tight = 1e-9 if dtype == "float64" else 1e-5
-    unit = max(tile.unit_a.max() for row in layer.tiles for tile in row)
-    code = layer.k_s_inv / config.dac.dac_v_max * unit
-    scale = np.maximum(np.abs(np.concatenate([x[:1], x[:3], x])).max(axis=1, keepdims=True), 1)
-    assert np.all(np.abs(y_kernel - y_stacked) <= len(layer.row_slices) * code * scale * 1.001)
-    assert np.mean(np.isclose(y_kernel, y_stacked, rtol=tight, atol=tight)) > 0.995
-    assert ledger_kernel.events == ledger_stacked.events
-    for component, energy in ledger_stacked.energy_j.items():
-        assert ledger_kernel.energy_j[component] == pytest.approx(energy, rel=tight, abs=0)
-    if name == "saturating":
-        assert ledger_kernel.events["adc_saturated"] > 0
-    if name.startswith("two_phase"):
-        reads, samples = ledger_kernel.events["array_reads"], len(y_kernel)
-        assert samples * layer.n_tiles < reads < 2 * samples * layer.n_tiles  # some 2nd phases
+
+def test_fused_passes_read_a_network_as_the_stacked_path_does(monkeypatch):
+    """bench_crossbar's case at batch 1024 (two row blocks per layer, a bias row alone on
+    the last, exact and output noise together, float32): the same Q values, bit for bit
+    (the same BLAS products and draws; the passes after them the same operations in the
+    same order), the same events, the array energy to rounding."""
+    rng = np.random.default_rng(4)
+    model = [(rng.uniform(-1, 1, (128, 200)), rng.uniform(-1, 1, 128))]
+    model.append((rng.uniform(-1, 1, (6, 128)), rng.uniform(-1, 1, 6)))
+    x = rng.uniform(-1, 1, (1024, 200))
+    config = TileConfig(mapping=MappingConfig(levels=64), dtype="float32").with_crossbar(
+        read_sigma_c2c=0.02, out_noise=0.02
+    )
+    calls = spied(monkeypatch, "convert_outputs")
+    fused = MemristiveMLP(model, config, seed=3).forward(x)
+    assert calls == [1024, 1024]
+    monkeypatch.setattr(readpath, "FUSED", False)
+    stacked = MemristiveMLP(model, config, seed=3).forward(x)
+    assert len(calls) == 2
+    assert fused.q.tobytes() == stacked.q.tobytes()
+    assert fused.ledger.events == stacked.ledger.events
+    for component, energy in stacked.ledger.energy_j.items():
+        assert fused.ledger.energy_j[component] == pytest.approx(energy, rel=1e-6, abs=0)
 
 
 def test_a_read_takes_rescale_and_out_together():
