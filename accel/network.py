@@ -265,8 +265,7 @@ class MemristiveMLP:
             if k + 1 < len(self.layers):
                 following = self.layers[k + 1].input_buffer(batch)
                 out = following[:, : layer.n_out]
-                layer.run(h, bill, out)
-                np.maximum(out, 0.0, out=out)  # the digital ReLU
+                layer.run(h, bill, out, relu=True)  # the digital ReLU, on the read's output
                 h = following
             else:
                 out = np.empty((batch, layer.n_out), dtype=h.dtype)

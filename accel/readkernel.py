@@ -23,9 +23,10 @@ The equations are those of :mod:`accel.readpath`, in the same order and in the r
 DAC codes c = rint(n·max(±x/s, 0)) (two-phase) or rint(n·x/s) (bipolar),
 a = Σ_i c_i·M_ij, a += √(Σ_i c_i²·Q_ij)·z, a += s_j·z' (second phases only for the samples
 that read them), saturation counted against the TIA and ADC limits and clipped, rint, phases
-subtracted, y = s_b·Σ_n a_n·k_n; array energy Σ_i e_i·Σ_p Σ_b c_pbi² (float64) or
-Σ_p c_pᵀ·S·c_p (float64). The normals z, z' are drawn by the caller from the read path's
-torch generator, in the order :meth:`~accel.readpath.ReadPath.read` draws them, so the noise
+subtracted, y = s_b·Σ_n a_n·k_n (and max(y, 0), a hidden layer's ReLU, on request); array
+energy Σ_i e_i·Σ_p Σ_b c_pbi² (float64) or Σ_p c_pᵀ·S·c_p (float64). The normals z, z' are
+drawn by the caller from the read path's torch generator, in the order
+:meth:`~accel.readpath.ReadPath.read` draws them, so the noise
 stream is the same on every path.
 
 What differs from the stacked path is the order of sums: the products' in
@@ -106,6 +107,8 @@ def convert_inputs(
         r_n = tail_rows if is_tail else rows
         base = n * rows
         sums = code_sums[n]
+        codes = tail if is_tail else stack[n]
+        squared = (squares_tail if is_tail else squares[n]) if has_squares else codes
         reads[n] = batch
         for b in range(batch):
             inputs = x[b, base : base + r_n]
@@ -115,7 +118,7 @@ def convert_inputs(
                 reads[n] += 1
             for p in range(phases):
                 row = p * batch + b
-                c = tail[row] if is_tail else stack[n, row]
+                c = codes[row]
                 if has_scale:
                     _quotient(c, inputs, scale[b, 0])
                 else:
@@ -125,7 +128,7 @@ def convert_inputs(
                 if codes_per_sign:
                     _round_codes(c, n_codes)
                 if has_squares:
-                    _product(squares_tail[row] if is_tail else squares[n, row], c, c)
+                    _product(squared[row], c, c)
                 if has_source:
                     energy += _quadratic_form(c, source[n])
                 else:
@@ -197,6 +200,7 @@ def convert_outputs(
     rescale: np.ndarray,
     scale: np.ndarray,
     y: np.ndarray,
+    relu: bool,
 ) -> tuple[int, int]:
     """The products ``a`` (n_r, P·B, n_out) [codes] to ADC codes, in place, in one pass.
 
@@ -211,7 +215,8 @@ def convert_outputs(
     (n_r, B, n_out) (with one they stay in ``a``). With a non-empty ``rescale`` k
     (n_r, 1, n_out), the layer's output y_bj = s_b·Σ_n a_nbj·k_nj (the digital rescaling
     and partial sums, in that order; ``scale`` (B, 1) s_b, empty: 1) goes into ``y``
-    (B, n_out). Returns the TIA- and ADC-saturated output counts.
+    (B, n_out), with ``relu`` as max(y_bj, 0) (the next layer's digital ReLU). Returns the
+    TIA- and ADC-saturated output counts.
     """
     n_blocks = a.shape[0]
     has_variance = spread.size > 0
@@ -222,7 +227,8 @@ def convert_outputs(
     # Counts per column (vectorised over columns), summed at the end: int32 holds any count
     # of a batch that fits in memory (at most n_r·P·B per column).
     counts = np.zeros((2, a.shape[2]), dtype=np.int32)
-    total = np.empty(a.shape[2], dtype=y.dtype)
+    total = np.zeros(a.shape[2], dtype=y.dtype)
+    zero = total[0]  # in y's dtype
     for b in range(batch):
         for n in range(n_blocks):
             for p in range(phases):
@@ -240,6 +246,8 @@ def convert_outputs(
                 _add_product(total, codes[n, b], rescale[n, 0])
             if has_scale:
                 _scale(total, scale[b, 0])
+            if relu:
+                _positive_part(total, False, zero)
             for j in range(total.size):  # y may be a strided view, whose rows do not vectorise
                 y[b, j] = total[j]
     return int(counts[0].sum()), int(counts[1].sum())
@@ -310,11 +318,17 @@ def _scale(v: np.ndarray, factor: float) -> None:
 
 @_row_kernel
 def _abs_peak(v: np.ndarray) -> float:
-    """max_i |v_i|."""
-    peak = abs(v[0])
-    for i in range(1, v.size):
-        peak = max(peak, abs(v[i]))
-    return peak
+    """max_i |v_i| (of four interleaved running maxima: the same maximum, without one long
+    chain of dependent comparisons)."""
+    p0 = p1 = p2 = p3 = abs(v[0])
+    quads = v.size // 4
+    for k in range(quads):
+        i = 4 * k
+        p0, p1 = max(p0, abs(v[i])), max(p1, abs(v[i + 1]))
+        p2, p3 = max(p2, abs(v[i + 2])), max(p3, abs(v[i + 3]))
+    for i in range(4 * quads, v.size):
+        p0 = max(p0, abs(v[i]))
+    return max(max(p0, p1), max(p2, p3))
 
 
 @_row_kernel
@@ -407,6 +421,7 @@ def read_small(
     reads: np.ndarray,
     rescale: np.ndarray,
     y: np.ndarray,
+    relu: bool,
 ) -> tuple[float, int, int]:
     """Read x (B, n_rows) over its scale (B, 1) through a layer in one call:
     :func:`convert_inputs`, :func:`small_products`, :func:`convert_outputs` (their
@@ -463,5 +478,6 @@ def read_small(
         rescale,
         scale,
         y,
+        relu,
     )
     return energy, tia_saturated, adc_saturated

@@ -478,6 +478,7 @@ class ReadPath:
         rescale: FloatArray | None = None,
         out: FloatArray | None = None,
         abs_max: bool = False,
+        relu: bool = False,
     ) -> Read:
         """Read inputs x (B, n_rows) over their scale (B, 1) (:meth:`dac`): ADC codes
         (n_r, B, n_out), energy and counts. The codes are valid until the next read.
@@ -487,7 +488,8 @@ class ReadPath:
 
         With ``rescale`` k (n_r, 1, n_out), the codes' factor to the layer's output, the
         layer's output y_bj = s_b·Σ_n a_nbj·k_nj is written into ``out`` (B, n_out) (the
-        returned codes may then hold a_nbj·k_nj instead); give both or neither.
+        returned codes may then hold a_nbj·k_nj instead); give both or neither. With ``relu``
+        ``out`` receives max(y_bj, 0) instead (the digital ReLU of a hidden layer).
 
         Batches of up to :data:`accel.readkernel.SMALL_BATCH` samples are read by one
         compiled call (:func:`accel.readkernel.read_small`, the same equations) unless the
@@ -496,7 +498,7 @@ class ReadPath:
             raise ValueError("rescale and out go together: give both or neither")
         batch = x.shape[0]
         if not self.serial_bits and (batch <= SMALL_BATCH or FUSED):
-            return self._read_compiled(x, scale, rescale, out, abs_max)
+            return self._read_compiled(x, scale, rescale, out, abs_max, relu)
         if abs_max:
             if self._magnitudes.shape != x.shape:
                 self._magnitudes = np.empty(x.shape, self.dtype)
@@ -536,6 +538,8 @@ class ReadPath:
                 out += partial
             if scale is not None:
                 out *= scale
+            if relu:
+                np.maximum(out, 0.0, out=out)
         return Read(a, reads, energy, tia_saturated, adc_saturated, codes)
 
     def _draw(self, ws: _Workspace) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
@@ -559,6 +563,7 @@ class ReadPath:
         rescale: FloatArray | None,
         out: FloatArray | None,
         abs_max: bool,
+        relu: bool,
     ) -> Read:
         """:meth:`read` through the kernels of :mod:`accel.readkernel`: a batch of up to
         :data:`accel.readkernel.SMALL_BATCH` samples in one call
@@ -608,6 +613,7 @@ class ReadPath:
                 k.reads,
                 rescales,
                 y,
+                relu,
             )
         else:
             squares, squares_tail = k.empty_3d, k.empty_2d
@@ -652,6 +658,7 @@ class ReadPath:
                 rescales,
                 scales,
                 y,
+                relu,
             )
         codes = ws.out if phases == 2 else ws.out_full
         dac_codes = [ws.stack] if ws.tail is None else [ws.stack, ws.tail]

@@ -337,8 +337,10 @@ class TiledCrossbar:
                 self._inputs[:, self.n_rows - 1] = 1.0
         return self._inputs
 
-    def run(self, inputs: FloatArray, ledger: Ledger, out: FloatArray) -> None:
-        """The layer without input checks: y = W·x + b into ``out``; charges ``ledger``.
+    def run(self, inputs: FloatArray, ledger: Ledger, out: FloatArray, relu: bool = False) -> None:
+        """The layer without input checks: y = W·x + b into ``out`` (max(y, 0) with
+        ``relu``, the digital ReLU of a hidden layer, which the caller charges); charges
+        ``ledger``.
 
         Parameters
         ----------
@@ -351,20 +353,23 @@ class TiledCrossbar:
         out : ndarray, shape (B, n_out)
             Receives y (may be a view, such as the next layer's :meth:`input_buffer`).
         """
-        raw, clipped = self._forward(self.read_path, inputs, out)
+        raw, clipped = self._forward(self.read_path, inputs, out, relu)
         disturbed = 0
         if self.config.crossbar.read_disturb:
             disturbed = self._disturb(self.read_path.blocks(raw.dac_codes))
         counts = (clipped, raw.tia_saturated, raw.adc_saturated, disturbed)
         self._charge(ledger, inputs.shape[0], raw.reads, raw.energy_j, counts)
 
-    def _forward(self, path: ReadPath, inputs: FloatArray, out: FloatArray) -> tuple[Read, int]:
-        """Normalise, read through ``path``, rescale and sum the row blocks into ``out``;
-        return the read and the inputs the DACs clipped."""
+    def _forward(
+        self, path: ReadPath, inputs: FloatArray, out: FloatArray, relu: bool = False
+    ) -> tuple[Read, int]:
+        """Normalise, read through ``path``, rescale and sum the row blocks into ``out``
+        (with ``relu``, max(·, 0) of them); return the read and the inputs the DACs
+        clipped."""
         if self.config.input_scaling == "abs_max":
-            return path.read(inputs, None, self._rescale, out, abs_max=True), 0
+            return path.read(inputs, None, self._rescale, out, abs_max=True, relu=relu), 0
         scale, clipped = self._normalise(inputs)
-        return path.read(inputs, scale, self._rescale, out), clipped
+        return path.read(inputs, scale, self._rescale, out, relu=relu), clipped
 
     def _disturb(self, codes: list[FloatArray]) -> int:
         """Read disturb of the DAC codes read, per row block (P·B, r_n), on every tile; the
