@@ -44,11 +44,19 @@ identical, which no per-read model has.
 Normals come from one ``torch.Generator`` (:func:`noise_generator`), drawn per layer read as
 one float32 ``[n_r, P·B, n_out]`` tensor (P phases, B samples; torch's vectorised Box–Muller is
 several times faster than numpy's; a float64 read promotes them, their own rounding, ~6e-8
-relative, far below any read-noise σ). The rest is numpy on arrays kept per batch size: one
-stacked product per layer keeps the Python work per layer, not per tile. Batches of up to
+relative, far below any read-noise σ), the exact noise's first, then the output noise's, into
+buffers kept per batch size. The products are numpy's stacked BLAS products on arrays kept per
+batch size: one stacked product per layer keeps the Python work per layer, not per tile. What
+comes before and after them is compiled (:mod:`accel.readkernel`, numba): batches of up to
 :data:`accel.readkernel.SMALL_BATCH` samples, where per-call overhead rather than arithmetic
-sets the time, are read by one compiled call (:func:`accel.readkernel.read_small`: the same
-equations in the same order, the same draws).
+sets the time, are read whole by one call (:func:`accel.readkernel.read_small`, the products
+as loops); larger ones by :func:`accel.readkernel.convert_inputs` (DAC codes, their squares,
+the array energy), the BLAS products, and :func:`accel.readkernel.convert_outputs` (noise,
+saturation, clipping, rounding, phase subtraction, rescaled partial sums and the hidden
+layers' ReLU in one pass over the outputs). Both are the equations below in the same order,
+with the same draws. With :data:`FUSED` off — and always for a bit-serial DAC — large batches
+take numpy's element-wise passes instead (the stacked path, :meth:`ReadPath.read`'s own code,
+which the tests hold the compiled passes to).
 
 Clipping is checked first against the tightest limit of the layer, min L_j, and the TIA and ADC
 limits are only compared column by column when some output exceeds it; the counts are the
@@ -58,8 +66,10 @@ which the worst-case input of a calibrated ADC does — is not saturation.
 
 The array energy of a read is t_read·Σ_b Σ_i v_bi²·Σ_k G_ik (or t_read·Σ_b v_bᵀ·S·v_b with the
 source matrix S of a resistive network, in float64), the sums over k taken over every device of
-the row block's tiles: per sample in the read's dtype (float32: within ~1e-6 relative), summed
-over the batch in float64. With a bit-serial DAC the m per-bit reads each drive 0 or
+the row block's tiles. The stacked path sums it per sample in the read's dtype (float32: within
+~1e-6 relative) and over the batch in float64; the compiled passes sum Σ_b c_bi² per array row
+in float64 (exact for integer DAC codes) and weight those by the rows' Σ_k G_ik. With a
+bit-serial DAC the m per-bit reads each drive 0 or
 ±v_max = ±Δv·(2^m − 1), so the energy is t_read·v_max²·Σ_b Σ_i popcount(|c_bi|)·Σ_k G_ik (or
 Σ over the bits of the pulse patterns' pᵀ·S·p); the read's numerics stay those of one multi-bit
 read (see :mod:`accel.peripherals`).

@@ -25,9 +25,14 @@ levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, 
   with 8-bit converters and 1 % read noise, at batch 1 and 3 (the goal: at most the
   environment's own per-step time in ``bench_cosim``'s breakdown, which this benchmark does
   not measure);
-* the compiled small-batch read (:mod:`accel.readkernel`) against the stacked products of the
-  same 128→128 layer at batch 1 to 64 (``kernel_speedup_b{B}``, stacked time over kernel
-  time: where it falls below 1 is the crossover ``SMALL_BATCH`` must stay under);
+* the compiled small-batch read (:mod:`accel.readkernel`) against the large-batch path (the
+  stacked products between compiled passes) of the same 128→128 layer at batch 1 to 64
+  (``kernel_speedup_b{B}``, large-batch time over kernel time: where it falls below 1 is the
+  crossover ``SMALL_BATCH`` must stay under);
+* the compiled passes around the BLAS products at batch 1024 (:mod:`accel.readkernel`)
+  against numpy's element-wise passes over the same products (``fused_speedup_b1024``:
+  stacked time over fused time for the float32 ``exact`` forward, and
+  ``fused_speedup_b1024_output_noise`` for the ``output`` one);
 * the ledger's energy and latency per inference beside the digital baseline's.
 
 Both numpy (OpenBLAS) and torch are held to one thread, so the ratios compare like with like
@@ -188,13 +193,14 @@ def cosim_step(figures: dict[str, Any], repeats: tuple[int, int]) -> None:
 
 
 #: Batch sizes at which the small-batch kernel is timed against the stacked products.
-KERNEL_BATCHES = (1, 4, 16, 32, 64)
+KERNEL_BATCHES = (1, 4, 8, 16, 32, 64)
 
 
 def kernel_crossover(figures: dict[str, Any], repeats: tuple[int, int]) -> None:
-    """The compiled small-batch read (:mod:`accel.readkernel`) against the stacked products
-    of the same layer, per batch size: the ratio stacked/kernel (> 1: the kernel is faster),
-    which :data:`accel.readkernel.SMALL_BATCH` must stay below the crossover of."""
+    """The compiled small-batch read (:mod:`accel.readkernel`) against the large-batch path
+    (stacked products between compiled passes) of the same layer, per batch size: the ratio
+    stacked/kernel (> 1: the kernel is faster), which :data:`accel.readkernel.SMALL_BATCH`
+    must stay below the crossover of."""
     from accel import readkernel, readpath
 
     rng = np.random.default_rng(3)
@@ -218,6 +224,33 @@ def kernel_crossover(figures: dict[str, Any], repeats: tuple[int, int]) -> None:
                   f"{times['stacked'] * 1e6:8.1f} µs → stacked/kernel = {ratio:.2f}×")  # fmt: skip
     finally:
         readpath.SMALL_BATCH = readkernel.SMALL_BATCH
+
+
+def fused_passes(
+    figures: dict[str, Any], nets: dict[str, MemristiveMLP], repeats: tuple[int, int]
+) -> None:
+    """Batch 1024 through the compiled passes (``accel.readpath.FUSED``) against the same
+    forward through numpy's element-wise passes, per network: stacked time over fused
+    time."""
+    from accel import readpath
+
+    x = np.random.default_rng(4).uniform(-1, 1, (1024, SIZES[0]))
+
+    def forward(net: MemristiveMLP, fused: bool) -> None:
+        readpath.FUSED = fused
+        try:
+            net.forward(x)
+        finally:
+            readpath.FUSED = True
+
+    print("compiled passes against numpy's element-wise passes, batch 1024:")
+    for key, net in nets.items():
+        paths = {"fused": True, "stacked": False}
+        times = timed({p: lambda f=f, net=net: forward(net, f) for p, f in paths.items()}, *repeats)
+        ratio = times["stacked"] / times["fused"]
+        figures[key] = ratio
+        print(f"  {key}: fused {times['fused'] * 1e3:.3f} ms, stacked "
+              f"{times['stacked'] * 1e3:.3f} ms → stacked/fused = {ratio:.2f}×")  # fmt: skip
 
 
 def main() -> None:
@@ -316,6 +349,8 @@ def main() -> None:
     figures["aihwkit"] = aihwkit_status
     cosim_step(figures, repeats_small)
     kernel_crossover(figures, repeats_small)
+    fused = {"fused_speedup_b1024": nets["float32"], "fused_speedup_b1024_output_noise": output_net}
+    fused_passes(figures, fused, repeats_large)
     print("goals (issue #15), measured ratio against the goal:")
     for key, goal in GOALS.items():
         figures[f"goal_{key}"] = goal
