@@ -215,7 +215,7 @@ def convert_outputs(
     (n_r, B, n_out) (with one they stay in ``a``). With a non-empty ``rescale`` k
     (n_r, 1, n_out), the layer's output y_bj = s_b·Σ_n a_nbj·k_nj (the digital rescaling
     and partial sums, in that order; ``scale`` (B, 1) s_b, empty: 1) goes into ``y``
-    (B, n_out), with ``relu`` as max(y_bj, 0) (the next layer's digital ReLU). Returns the
+    (B, n_out), with ``relu`` as max(y_bj, 0) (a hidden layer's digital ReLU). Returns the
     TIA- and ADC-saturated output counts.
     """
     n_blocks = a.shape[0]
