@@ -209,7 +209,7 @@ def kernel_crossover(figures: dict[str, Any], repeats: tuple[int, int]) -> None:
         read_sigma_c2c=READ_NOISE
     )
     layer = TiledCrossbar(w, b, config, rng=np.random.default_rng(0))
-    print(f"small-batch kernel against the stacked products, one 128→128 layer "
+    print(f"small-batch kernel against the large-batch path, one 128→128 layer "
           f"(SMALL_BATCH = {readkernel.SMALL_BATCH}):")  # fmt: skip
     try:
         for batch in KERNEL_BATCHES:
