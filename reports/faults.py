@@ -1,10 +1,11 @@
 """``faults_sweep.csv``: M-DQN success, path length and inference energy against stuck-at rate.
 
 Drawn from one or more ``python -m cosim.sweep`` folders (``--sweep DIR`` of
-``reports.build``; the bundled sweeps ``mdqn-stuck-at``, ``mdqn-stuck-at-small``,
-``mdqn-mitigations-small`` and ``mdqn-spread-adc-small``), each
-holding ``sweep.csv`` with one row per point (a seed = one chip instance and its world, one
-episode). A point's mitigation is named from its fields
+``reports.build``; the bundled ``mdqn-stuck-at*`` and ``mdqn-spread-adc*`` sweeps and
+``mdqn-mitigations-small``), each holding ``sweep.csv`` with one row per point (a seed = one
+chip instance and its world, one episode). A sweep at fixed stuck-at rates (one that
+sweeps the spread or the ADC bits) has no rate columns: its rates are read from a finished
+point's summary.json, like a mitigation field (below). A point's mitigation is named from its fields
 
 ===================================  ==========================  ===========================
 ``accelerator.fault_aware``          ``accelerator.repair``      mitigation
@@ -102,8 +103,6 @@ POLICY_RATE_COLUMN = "policy_stuck_on_rate_pct"
 REQUIRED = (
     "seed",
     "status",
-    RATE_ON,
-    RATE_OFF,
     "success_rate",
     "mean_path_m_success",
     "inference_energy_per_step_j",
@@ -225,6 +224,9 @@ def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
     for folder in folders:
         frame = read_sweep_csv(folder, REQUIRED)
         frame["run"] = "evaluated" if EPISODES_RUN in frame else "flown"
+        for column in (RATE_ON, RATE_OFF):  # a spread or ADC sweep at fixed stuck-at rates
+            if column not in frame:
+                frame[column] = float(_fixed_value(Path(folder), frame, column, None))
         if LINE_R not in frame:
             frame[LINE_R] = _fixed_value(Path(folder), frame, LINE_R, np.nan)
         for column, default in MITIGATION_FIELDS.items():
@@ -330,8 +332,9 @@ def _binomial(part: pd.DataFrame, rate: float) -> tuple[float, float]:
 def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     """``faults_sweep``: the three metrics against the stuck-at-Ron rate, one line per
     mitigation, error bars the 95 % intervals; one legend for the three panels, below them,
-    naming what tells the lines apart (what they all share is the figure's title), with N the
-    chips of the line's points (range over them)."""
+    naming what tells the lines apart (what they all share is the figure's title, with the
+    stuck-at rates when the x axis is another), with N the chips of the line's points (range
+    over them)."""
     plt = _plt()
     panels = (
         ("success_rate", "success rate [-]"),
@@ -343,6 +346,9 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     groups = list(frame.groupby(lines, sort=True, dropna=False))
     parts = [_line_parts(dict(zip(lines, key, strict=True))) for key, _ in groups]
     shared = [p for p in parts[0][1:] if all(p in other for other in parts)] if parts else []
+    if x_column != "stuck_on_rate_pct":  # the rates, then, are one pair: say which
+        on, off = frame["stuck_on_rate_pct"].iloc[0], frame["stuck_off_rate_pct"].iloc[0]
+        shared.insert(0, f"{on:g} % stuck at Ron, {off:g} % at Roff")
     columns = 2 if len(groups) > 3 else max(len(groups), 1)
     legend_in = 0.2 * -(-len(groups) // columns) + 0.1  # the legend's rows below the panels
     height_in = 3.4 + legend_in

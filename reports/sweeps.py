@@ -2,10 +2,11 @@
 section each one feeds.
 
 A ``python -m cosim.sweep`` folder holds ``sweep.csv``, one row per point with a column per
-swept field. The section a folder feeds is decided by its content, by the field it sweeps
-(:data:`SECTION_FIELDS`): the stuck-at rate (:mod:`reports.faults`), the decision period
-(:mod:`reports.deadlines`), the sensing mode (:mod:`reports.sensing_modes`) or the training's
-learning rate (:mod:`reports.lr_sweep`, Table 9). Each folder feeds one section.
+swept field. The section a folder feeds is decided by its content, by the fields it sweeps
+(:data:`SECTION_FIELDS`): the stuck-at rate, device spread or ADC resolution
+(:mod:`reports.faults`), the decision period (:mod:`reports.deadlines`), the sensing mode
+(:mod:`reports.sensing_modes`) or the training's learning rate (:mod:`reports.lr_sweep`,
+Table 9). Each folder feeds one section.
 """
 
 from __future__ import annotations
@@ -16,12 +17,12 @@ from pathlib import Path
 
 import pandas as pd
 
-#: Section name -> the swept sweep.csv column that marks a folder as its input.
+#: Section name -> the swept sweep.csv columns, any of which marks a folder as its input.
 SECTION_FIELDS = {
-    "faults": "accelerator.stuck_on_rate",
-    "deadlines": "vehicle.decision_period_s",
-    "sensing": "world.sensing",
-    "lr": "train.lr",
+    "faults": ("accelerator.stuck_on_rate", "accelerator.d2d", "accelerator.adc_bits"),
+    "deadlines": ("vehicle.decision_period_s",),
+    "sensing": ("world.sensing",),
+    "lr": ("train.lr",),
 }
 
 
@@ -72,9 +73,9 @@ def sections_of(folders: Sequence[str | os.PathLike[str]]) -> dict[str, list[str
     grouped: dict[str, list[str]] = {}
     for folder in folders:
         columns = read_sweep_csv(folder).columns
-        kinds = [k for k, field in SECTION_FIELDS.items() if field in columns]
+        kinds = [k for k, fields in SECTION_FIELDS.items() if set(fields) & set(columns)]
         if len(kinds) != 1:
-            fields = " or ".join(SECTION_FIELDS.values())
+            fields = " or ".join(f for group in SECTION_FIELDS.values() for f in group)
             what = "sweeps none" if not kinds else "sweeps more than one"
             raise ValueError(f"--sweep: {folder} {what} of {fields} (one section per sweep)")
         grouped.setdefault(kinds[0], []).append(str(folder))

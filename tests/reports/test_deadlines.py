@@ -219,16 +219,18 @@ def test_bad_folders_are_one_line_errors(tmp_path):
 
 def test_folders_go_to_the_section_of_the_field_they_sweep(tmp_path):
     _sweep_csv(tmp_path / "periods")
-    faults = tmp_path / "faults"
-    faults.mkdir()
-    pd.DataFrame({"seed": [0], "accelerator.stuck_on_rate": [0.0]}).to_csv(faults / "sweep.csv")
-    assert sections_of([tmp_path / "periods", faults]) == {
+    faults = []  # a stuck-at, spread or ADC sweep feeds the faults section
+    for field in ("accelerator.stuck_on_rate", "accelerator.d2d", "accelerator.adc_bits"):
+        faults.append(tmp_path / field)
+        faults[-1].mkdir()
+        pd.DataFrame({"seed": [0], field: [0.0]}).to_csv(faults[-1] / "sweep.csv")
+    assert sections_of([tmp_path / "periods", *faults]) == {
         "deadlines": [str(tmp_path / "periods")],
-        "faults": [str(faults)],
+        "faults": [str(f) for f in faults],
     }
     neither = tmp_path / "neither"
     neither.mkdir()
-    pd.DataFrame({"seed": [0], "accelerator.adc_bits": [4]}).to_csv(neither / "sweep.csv")
+    pd.DataFrame({"seed": [0], "accelerator.tile_rows": [64]}).to_csv(neither / "sweep.csv")
     with pytest.raises(ValueError, match=r"^--sweep: .*neither sweeps none of"):
         sections_of([neither])
     both = pd.read_csv(tmp_path / "periods" / "sweep.csv").assign(
@@ -253,7 +255,7 @@ def test_report_gets_the_section_from_a_decision_period_sweep(tmp_path, report_w
 
 @pytest.mark.integration
 def test_cli_with_a_folder_of_neither_kind_exits_2_in_one_line(tmp_path):
-    pd.DataFrame({"seed": [0], "accelerator.adc_bits": [6]}).to_csv(tmp_path / "sweep.csv")
+    pd.DataFrame({"seed": [0], "accelerator.tile_rows": [64]}).to_csv(tmp_path / "sweep.csv")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run(
         [sys.executable, "-m", "reports.build", "--out", str(tmp_path / "r"), "--quiet",

@@ -448,3 +448,36 @@ def test_line_resistance_is_read_from_the_points_and_zero_is_stated(tmp_path):
     assert section.frame["r_line_ohm"].isna().all()
     assert _line_parts({"mitigation": "naive", "r_line_ohm": 0.0}) == ["naive", "no IR drop"]
     assert _line_parts({"mitigation": "naive", "r_line_ohm": 0.67}) == ["naive"]
+
+
+def test_a_spread_and_adc_sweep_at_fixed_rates_reads_its_rates_from_its_points(
+    tmp_path, monkeypatch
+):
+    """Stuck-at rates fixed by the sweep's [set] are no columns of sweep.csv: they come from a
+    finished point's summary.json, the figure's x axis is the spread and its title names
+    the rates; with no finished point the missing rate is a one-line error."""
+    import json
+
+    rows = [
+        {"seed": s, "id": f"p{s}-{d}-{b}", "accelerator.d2d": d, "accelerator.adc_bits": b,
+         "accelerator.fault_aware": True, "accelerator.repair": "none", "status": "ok",
+         "success_rate": float((s + b) % 2), "mean_path_m_success": 62.0,
+         "inference_energy_per_step_j": 3e-8}
+        for s in range(3) for d in (0.02, 0.1) for b in (4, 8)
+    ]  # fmt: skip
+    (tmp_path / "s").mkdir()
+    pd.DataFrame(rows).to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    point = tmp_path / "s" / "points" / "p1-0.1-8"  # one finished point's summary suffices
+    point.mkdir(parents=True)
+    rates = {"stuck_on_rate": 0.0226, "stuck_off_rate": 0.004375}
+    (point / "summary.json").write_text(json.dumps({"scenario_config": {"accelerator": rates}}))
+    frame = faults_frame(read_sweeps([tmp_path / "s"]))
+    assert len(frame) == 4
+    assert np.allclose(frame["stuck_on_rate_pct"], 2.26)
+    assert np.allclose(frame["stuck_off_rate_pct"], 0.4375)
+    assert figure_axis(frame)[0] == "programming_spread"
+    fig, _ = _drawn_faults_figure(tmp_path / "s", monkeypatch)
+    assert fig._suptitle.get_text().startswith("2.26 % stuck at Ron, 0.4375 % at Roff")
+    (point / "summary.json").unlink()
+    with pytest.raises(ValueError, match=r"^--sweep: .*accelerator\.stuck_on_rate is neither"):
+        read_sweeps([tmp_path / "s"])

@@ -22,6 +22,7 @@ JOINED = {
         "mdqn-stuck-at-chips-repair",
         "mdqn-stuck-at-chips-fi",
     ],
+    "mdqn-spread-adc-chips": ["mdqn-spread-adc-chips"],
 }
 
 
