@@ -23,6 +23,7 @@ JOINED = {
         "mdqn-stuck-at-chips-fi",
     ],
     "mdqn-spread-adc-chips": ["mdqn-spread-adc-chips"],
+    "mdqn-spread-adc-chips-fi": ["mdqn-spread-adc-chips", "mdqn-spread-adc-chips-fi"],
 }
 
 
