@@ -144,6 +144,7 @@ BUNDLED_SWEEPS = (
     "mdqn-spread-adc-small",
     "mdqn-spread-adc-chips",
     "mdqn-spread-adc-chips-fi",
+    "mdqn-ir-drop-chips",
     "table9-lr",
     "sensing-modes",
     "sensing-modes-realistic",

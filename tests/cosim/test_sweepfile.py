@@ -725,3 +725,31 @@ def test_spread_adc_chips_fi_sweep_is_the_spread_adc_sweep_flying_the_distilled_
         twin = plain[(p.seed, p.scenario.accelerator.d2d, p.scenario.accelerator.adc_bits)]
         assert p.scenario.policy.name == "dynamic_fi" and twin.policy.name == "auto"
         assert p.scenario == dataclasses.replace(twin, policy=p.scenario.policy)
+
+
+def test_ir_drop_chips_sweep_is_the_top_rung_with_resistive_wires() -> None:
+    """Each point is the top-rung point of `mdqn-stuck-at-chips` (policy `dynamic`) or of
+    `mdqn-stuck-at-chips-fi` (`dynamic_fi`) of its seed and rates with only the line
+    resistance changed, so its r_line_ohm = 0 twin is already in those folders."""
+    ir = load_sweep("mdqn-ir-drop-chips")
+    twins = {
+        (p.scenario.policy.name, *_chip(p)): p.scenario
+        for name in ("mdqn-stuck-at-chips", "mdqn-stuck-at-chips-fi")
+        for p in load_sweep(name).points
+        if p.scenario.accelerator.spare_cols and p.scenario.accelerator.permute_hidden
+    }
+    assert ir.action == "evaluate" and len(ir.points) == 1200
+    combos = set()
+    for p in ir.points:
+        acc = p.scenario.accelerator
+        twin = twins[(p.scenario.policy.name, *_chip(p))]
+        assert twin.accelerator.r_line_ohm == 0.0 and acc.ir_drop == "exact"
+        expected = dataclasses.replace(twin.accelerator, r_line_ohm=acc.r_line_ohm)
+        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
+        combos.add((p.scenario.policy.name, acc.stuck_on_rate, acc.r_line_ohm))
+    assert combos == {
+        (policy, rate, r)
+        for policy in ("auto", "dynamic_fi")
+        for rate in (0.0226, 0.0904)
+        for r in (0.67, 2.5, 5.0)
+    }
