@@ -542,6 +542,9 @@ class Link:
                 data = transport.recv(wait)
                 if data is not None:
                     self._receive(data)
+                    result = until()
+                    if result is not None:
+                        return result
             elif self._delayed:
                 time.sleep(wait)
             else:

@@ -253,12 +253,13 @@ def telemetry_intervals(scenario: Scenario) -> dict[int, float | None]:
     streams): what the decision chain and the accounts read, when they read it.
 
     LOCAL_POSITION_NED every stream tick (the static-obstacle check reads every tick's
-    flown position); ATTITUDE, GLOBAL_POSITION_INT and NAMED_VALUE_FLOAT (propulsion power
-    and energy) every decision period, at the ends of the steps, where the rows read them:
-    the energy is the FMU's integral at its own step, so reading it once a decision loses
-    nothing. SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE and HOME_POSITION off: nothing
-    reads them (HEARTBEAT stays at 1 Hz). A step that ends early (a crash at a stream tick)
-    asks for the whole bundle at that tick (:meth:`cosim.link.Link.sync`).
+    flown position); NAMED_VALUE_FLOAT (propulsion power and energy) every decision period,
+    at the ends of the steps, where the rows read them (``CoSimulation.row_parts``): the energy is
+    the FMU's integral at its own step, so reading it once a decision loses nothing.
+    ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE and
+    HOME_POSITION off: nothing reads them (HEARTBEAT stays at 1 Hz; an episode's start and
+    :meth:`cosim.link.Link.sync` still bring the whole bundle). A step that ends early (a
+    crash at a stream tick) asks for the whole bundle at that tick.
     """
     from cosim import mavlink as ml
 
@@ -266,9 +267,9 @@ def telemetry_intervals(scenario: Scenario) -> dict[int, float | None]:
     v = scenario.vehicle
     return {
         d.MAVLINK_MSG_ID_LOCAL_POSITION_NED: v.setpoint_period_s,
-        d.MAVLINK_MSG_ID_ATTITUDE: v.decision_period_s,
-        d.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: v.decision_period_s,
         d.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: v.decision_period_s,
+        d.MAVLINK_MSG_ID_ATTITUDE: None,
+        d.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: None,
         d.MAVLINK_MSG_ID_SYS_STATUS: None,
         d.MAVLINK_MSG_ID_BATTERY_STATUS: None,
         d.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: None,
@@ -395,6 +396,24 @@ class _Decision:
     """Stream ticks after the step's start before the setpoint is streamed."""
 
 
+def _streamed_at(
+    tick: int,
+    n_ticks: int,
+    pending: list[_Decision],
+    streamed: tuple[float, float, float],
+    streamed_step: int,
+) -> tuple[tuple[float, float, float], int]:
+    """The setpoint streamed at stream tick ``tick`` and the decision it came from: the
+    newest of those due by then (decision k at tick k·N + its delay, N = ``n_ticks``), else
+    ``streamed`` (from ``streamed_step``) still; the due decisions leave ``pending`` (an older
+    one than streamed is dropped)."""
+    for due in [p for p in pending if p.step * n_ticks + p.delay_ticks <= tick]:
+        pending.remove(due)
+        if due.step > streamed_step:
+            streamed, streamed_step = due.target, due.step
+    return streamed, streamed_step
+
+
 @dataclass
 class RunResult:
     """What a run produced (the rows the writers turn into files)."""
@@ -464,6 +483,15 @@ class CoSimulation:
         self.stream_s = scenario.vehicle.setpoint_period_s
         self.ticks_per_step = round(self.period_s / self.stream_s)
         self.fixed_latency_s = sensing_latency_s(scenario) + scenario.link.setpoint_latency_s
+        #: Whether every decision's latency (this fixed part + an inference latency >= 0)
+        #: puts its setpoint after its step's first stream tick: then that tick streams an
+        #: earlier decision's setpoint, and is sent before the decision is made.
+        self.first_tick_early = math.ceil(round(self.fixed_latency_s / self.stream_s, 9)) >= 1
+        from cosim import mavlink as ml
+
+        #: The telemetry parts a step's row reads at the step's end besides the position
+        #: (:class:`cosim.link.Telemetry` names): propulsion power and energy.
+        self.row_parts = frozenset((ml.POWER_NAME, ml.ENERGY_NAME))
 
     def run(self) -> RunResult:
         """Fly every episode; a Ctrl-C ends the run after the episodes already finished."""
@@ -527,6 +555,13 @@ class CoSimulation:
 
         step_began = time.perf_counter()
         for step in range(self.scenario.max_steps):
+            energy_before = telemetry.energy_j
+            first_tick = step * n_ticks
+            if self.first_tick_early:  # the vehicle flies it while the accelerator runs
+                streamed, streamed_step = _streamed_at(
+                    first_tick, n_ticks, pending, streamed, streamed_step
+                )
+                link.begin_step(*streamed)
             t0 = time.perf_counter()
             inference = self.engine.infer(obs)
             host_inference_s.append(time.perf_counter() - t0)
@@ -538,23 +573,25 @@ class CoSimulation:
                 target_cell = cell  # the companion never commands out of the airspace
             latency = self.fixed_latency_s + inference.latency_s
             delay = math.ceil(round(latency / self.stream_s, 9))
+            if self.first_tick_early and delay < 1:
+                raise RuntimeError(f"a decision latency of {latency} s is not > 0")
             decision = _Decision(
                 step, action, setpoint_ned(target_cell, self.cell_m), inference, latency, delay
             )
             pending.append(decision)
-            energy_before = telemetry.energy_j
             crashed = False
-            for tick in range(step * n_ticks, (step + 1) * n_ticks):
-                for due in [p for p in pending if p.step * n_ticks + p.delay_ticks <= tick]:
-                    pending.remove(due)
-                    if due.step > streamed_step:
-                        streamed, streamed_step = due.target, due.step
-                telemetry = link.step(*streamed)
+            for tick in range(first_tick, first_tick + n_ticks):
+                if tick != first_tick or not self.first_tick_early:
+                    streamed, streamed_step = _streamed_at(
+                        tick, n_ticks, pending, streamed, streamed_step
+                    )
+                    link.begin_step(*streamed)
+                telemetry = link.end_step()
                 flown_cell = voxel_of(telemetry.position, self.cell_m)
                 if world.in_bounds(flown_cell) and world.occupancy[flown_cell]:
                     crashed = True  # inside a static obstacle: the flight ends here
                     break
-            if not telemetry.complete:  # ended between decision-rate reports: ask for them
+            if telemetry.stale & self.row_parts:  # ended between decision-rate reports: ask
                 telemetry = link.sync()
             obs, reward, terminated, truncated, info = env.step_flown(
                 action, world_position(telemetry.position)
