@@ -162,20 +162,26 @@ def best_of(
     return [r[2] / r[0] for r in runs], stages, steps, messages
 
 
-def env_baseline(steps: int, seed: int) -> float:
-    """Steps/s of the environment alone (dynamic map, multi-modal sensing, random actions)."""
-    from nav.env import UAVGridEnv
+def env_baseline(scenario: Any, steps: int, seed: int) -> float:
+    """Steps/s of the environment alone: the closed loop's own environment
+    (:func:`cosim.master.make_env` of ``scenario``: its map and movers, sensing and sensors,
+    scored with the policy's reward), stepped on its grid by random horizontal moves. The
+    steps alone are timed, as the closed loop's stepping time leaves each episode's reset
+    out."""
+    from cosim.master import make_env
+    from cosim.policy import policy_reward
 
-    env = UAVGridEnv(dynamic=True, sensing="multi", max_episode_steps=10**6)
+    env = make_env(scenario, policy_reward(scenario))
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
-    actions = rng.integers(0, 4, steps)
-    start = time.perf_counter()
-    for a in actions:
-        _, _, terminated, _, _ = env.step(int(a))
-        if terminated:
+    elapsed = 0.0
+    for a in rng.integers(0, 4, steps):
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(int(a))
+        elapsed += time.perf_counter() - start
+        if terminated or truncated:
             env.reset()
-    return steps / (time.perf_counter() - start)
+    return steps / elapsed
 
 
 #: The echo side of :func:`loopback_round_trip_us`: a bounded loop on 127.0.0.1 that stops by
@@ -270,7 +276,7 @@ def main() -> None:
         rates_in, stages_in, steps_in, _ = best_of(scenario, True, args.repeats)
     for remote_only in ("vehicle", "fmu"):
         stages.pop(remote_only, None)  # ran in the vehicle's process: inside "link_wait"
-    baseline = env_baseline(steps, seed=0)
+    baseline = env_baseline(scenario, steps, seed=0)
     round_trip = loopback_round_trip_us()
     rate = max(rates)
     master = per_step_us(stages, steps)
