@@ -6,8 +6,10 @@ and fusion. One step is one decision: the master decides, then streams the setpo
 the decision period's stream ticks (``vehicle.decision_period_s / setpoint_period_s``; the
 output prints the count), each tick one lockstep round trip (setpoint out, FMU step, telemetry
 bundle back), and the environment follows the flown state (``cosim.master``). The loop
-strictly alternates: nothing of the vehicle's turn overlaps the master's, so the step time
-is the sum of the stages.
+alternates but for one overlap: a step's first stream tick streams an earlier decision's
+setpoint (a decision's latency is > 0), so it is sent before the decision and the vehicle
+flies it while the accelerator runs; otherwise nothing of the vehicle's turn overlaps the
+master's, and the step time is the sum of the stages less that overlap.
 
 Stages timed in the master process (separate-process run):
 
@@ -37,10 +39,15 @@ Steps per second count the episodes' step loops; the one-time setup (starting th
 process, connecting, and per episode reset, arm, mode and disarm) is reported apart, and
 with it included.
 
-Each configuration runs ``--repeats`` times; the best run is reported (the least disturbed
-by other load) with the median beside it, and the breakdown is the best run's. Baseline
-measured in the same run: the environment alone (same sensing, random actions). Goals: at
-least 1,000 steps/s end to end, and a closed loop no slower than
+Each configuration is one CoSimulation (its chip programmed once), flown once to warm up and
+then ``--repeats`` times; the best run is reported (the least disturbed by other load) with
+the median beside it, and the breakdown is the best run's. Baseline measured in the same
+run: the environment alone — the closed loop's own environment (``cosim.master.make_env``:
+the same map, movers, sensing and sensors, scored with the policy's reward), stepped on its
+grid by random moves, its steps alone timed (the closed loop's stepping time leaves the
+resets out too) — measured after each separate-process run and reported as the best of
+those, so that both sides of the ratio are a best of ``--repeats`` over the same spells of
+load. Goals: at least 1,000 steps/s end to end, and a closed loop no slower than
 :data:`FLOOR_RATIO_VS_ENV` × the environment alone.
 
 The policy is an untrained network of the bundled policies' shape: speed does not depend on
@@ -52,13 +59,14 @@ the weights' values, and the run is long enough that episodes end by truncation.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import statistics
 import tempfile
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -109,9 +117,27 @@ CLASS_STAGES = (
 )
 
 
-def run(scenario: Any, in_process: bool) -> tuple[float, dict[str, float], int, dict[str, int]]:
-    """Fly ``scenario`` once with every stage timed; (stepping time [s], stage times [s], steps,
-    MAVLink messages by direction and type).
+@contextlib.contextmanager
+def class_stages(store: dict[str, float]) -> Iterator[None]:
+    """The methods of :data:`CLASS_STAGES` timed into ``store`` while the block runs."""
+    import importlib
+
+    patched = []
+    for path, method, stage in CLASS_STAGES:
+        module, _, name = path.rpartition(".")
+        cls = getattr(importlib.import_module(module), name)
+        patched.append((cls, method, getattr(cls, method)))
+        setattr(cls, method, timed(store, stage, getattr(cls, method)))
+    try:
+        yield
+    finally:
+        for cls, method, original in patched:
+            setattr(cls, method, original)
+
+
+def run(sim: Any, store: dict[str, float]) -> tuple[float, dict[str, float], int, dict[str, int]]:
+    """Fly the CoSimulation ``sim`` (instrumented into ``store``) once; (stepping time [s],
+    stage times [s], steps, MAVLink messages by direction and type).
 
     The stepping time is the episodes' step loops (``episodes.csv`` ``host_step_time_s`` ×
     steps); the rest of the run — starting the vehicle process, connecting, and per episode
@@ -120,46 +146,44 @@ def run(scenario: Any, in_process: bool) -> tuple[float, dict[str, float], int, 
     by sender (``in``: the vehicle's, ``out``: the companion's) and type, keyed
     ``"in_GLOBAL_POSITION_INT"``.
     """
-    import importlib
-
     from cosim.link import COMPANION_COMPONENT_ID
-    from cosim.master import CoSimulation
     from cosim.mavlink import read_tlog
 
-    store: dict[str, float] = defaultdict(float)
-    patched = []
-    for path, method, stage in CLASS_STAGES:
-        module, _, name = path.rpartition(".")
-        cls = getattr(importlib.import_module(module), name)
-        patched.append((cls, method, getattr(cls, method)))
-        setattr(cls, method, timed(store, stage, getattr(cls, method)))
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            sim = CoSimulation(scenario, Path(tmp) / "flight.tlog", in_process=in_process)
-            instrument(sim, store)
-            start, cpu = time.perf_counter(), time.process_time()
-            result = sim.run()
-            elapsed = time.perf_counter() - start
-            store["cpu"] = time.process_time() - cpu
-            messages: dict[str, int] = defaultdict(int)
-            for msg in read_tlog(Path(tmp) / "flight.tlog"):
-                sender = "out" if msg.get_srcComponent() == COMPANION_COMPONENT_ID else "in"
-                messages[f"{sender}_{msg.get_type()}"] += 1
-    finally:
-        for cls, method, original in patched:
-            setattr(cls, method, original)
+    store.clear()
+    start, cpu = time.perf_counter(), time.process_time()
+    result = sim.run()
+    elapsed = time.perf_counter() - start
+    store["cpu"] = time.process_time() - cpu
+    messages: dict[str, int] = defaultdict(int)
+    for msg in read_tlog(sim.tlog):
+        sender = "out" if msg.get_srcComponent() == COMPANION_COMPONENT_ID else "in"
+        messages[f"{sender}_{msg.get_type()}"] += 1
     stepping = sum(e["host_step_time_s"] * e["steps"] for e in result.episodes)
     store["setup"] = elapsed - stepping
     return stepping, dict(store), len(result.steps), dict(messages)
 
 
 def best_of(
-    scenario: Any, in_process: bool, repeats: int
-) -> tuple[list[float], dict, int, dict[str, int]]:
-    """``repeats`` runs; (steps/s of each, the fastest run's stage times [s], steps, messages)."""
-    runs = [run(scenario, in_process) for _ in range(repeats)]
+    scenario: Any, in_process: bool, repeats: int, baseline: Callable[[int], float] | None = None
+) -> tuple[list[float], dict, int, dict[str, int], list[float]]:
+    """One CoSimulation of ``scenario`` (its chip programmed once), flown once to warm up
+    (JIT compilation, the FMU build) and then ``repeats`` times; (steps/s of each, the fastest
+    run's stage times [s], steps, messages, and ``baseline(steps)`` measured after each run,
+    so that the baseline samples the same spells of load as the runs)."""
+    from cosim.master import CoSimulation
+
+    store: dict[str, float] = defaultdict(float)
+    with tempfile.TemporaryDirectory() as tmp, class_stages(store):
+        sim = CoSimulation(scenario, Path(tmp) / "flight.tlog", in_process=in_process)
+        instrument(sim, store)
+        run(sim, store)  # warm-up
+        runs, baselines = [], []
+        for _ in range(repeats):
+            runs.append(run(sim, store))
+            if baseline is not None:
+                baselines.append(baseline(runs[-1][2]))
     _, stages, steps, messages = min(runs, key=lambda r: r[0] / r[2])
-    return [r[2] / r[0] for r in runs], stages, steps, messages
+    return [r[2] / r[0] for r in runs], stages, steps, messages, baselines
 
 
 def env_baseline(scenario: Any, steps: int, seed: int) -> float:
@@ -271,12 +295,13 @@ def main() -> None:
         checkpoint = Path(tmp) / "untrained"
         DQNAgent.for_env(UAVGridEnv(), seed=0).save(checkpoint)
         scenario = bench_scenario(checkpoint.with_suffix(".pt"), total)
-        run(dataclasses.replace(scenario, episodes=1, max_steps=5), True)  # warm-up, FMU build
-        rates, stages, steps, messages = best_of(scenario, False, args.repeats)
-        rates_in, stages_in, steps_in, _ = best_of(scenario, True, args.repeats)
+        rates_in, stages_in, steps_in, _, _ = best_of(scenario, True, args.repeats)
+        rates, stages, steps, messages, baselines = best_of(
+            scenario, False, args.repeats, lambda n: env_baseline(scenario, n, seed=0)
+        )
     for remote_only in ("vehicle", "fmu"):
         stages.pop(remote_only, None)  # ran in the vehicle's process: inside "link_wait"
-    baseline = env_baseline(scenario, steps, seed=0)
+    baseline = max(baselines)
     round_trip = loopback_round_trip_us()
     rate = max(rates)
     master = per_step_us(stages, steps)
@@ -293,6 +318,7 @@ def main() -> None:
         "steps_per_s_in_process": max(rates_in),
         "steps_per_s_in_process_median": statistics.median(rates_in),
         "steps_per_s_env_only_baseline": baseline,
+        "steps_per_s_env_only_baseline_median": statistics.median(baselines),
         "ratio_end_to_end_vs_env_only": rate / baseline,
         "floor_ratio_vs_env_only": FLOOR_RATIO_VS_ENV,
         "floor_met": rate / baseline >= FLOOR_RATIO_VS_ENV,
@@ -335,7 +361,8 @@ def main() -> None:
         f"steps/s (median {figures['steps_per_s_in_process_median']:.0f})"
     )
     print(
-        f"  environment alone (baseline, same run):  {baseline:6.0f} steps/s  "
+        f"  environment alone (baseline, same run):  {baseline:6.0f} steps/s "
+        f"(median {figures['steps_per_s_env_only_baseline_median']:.0f}) "
         f"→ end to end runs at {rate / baseline:.2f}× the environment's rate "
         f"(floor {FLOOR_RATIO_VS_ENV:g}×: {'met' if figures['floor_met'] else 'not met'})"
     )

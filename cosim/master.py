@@ -21,14 +21,17 @@ setpoint stream periods T_s = T / N), following DESIGN.md "One co-simulation ste
    dropped);
 4. the vehicle flies the N stream ticks; a flown position inside a static obstacle at any tick
    is a crash there (the step ends at that tick); the vehicle streams the position every
-   tick and the rest of the telemetry (attitude, global position, propulsion power and
-   energy) once a decision period, at the steps' ends (:func:`telemetry_intervals`); at the
+   tick and the propulsion power and energy once a decision period, at the steps' ends
+   (:func:`telemetry_intervals`); at the
    end of the step the world takes the flown position back: the flown voxel, collisions
    with static and moving obstacles (the world's rules, :meth:`nav.world.World.arrive`),
    goal and reward, and the step's row.
 
-The loop strictly alternates: every decision reads the telemetry it depends on, and the
-vehicle steps exactly once per streamed setpoint.
+Every decision reads the telemetry it depends on, and the vehicle steps exactly once per
+streamed setpoint. The loop alternates but for one overlap: with a fixed latency part > 0
+(sensing, fusion, link), decision k's setpoint is never streamed at its step's first tick,
+which streams an earlier decision's; so that tick is sent before the decision is made, and
+the vehicle flies it while the accelerator runs (``first_tick_early``).
 
 Frames: the world is x east, y north, z up, voxel (i, j, l) spanning [i, i+1)·c × ... ; the
 vehicle is NED, so the setpoint of voxel (i, j, l) is (north, east, down) =

@@ -317,3 +317,31 @@ def test_a_crash_between_decision_rate_reports_reads_that_tick_in_full(
     assert crash["collision"] and crash["t_s"] % 1.0 != 0  # inside a step, at a stream tick
     assert rows["decision"] == rows["every"]
     assert rows["decision requests"] == rows["every requests"] + 1  # the crash tick's bundle
+
+
+@pytest.mark.needs_gcc
+@pytest.mark.parametrize("lidar_latency_s", [0.1, 1.3])  # setpoint at tick 1; a deadline miss
+def test_the_first_tick_sent_before_the_decision_changes_nothing(
+    tmp_path, checkpoint, lidar_latency_s
+):
+    """With a fixed latency > 0 the master sends each step's first stream tick before it
+    decides (the vehicle flies it while the accelerator runs); the rows and the setpoints
+    streamed are those of deciding first."""
+    from cosim.master import CoSimulation
+
+    text = scenario_text(checkpoint, sensors=f"lidar_latency_s = {lidar_latency_s}")
+    flown = {}
+    for early in (True, False):
+        sim = CoSimulation(parse(text), tmp_path / f"{early}.tlog")
+        assert sim.first_tick_early
+        sim.first_tick_early = early
+        result = sim.run()
+        setpoints = [
+            (m.time_boot_ms, m.x, m.y, m.z)
+            for m in read_tlog(tmp_path / f"{early}.tlog")
+            if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+        ]
+        flown[early] = (result.steps, setpoints)
+    assert flown[True] == flown[False]
+    assert len({s[1:] for s in flown[True][1]}) > 2  # the stream changed course
+    assert any(r["deadline_miss"] for r in flown[True][0]) == (lidar_latency_s > 1.0)
