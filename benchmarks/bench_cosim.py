@@ -385,7 +385,8 @@ def main() -> None:
         f"  link wait against its floor, per step [µs]: {master.get('link_wait', 0.0):.0f} ≈ "
         f"{ticks} ticks × {round_trip:.0f} (a bare loopback UDP round trip between two Python "
         f"processes, this run) + the vehicle's turn {vehicle_turn:.0f} "
-        f"+ telemetry decode {decode:.0f} = {ticks * round_trip + vehicle_turn + decode:.0f}"
+        f"+ telemetry decode {decode:.0f} = {ticks * round_trip + vehicle_turn + decode:.0f}, "
+        "less what of the first tick the accelerator hides"
     )
     print(
         f"  CPU per step [µs] (setup included): master {figures['cpu_us_per_step_master']:.0f} "
