@@ -22,10 +22,9 @@ setpoint stream periods T_s = T / N), following DESIGN.md "One co-simulation ste
 4. the vehicle flies the N stream ticks; a flown position inside a static obstacle at any tick
    is a crash there (the step ends at that tick); the vehicle streams the position every
    tick and the propulsion power and energy once a decision period, at the steps' ends
-   (:func:`telemetry_intervals`); at the
-   end of the step the world takes the flown position back: the flown voxel, collisions
-   with static and moving obstacles (the world's rules, :meth:`nav.world.World.arrive`),
-   goal and reward, and the step's row.
+   (:func:`telemetry_intervals`); at the end of the step the world takes the flown position
+   back: the flown voxel, collisions with static and moving obstacles (the world's rules,
+   :meth:`nav.world.World.arrive`), goal and reward, and the step's row.
 
 Every decision reads the telemetry it depends on, and the vehicle steps exactly once per
 streamed setpoint. The loop alternates but for one overlap: with a fixed latency part > 0
@@ -256,9 +255,10 @@ def telemetry_intervals(scenario: Scenario) -> dict[int, float | None]:
     streams): what the decision chain and the accounts read, when they read it.
 
     LOCAL_POSITION_NED every stream tick (the static-obstacle check reads every tick's
-    flown position); NAMED_VALUE_FLOAT (propulsion power and energy) every decision period,
-    at the ends of the steps, where the rows read them (``CoSimulation.row_parts``): the energy is
-    the FMU's integral at its own step, so reading it once a decision loses nothing.
+    flown position); NAMED_VALUE_FLOAT (propulsion power and energy) every decision
+    period, at the ends of the steps, where the rows read them (``CoSimulation.row_parts``):
+    the energy is the FMU's integral at its own step, so reading it once a decision loses
+    nothing.
     ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE and
     HOME_POSITION off: nothing reads them (HEARTBEAT stays at 1 Hz; an episode's start and
     :meth:`cosim.link.Link.sync` still bring the whole bundle). A step that ends early (a
