@@ -21,10 +21,11 @@ setpoint stream periods T_s = T / N), following DESIGN.md "One co-simulation ste
    dropped);
 4. the vehicle flies the N stream ticks; a flown position inside a static obstacle at any tick
    is a crash there (the step ends at that tick); the vehicle streams the position every
-   tick and the propulsion power and energy once a decision period, at the steps' ends
-   (:func:`telemetry_intervals`); at the end of the step the world takes the flown position
-   back: the flown voxel, collisions with static and moving obstacles (the world's rules,
-   :meth:`nav.world.World.arrive`), goal and reward, and the step's row.
+   tick and the rest of the telemetry (attitude, global position, propulsion power and
+   energy) once a decision period, at the steps' ends (:func:`telemetry_intervals`); at the
+   end of the step the world takes the flown position back: the flown voxel, collisions
+   with static and moving obstacles (the world's rules, :meth:`nav.world.World.arrive`),
+   goal and reward, and the step's row.
 
 Every decision reads the telemetry it depends on, and the vehicle steps exactly once per
 streamed setpoint. The loop alternates but for one overlap: with a fixed latency part > 0
@@ -255,14 +256,12 @@ def telemetry_intervals(scenario: Scenario) -> dict[int, float | None]:
     streams): what the decision chain and the accounts read, when they read it.
 
     LOCAL_POSITION_NED every stream tick (the static-obstacle check reads every tick's
-    flown position); NAMED_VALUE_FLOAT (propulsion power and energy) every decision
-    period, at the ends of the steps, where the rows read them (``CoSimulation.row_parts``):
+    flown position); ATTITUDE, GLOBAL_POSITION_INT and NAMED_VALUE_FLOAT (propulsion power
+    and energy) every decision period, at the ends of the steps, where the rows read them:
     the energy is the FMU's integral at its own step, so reading it once a decision loses
-    nothing.
-    ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE and
-    HOME_POSITION off: nothing reads them (HEARTBEAT stays at 1 Hz; an episode's start and
-    :meth:`cosim.link.Link.sync` still bring the whole bundle). A step that ends early (a
-    crash at a stream tick) asks for the whole bundle at that tick.
+    nothing. SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE and HOME_POSITION off: nothing
+    reads them (HEARTBEAT stays at 1 Hz). A step that ends early (a crash at a stream tick)
+    asks for the whole bundle at that tick (:meth:`cosim.link.Link.sync`).
     """
     from cosim import mavlink as ml
 
@@ -270,9 +269,9 @@ def telemetry_intervals(scenario: Scenario) -> dict[int, float | None]:
     v = scenario.vehicle
     return {
         d.MAVLINK_MSG_ID_LOCAL_POSITION_NED: v.setpoint_period_s,
+        d.MAVLINK_MSG_ID_ATTITUDE: v.decision_period_s,
+        d.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: v.decision_period_s,
         d.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: v.decision_period_s,
-        d.MAVLINK_MSG_ID_ATTITUDE: None,
-        d.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: None,
         d.MAVLINK_MSG_ID_SYS_STATUS: None,
         d.MAVLINK_MSG_ID_BATTERY_STATUS: None,
         d.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: None,
@@ -490,11 +489,6 @@ class CoSimulation:
         #: puts its setpoint after its step's first stream tick: then that tick streams an
         #: earlier decision's setpoint, and is sent before the decision is made.
         self.first_tick_early = math.ceil(round(self.fixed_latency_s / self.stream_s, 9)) >= 1
-        from cosim import mavlink as ml
-
-        #: The telemetry parts a step's row reads at the step's end besides the position
-        #: (:class:`cosim.link.Telemetry` names): propulsion power and energy.
-        self.row_parts = frozenset((ml.POWER_NAME, ml.ENERGY_NAME))
 
     def run(self) -> RunResult:
         """Fly every episode; a Ctrl-C ends the run after the episodes already finished."""
@@ -594,7 +588,7 @@ class CoSimulation:
                 if world.in_bounds(flown_cell) and world.occupancy[flown_cell]:
                     crashed = True  # inside a static obstacle: the flight ends here
                     break
-            if telemetry.stale & self.row_parts:  # ended between decision-rate reports: ask
+            if not telemetry.complete:  # ended between decision-rate reports: ask for them
                 telemetry = link.sync()
             obs, reward, terminated, truncated, info = env.step_flown(
                 action, world_position(telemetry.position)
