@@ -24,11 +24,11 @@ adds `` + permutation`` (both presuppose fault-aware pairs), before the repair: 
 (``accelerator.d2d``) or the ADC resolution (``accelerator.adc_bits``), those values are kept
 apart as columns of the table and lines of the figure (empty where not swept: the sweep
 scenario's value); the figure's x axis is the stuck-at rate where it varies, else the
-swept one of them (:func:`figure_axis`). Rows are grouped by mitigation, spread, ADC bits
-and stuck-at rate (``accelerator.stuck_on_rate``; ``accelerator.stuck_off_rate`` must move
-with it, as in the bundled sweeps, which scale both rates of one measured chip together).
-Per group,
-over the points whose status is ``ok``, with :func:`cosim.sweepreport.grouped` (the sweep
+swept one of them, else the line resistance (:func:`figure_axis`). Rows are grouped by
+mitigation, spread, ADC bits, line resistance and stuck-at rate
+(``accelerator.stuck_on_rate``; ``accelerator.stuck_off_rate`` must move with it, as in the
+bundled sweeps, which scale both rates of one measured chip together). Per group, over the
+points whose status is ``ok``, with :func:`cosim.sweepreport.grouped` (the sweep
 summary page's own grouping):
 
 * success rate: mean of the per-chip success (0 or 1 with one episode) ± the Student-t 95 %
@@ -393,6 +393,7 @@ FIGURE_AXES = (
     ("stuck_on_rate_pct", "stuck at Ron [%] (stuck at Roff scaled with it)", 1.0),
     (AXES[SPREAD], "device-to-device spread [%]", 100.0),
     (AXES[ADC_BITS], "ADC resolution [bits]", 1.0),
+    (LINE_R_COLUMN, "line resistance per wire segment [Ω]", 1.0),
 )
 
 
@@ -408,8 +409,8 @@ def figure_axis(frame: pd.DataFrame) -> tuple[str, str, float]:
 
 def _line_parts(named: dict[str, Any]) -> list[str]:
     """A figure line's name in parts: the mitigation first, then how it was run, the swept
-    spread and ADC bits if any, the policy's training faults, and "no IR drop" when the line
-    resistance is 0."""
+    spread and ADC bits if any, the policy's training faults, and the line resistance ("no IR
+    drop" when it is 0)."""
     parts = [str(named["mitigation"])]
     if named.get("run") == "evaluated":
         parts.append("evaluated")
@@ -421,8 +422,11 @@ def _line_parts(named: dict[str, Any]) -> list[str]:
     trained_at = named.get(POLICY_RATE_COLUMN, 0.0)
     if pd.notna(trained_at) and trained_at > 0:
         parts.append(f"trained at {trained_at:g} % stuck at Ron")
-    if named.get(LINE_R_COLUMN) == 0:
+    r_line = named.get(LINE_R_COLUMN, np.nan)
+    if r_line == 0:
         parts.append("no IR drop")
+    elif pd.notna(r_line):
+        parts.append(f"IR drop at {r_line:g} Ω per segment")
     return parts
 
 

@@ -421,7 +421,8 @@ def test_flown_and_evaluated_sweeps_joined_both_get_exact_intervals(tmp_path):
 def test_line_resistance_is_read_from_the_points_and_zero_is_stated(tmp_path):
     """r_line_ohm fixed by the sweep's [set] comes from a finished point's summary.json; at 0
     the section says there is no IR drop and the figure's lines say so; a sweep at 0.67 Ω is
-    kept apart and gets no such note; a sweep recording neither leaves the column empty."""
+    kept apart, gets no such note and its lines name it; a sweep recording neither leaves the
+    column empty; at one stuck-at rate the figure is drawn against the line resistance."""
     import json
 
     from reports.faults import IR_DROP_NOTE, _line_parts
@@ -447,7 +448,13 @@ def test_line_resistance_is_read_from_the_points_and_zero_is_stated(tmp_path):
         assert IR_DROP_NOTE not in section.notes
     assert section.frame["r_line_ohm"].isna().all()
     assert _line_parts({"mitigation": "naive", "r_line_ohm": 0.0}) == ["naive", "no IR drop"]
-    assert _line_parts({"mitigation": "naive", "r_line_ohm": 0.67}) == ["naive"]
+    assert _line_parts({"mitigation": "naive", "r_line_ohm": 0.67}) == [
+        "naive",
+        "IR drop at 0.67 Ω per segment",
+    ]
+    assert _line_parts({"mitigation": "naive", "r_line_ohm": np.nan}) == ["naive"]
+    one_rate = both[both["stuck_on_rate_pct"] == both["stuck_on_rate_pct"].max()]
+    assert figure_axis(one_rate)[0] == "r_line_ohm"
 
 
 def test_a_spread_and_adc_sweep_at_fixed_rates_reads_its_rates_from_its_points(
