@@ -25,9 +25,9 @@ a = Σ_i c_i·M_ij, a += √(Σ_i c_i²·Q_ij)·z, a += s_j·z' (second phases o
 that read them), saturation counted against the TIA and ADC limits and clipped, rint, phases
 subtracted, y = s_b·Σ_n a_n·k_n (and max(y, 0), a hidden layer's ReLU, on request); array
 energy Σ_i e_i·Σ_p Σ_b c_pbi² (float64) or Σ_p c_pᵀ·S·c_p (float64). The normals z, z' are
-drawn by the caller from the read path's torch generator, in the order
-:meth:`~accel.readpath.ReadPath.read` draws them, so the noise
-stream is the same on every path.
+counter-based (:mod:`accel.normals`): :func:`convert_outputs` draws each row's where it uses
+them, from the read's key, and the stacked path has the same values filled into a buffer, so
+the noise is the same on every path.
 
 What differs from the stacked path is the order of sums: the products' in
 :func:`small_products` (a loop over rows there, BLAS's blocking in the stacked path; a large
@@ -43,6 +43,12 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+
+from accel.normals import row_normals, row_scratch
+
+#: Streams of :func:`accel.normals.row_normals`: the ``exact`` noise's normals z and the
+#: ``output`` noise's z' of one read.
+EXACT_STREAM, OUTPUT_STREAM = 0, 1
 
 #: Largest batch :func:`read_small` reads (samples); larger batches use the stacked products.
 #: Below the crossover that ``benchmarks/bench_crossbar.py`` measures (``kernel_speedup_b*``:
@@ -190,9 +196,9 @@ def convert_outputs(
     phases: int,
     a: np.ndarray,
     spread: np.ndarray,
-    z_exact: np.ndarray,
     out_sigma: np.ndarray,
-    z_out: np.ndarray,
+    key0: int,
+    key1: int,
     negative: np.ndarray,
     limits: np.ndarray,
     quantise: bool,
@@ -204,11 +210,13 @@ def convert_outputs(
 ) -> tuple[int, int]:
     """The products ``a`` (n_r, P·B, n_out) [codes] to ADC codes, in place, in one pass.
 
-    Per output, in this order: a += √spread·z (``spread`` the variance sum Σ_i c_i²·Q_ij,
-    ``z_exact`` its normals, both (n_r, P·B, n_out); empty ``spread``: no exact noise);
-    a += s_j·z' (``out_sigma`` (n_r, 1, n_out) [codes], ``z_out`` as ``z_exact``; empty
-    ``out_sigma``: no output noise) on the first phase of every sample and on the second
-    only of those with ``negative`` (B, n_r); counted as TIA-saturated where
+    Per output, in this order: a += √spread·z (``spread`` the variance sum Σ_i c_i²·Q_ij
+    (n_r, P·B, n_out); empty: no exact noise); a += s_j·z' (``out_sigma`` (n_r, 1, n_out)
+    [codes]; empty: no output noise) on the first phase of every sample and on the second
+    only of those with ``negative`` (B, n_r). The normals z and z' are drawn row by row where
+    they are used, streams 0 and 1 of :func:`accel.normals.row_normals` under the read's key
+    (key0, key1) (row n·P·B + r of ``a``: what :func:`accel.normals.fill_normals` gives
+    the stacked path). Counted as TIA-saturated where
     |a| > ``limits[0]`` and ADC-saturated where |a| > ``limits[1]`` ((3, n_r, n_out): TIA
     limit, ADC limit (inf where the TIA clips first), clip level L [codes]), clipped to
     [−L, L], rounded (``quantise``). With two phases the codes a_b − a_{B+b} go into ``out``
@@ -224,6 +232,8 @@ def convert_outputs(
     has_rescale = rescale.size > 0
     has_scale = scale.shape[0] > 0
     codes = out if phases == 2 else a
+    rows = a.shape[1]
+    z_exact, z_out = row_scratch(a.shape[2]), row_scratch(a.shape[2])
     # Counts per column (vectorised over columns), summed at the end: int32 holds any count
     # of a batch that fits in memory (at most n_r·P·B per column).
     counts = np.zeros((2, a.shape[2]), dtype=np.int32)
@@ -234,9 +244,11 @@ def convert_outputs(
             for p in range(phases):
                 row = p * batch + b
                 if has_variance:
-                    _add_root_product(a[n, row], spread[n, row], z_exact[n, row])
+                    row_normals(z_exact, key0, key1, n * rows + row, EXACT_STREAM)
+                    _add_root_product(a[n, row], spread[n, row], z_exact)
                 if has_out_noise and (p == 0 or negative[b, n]):
-                    _add_product(a[n, row], z_out[n, row], out_sigma[n, 0])
+                    row_normals(z_out, key0, key1, n * rows + row, OUTPUT_STREAM)
+                    _add_product(a[n, row], out_sigma[n, 0], z_out)
                 _saturate(a[n, row], limits[0, n], limits[1, n], limits[2, n], counts, quantise)
             if phases == 2:
                 _difference(out[n, b], a[n, b], a[n, batch + b])
@@ -261,14 +273,14 @@ _row_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="al
 
 @_row_kernel
 def _add_root_product(v: np.ndarray, s: np.ndarray, z: np.ndarray) -> None:
-    """v += √s·z, element-wise."""
+    """v += √s·z, element-wise over v (z may be longer)."""
     for j in range(v.size):
         v[j] += np.sqrt(s[j]) * z[j]
 
 
 @_row_kernel
 def _add_product(v: np.ndarray, s: np.ndarray, z: np.ndarray) -> None:
-    """v += s·z, element-wise."""
+    """v += s·z, element-wise over v (z may be longer)."""
     for j in range(v.size):
         v[j] += s[j] * z[j]
 
@@ -404,9 +416,9 @@ def read_small(
     signal_tail: np.ndarray,
     variance_full: np.ndarray,
     variance_tail: np.ndarray,
-    z_exact: np.ndarray,
     out_sigma: np.ndarray,
-    z_out: np.ndarray,
+    key0: int,
+    key1: int,
     limits: np.ndarray,
     quantise: bool,
     row_energy: np.ndarray,
@@ -468,9 +480,9 @@ def read_small(
         phases,
         a,
         spread,
-        z_exact,
         out_sigma,
-        z_out,
+        key0,
+        key1,
         negative,
         limits,
         quantise,

@@ -85,8 +85,16 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from accel.normals import fill_normals
 from accel.peripherals import DACConfig
-from accel.readkernel import SMALL_BATCH, convert_inputs, convert_outputs, read_small
+from accel.readkernel import (
+    EXACT_STREAM,
+    OUTPUT_STREAM,
+    SMALL_BATCH,
+    convert_inputs,
+    convert_outputs,
+    read_small,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -201,11 +209,8 @@ class _Workspace(NamedTuple):
     tail_squares: FloatArray | None
     out_full: FloatArray
     spread: FloatArray
-    normals: torch.Tensor
-    normals_view: NDArray[np.float32]
-    second_normals: torch.Tensor | None
-    """The output noise's normals when the exact noise's take :attr:`normals`."""
-    second_normals_view: NDArray[np.float32] | None
+    normals: NDArray[np.float32]
+    """The stacked path's normals (:func:`accel.normals.fill_normals`)."""
     out: FloatArray
     scale: FloatArray
 
@@ -340,6 +345,8 @@ class ReadPath:
         self._workspace: _Workspace | None = None
         self._magnitudes = np.empty((0, self.n_rows), self.dtype)  # |x| of a large batch
         self._one_read = np.ones(n_blocks, dtype=np.int64)
+        self._key_draw = torch.empty(1, dtype=torch.int64)
+        self._key_view = self._key_draw.numpy()
         self._kernel_arrays = self._small_batch_arrays(variance, out_sigma, source)
 
     def _small_batch_arrays(
@@ -378,9 +385,6 @@ class ReadPath:
         rows = phases * batch
         if ws is None or ws.stack.shape[1] != rows or ws.out.shape[1] != batch:
             n, r, c = self.n_blocks, self.rows, self.n_out
-            normals = torch.empty((n, rows, c), dtype=torch.float32)
-            both = self.variance is not None and self.out_sigma is not None
-            second = torch.empty((n, rows, c), dtype=torch.float32) if both else None
             full, tail = (self._full_blocks, rows, r), (rows, self.tail_rows)
             ws = _Workspace(
                 stack=np.zeros(full, self.dtype),
@@ -389,10 +393,7 @@ class ReadPath:
                 tail_squares=np.zeros(tail, self.dtype) if self.tail_rows else None,
                 out_full=np.zeros((n, rows, c), self.dtype),
                 spread=np.zeros((n, rows, c), self.dtype),
-                normals=normals,
-                normals_view=normals.numpy(),
-                second_normals=second,
-                second_normals_view=None if second is None else second.numpy(),
+                normals=np.zeros((n, rows, c), np.float32),
                 out=np.zeros((n, batch, c), self.dtype),
                 scale=np.ones((batch, 1), self.dtype),
             )
@@ -517,6 +518,7 @@ class ReadPath:
         ws = self._workspace
         assert ws is not None  # dac() sized it for this read
         a = self.product(codes, self.signal, ws.out_full)
+        key0, key1 = self._key()
         squares = None
         if self.variance is not None or not self.serial_bits:
             buffers = [ws.squares] if ws.tail_squares is None else [ws.squares, ws.tail_squares]
@@ -524,12 +526,12 @@ class ReadPath:
         if self.variance is not None and squares is not None:  # squares exist with variance
             spread = self.product(squares, self.variance, ws.spread)
             np.sqrt(spread, out=spread)
-            ws.normals.normal_(generator=self.generator)
-            spread *= ws.normals_view
+            fill_normals(ws.normals, key0, key1, EXACT_STREAM)
+            spread *= ws.normals
             a += spread
         if self.out_sigma is not None:
-            ws.normals.normal_(generator=self.generator)
-            z = np.multiply(ws.normals_view, self.out_sigma, out=ws.spread)
+            fill_normals(ws.normals, key0, key1, OUTPUT_STREAM)
+            z = np.multiply(ws.normals, self.out_sigma, out=ws.spread)
             if negative is not None:  # second phases only of the samples that read them
                 z[:, batch:] *= negative.T[:, :, None]
             a += z
@@ -552,19 +554,15 @@ class ReadPath:
                 np.maximum(out, 0.0, out=out)
         return Read(a, reads, energy, tia_saturated, adc_saturated, codes)
 
-    def _draw(self, ws: _Workspace) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """The normals of a read, drawn in :meth:`read`'s order (the exact noise's, then the
-        output noise's): views (n_r, P·B, n_out) of ``ws``'s buffers, z and z'."""
-        z_exact = z_out = ws.normals_view
-        if self.variance is not None:
-            ws.normals.normal_(generator=self.generator)
-        if self.out_sigma is not None:
-            if ws.second_normals is not None and ws.second_normals_view is not None:
-                ws.second_normals.normal_(generator=self.generator)  # exact noise's kept
-                z_out = ws.second_normals_view
-            else:
-                ws.normals.normal_(generator=self.generator)
-        return z_exact, z_out
+    def _key(self) -> tuple[int, int]:
+        """The key of a read's normals (:mod:`accel.normals`), as two 32-bit words: 63 random
+        bits from :attr:`generator`, drawn once per read when a noise model is on ((0, 0),
+        and nothing drawn, when none is)."""
+        if self.variance is None and self.out_sigma is None:
+            return 0, 0
+        self._key_draw.random_(generator=self.generator)
+        key = int(self._key_view[0])
+        return key & 0xFFFFFFFF, key >> 32
 
     def _read_compiled(
         self,
@@ -579,11 +577,11 @@ class ReadPath:
         :data:`accel.readkernel.SMALL_BATCH` samples in one call
         (:func:`~accel.readkernel.read_small`), a larger one as
         :func:`~accel.readkernel.convert_inputs`, the stacked BLAS products (:meth:`product`)
-        and :func:`~accel.readkernel.convert_outputs`. The normals come from :meth:`_draw`."""
+        and :func:`~accel.readkernel.convert_outputs`. The normals' key comes from :meth:`_key`."""
         batch = x.shape[0]
         phases = 2 if self.two_phase and x.min() < 0 else 1
         ws = self._buffers(phases, batch)
-        z_exact, z_out = self._draw(ws)
+        key0, key1 = self._key()
         k = self._kernel_arrays
         if abs_max:
             scale = ws.scale
@@ -606,9 +604,9 @@ class ReadPath:
                 k.signal_tail,
                 k.variance_full,
                 k.variance_tail,
-                z_exact,
                 k.out_sigma,
-                z_out,
+                key0,
+                key1,
                 k.limits,
                 self.quantise,
                 k.row_energy,
@@ -658,9 +656,9 @@ class ReadPath:
                 phases,
                 ws.out_full,
                 spread,
-                z_exact,
                 k.out_sigma,
-                z_out,
+                key0,
+                key1,
                 negative,
                 k.limits,
                 self.quantise,
