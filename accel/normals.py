@@ -18,13 +18,16 @@ known-answer vectors are in ``tests/accel/test_normals.py``). So the compiled ou
 the same noise, and a read's noise depends only on its key (drawn per read from the read
 path's ``torch.Generator``).
 
-Everything is float32 and vectorises (8 lanes on AVX2; no vector math library is needed):
-ln u from the float's exponent and a degree-9 polynomial of its mantissa on [√½, √2)
-(Cephes ``logf``'s coefficients, S. Moshier, ~1 ulp), sin and cos of the angle within its
-quarter turn by Taylor polynomials to the 11th and 12th order (truncation below 6e-8 on
-[0, π/2)), the quarter from the word's top two bits. The tails reach ρ ≤ √(2·32·ln 2) ≈ 6.66
-(u ≥ 2⁻³²: |z| > 6.66 has probability 2.7e-11 under N(0, 1)); the radius's relative error is
-below 2e-6 but for u within 2⁻²⁴ of 1, where ρ < 5e-4 and the float32 grid of u sets it.
+Everything is float32 and vectorises (AVX2; no vector math library is needed): ln u from
+the float's exponent and a polynomial of its mantissa on [√½, √2) (Cephes ``logf``'s
+coefficients, S. Moshier, ~1 ulp), sin and cos of the angle within its quarter turn by Taylor
+polynomials to the 11th and 12th order (truncation below 6e-8 on [0, π/2)), the quarter from
+the word's top two bits; the polynomials by Horner's rule in fused multiply-adds (``llvm.fma``,
+rounded once: the same bits wherever the function is compiled). The tails reach
+ρ ≤ √(2·32·ln 2) ≈ 6.66 (u ≥ 2⁻³²; |z| > 6.66 has probability 2.7e-11 under N(0, 1)).
+The radius is within 6e-5 of √(−2 ln u) (the float32 grid of u near 1, where ρ is small) and
+within 4e-6 relative for ρ > 0.1; cos θ and sin θ within 3e-7
+(``tests/accel/test_normals.py``).
 """
 
 from __future__ import annotations
@@ -80,6 +83,17 @@ _float_bits: Any = _bit_cast(types.int32)
 _bits_float: Any = _bit_cast(types.float32)
 """The float32 of an int32's bits."""
 
+
+def _fma_typer(typingctx: Any, a: Any, b: Any, c: Any) -> tuple[Any, Any]:
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.fma(*args)
+
+    return types.float32(types.float32, types.float32, types.float32), codegen
+
+
+_fma: Any = intrinsic(_fma_typer)
+"""a·b + c in float32, rounded once (LLVM's ``llvm.fma``: one instruction on FMA hardware)."""
+
 _inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
@@ -132,8 +146,8 @@ def radius(word: np.uint64) -> np.float32:
     exponent = exponent - np.int32(small)
     x = (x + x if small else x) - _ONE  # ln u = ln(1 + x) + exponent·ln 2, 1 + x ∈ [√½, √2)
     z = x * x
-    y = (((((((_P8 * x + _P7) * x + _P6) * x + _P5) * x + _P4) * x + _P3) * x + _P2) * x + _P1) * x
-    y = (y + _P0) * x * z
+    y = _fma(_fma(_fma(_fma(_P8, x, _P7), x, _P6), x, _P5), x, _P4)
+    y = _fma(_fma(_fma(_fma(y, x, _P3), x, _P2), x, _P1), x, _P0) * x * z
     e = _F(np.int32(exponent))
     ln_u = x + (y + _LN2_LO * e - _HALF * z) + _LN2_HI * e
     return np.sqrt(_MINUS_TWO * ln_u)
@@ -146,8 +160,9 @@ def turn(word: np.uint64) -> tuple[np.float32, np.float32]:
     quarter = word >> np.uint64(30)
     t = (_F(np.int32(word & np.uint64(0x3FFFFFFF))) + _HALF) * _TWO_M30 * _QUARTER_TURN
     t2 = t * t
-    s = t * (_ONE + t2 * (_S1 + t2 * (_S2 + t2 * (_S3 + t2 * (_S4 + t2 * _S5)))))
-    c = _ONE + t2 * (_C1 + t2 * (_C2 + t2 * (_C3 + t2 * (_C4 + t2 * (_C5 + t2 * _C6)))))
+    s = t * _fma(_fma(_fma(_fma(_fma(_S5, t2, _S4), t2, _S3), t2, _S2), t2, _S1), t2, _ONE)
+    c = _fma(_fma(_fma(_C6, t2, _C5), t2, _C4), t2, _C3)
+    c = _fma(_fma(_fma(c, t2, _C2), t2, _C1), t2, _ONE)
     odd = (quarter & np.uint64(1)) == np.uint64(1)
     cos_negative = ((quarter + np.uint64(1)) & np.uint64(2)) == np.uint64(2)  # quarters 1, 2
     sin_negative = (quarter & np.uint64(2)) == np.uint64(2)  # quarters 2, 3

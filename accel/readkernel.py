@@ -83,9 +83,9 @@ def convert_inputs(
     x̂ itself for ``codes_per_sign`` 0, an ideal DAC; the phases x̂⁺ = max(x̂, 0) and
     x̂⁻ = max(−x̂, 0) one batch after the other with ``phases`` 2) into ``stack`` (F, P·B, R)
     and ``tail`` (P·B, r), and c² into ``squares`` and ``squares_tail`` (the same shapes;
-    empty: not written); which samples have a negative input per row block into
-    ``negative`` (B, n_r) and the phases each row block reads into ``reads`` (n_r,): B, plus
-    the samples with a negative input when P = 2.
+    empty: not written); with P = 2, which samples have a negative input per row block into
+    ``negative`` (B, n_r) (not written with one phase); the phases each row block reads into
+    ``reads`` (n_r,): B, plus the samples with a negative input when P = 2.
 
     The energy is Σ_n Σ_i e_ni·Σ_p Σ_b c_npbi² with the row energies ``row_energy``
     (n_r, R) [J per squared code] (t_read·Δv²·Σ_k G_ik), the inner sums kept in
@@ -98,14 +98,15 @@ def convert_inputs(
     n_blocks = full_blocks + (1 if tail_rows else 0)
     if abs_max:
         for b in range(batch):
-            peak_b = _abs_peak(x[b])
+            peak_b = _abs_peak(x, b)
             scale[b, 0] = peak_b if peak_b > 0 else 1.0
     has_scale = scale.shape[0] > 0
     has_squares = squares.size + squares_tail.size > 0
     has_source = source.size > 0
-    typed = np.empty(2, dtype=stack.dtype)  # scalars in the read's dtype, as numpy's path has them
-    typed[0], typed[1] = 0.0, codes_per_sign
-    zero, n_codes = typed[0], typed[1]
+    typed = np.empty(3, dtype=stack.dtype)  # scalars in the read's dtype, as numpy's path has them
+    typed[0], typed[1], typed[2] = 0.0, codes_per_sign, 1.0
+    zero, n_codes, one = typed[0], typed[1], typed[2]
+    quantise = codes_per_sign != 0
     code_sums[:] = 0.0
     energy = 0.0
     for n in range(n_blocks):
@@ -117,6 +118,12 @@ def convert_inputs(
         squared = (squares_tail if is_tail else squares[n]) if has_squares else codes
         reads[n] = batch
         for b in range(batch):
+            if phases == 1 and not has_source:  # the same steps as below, in one loop
+                divisor = scale[b, 0] if has_scale else one  # x/1 is x
+                _one_phase_codes(
+                    codes, squared, sums, x, b, base, divisor, n_codes, quantise, has_squares
+                )
+                continue
             inputs = x[b, base : base + r_n]
             has_negative = _any_negative(inputs, zero)
             negative[b, n] = has_negative
@@ -245,17 +252,15 @@ def convert_outputs(
                 row = p * batch + b
                 if has_variance:
                     row_normals(z_exact, key0, key1, n * rows + row, EXACT_STREAM)
-                    _add_root_product(a[n, row], spread[n, row], z_exact)
+                    _add_root_product(a, spread, n, row, z_exact)
                 if has_out_noise and (p == 0 or negative[b, n]):
                     row_normals(z_out, key0, key1, n * rows + row, OUTPUT_STREAM)
-                    _add_product(a[n, row], out_sigma[n, 0], z_out)
-                _saturate(a[n, row], limits[0, n], limits[1, n], limits[2, n], counts, quantise)
+                    _add_scaled(a, out_sigma, n, row, z_out)
+                _saturate(a, limits, n, row, counts, quantise)
             if phases == 2:
-                _difference(out[n, b], a[n, b], a[n, batch + b])
+                _difference(out, a, n, b, batch + b)
         if has_rescale:
-            _product(total, codes[0, b], rescale[0, 0])
-            for n in range(1, n_blocks):
-                _add_product(total, codes[n, b], rescale[n, 0])
+            _rescaled_sum(total, codes, rescale, b)
             if has_scale:
                 _scale(total, scale[b, 0])
             if relu:
@@ -265,53 +270,60 @@ def convert_outputs(
     return int(counts[0].sum()), int(counts[1].sum())
 
 
-# Row operations of :func:`convert_outputs` on contiguous rows: loops over one row's columns
-# in functions of their own vectorise, where the same loops written inline under a branch do
-# not (and rows of a strided view, such as limits[:, n], do not either).
+# Row operations of the kernels: loops over one row's columns in functions of their own
+# vectorise, where the same loops written inline under a branch do not. The outputs' rows
+# are indexed (a[n, row, j]), not taken as views: a view per row and call costs reference
+# counting, more than the arithmetic of a short row.
 _row_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
 @_row_kernel
-def _add_root_product(v: np.ndarray, s: np.ndarray, z: np.ndarray) -> None:
-    """v += √s·z, element-wise over v (z may be longer)."""
-    for j in range(v.size):
-        v[j] += np.sqrt(s[j]) * z[j]
+def _add_root_product(a: np.ndarray, s: np.ndarray, n: int, row: int, z: np.ndarray) -> None:
+    """a[n, row] += √s[n, row]·z, element-wise over the row (z may be longer)."""
+    for j in range(a.shape[2]):
+        a[n, row, j] += np.sqrt(s[n, row, j]) * z[j]
 
 
 @_row_kernel
-def _add_product(v: np.ndarray, s: np.ndarray, z: np.ndarray) -> None:
-    """v += s·z, element-wise over v (z may be longer)."""
-    for j in range(v.size):
-        v[j] += s[j] * z[j]
+def _add_scaled(a: np.ndarray, sigma: np.ndarray, n: int, row: int, z: np.ndarray) -> None:
+    """a[n, row] += sigma[n, 0]·z, element-wise over the row (z may be longer)."""
+    for j in range(a.shape[2]):
+        a[n, row, j] += sigma[n, 0, j] * z[j]
 
 
 @_row_kernel
 def _saturate(
-    v: np.ndarray,
-    tia_limit: np.ndarray,
-    adc_limit: np.ndarray,
-    clip: np.ndarray,
-    counts: np.ndarray,
-    quantise: bool,
+    a: np.ndarray, limits: np.ndarray, n: int, row: int, counts: np.ndarray, quantise: bool
 ) -> None:
-    """Count |v| above ``tia_limit`` and ``adc_limit`` into ``counts`` (2, c) per column,
-    clip v to ±``clip`` and round it (``quantise``), in place."""
-    tia_counts, adc_counts = counts[0], counts[1]
-    for j in range(v.size):
-        magnitude = abs(v[j])
-        tia_counts[j] += np.int32(magnitude > tia_limit[j])
-        adc_counts[j] += np.int32(magnitude > adc_limit[j])
-        v[j] = max(min(v[j], clip[j]), -clip[j])
+    """Count |a[n, row]| above the TIA and ADC limits ``limits[0, n]``, ``limits[1, n]`` into
+    ``counts`` (2, c) per column, clip a[n, row] to ±``limits[2, n]`` and round it
+    (``quantise``), in place."""
+    for j in range(a.shape[2]):
+        v = a[n, row, j]
+        magnitude = abs(v)
+        counts[0, j] += np.int32(magnitude > limits[0, n, j])
+        counts[1, j] += np.int32(magnitude > limits[1, n, j])
+        a[n, row, j] = max(min(v, limits[2, n, j]), -limits[2, n, j])
     if quantise:
-        for j in range(v.size):
-            v[j] = np.rint(v[j])
+        for j in range(a.shape[2]):
+            a[n, row, j] = np.rint(a[n, row, j])
 
 
 @_row_kernel
-def _difference(out: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
-    """out = first − second, element-wise."""
-    for j in range(out.size):
-        out[j] = first[j] - second[j]
+def _difference(out: np.ndarray, a: np.ndarray, n: int, first: int, second: int) -> None:
+    """out[n, first] = a[n, first] − a[n, second], element-wise."""
+    for j in range(out.shape[2]):
+        out[n, first, j] = a[n, first, j] - a[n, second, j]
+
+
+@_row_kernel
+def _rescaled_sum(total: np.ndarray, codes: np.ndarray, rescale: np.ndarray, b: int) -> None:
+    """total = Σ_n codes[n, b]·rescale[n, 0], the row blocks added in order."""
+    for j in range(total.size):
+        total[j] = codes[0, b, j] * rescale[0, 0, j]
+    for n in range(1, codes.shape[0]):
+        for j in range(total.size):
+            total[j] += codes[n, b, j] * rescale[n, 0, j]
 
 
 @_row_kernel
@@ -329,17 +341,19 @@ def _scale(v: np.ndarray, factor: float) -> None:
 
 
 @_row_kernel
-def _abs_peak(v: np.ndarray) -> float:
-    """max_i |v_i| (of four interleaved running maxima: the same maximum, without one long
-    chain of dependent comparisons)."""
-    p0 = p1 = p2 = p3 = abs(v[0])
-    quads = v.size // 4
+def _abs_peak(x: np.ndarray, b: int) -> float:
+    """max_i |x_bi| of row b of x (of four interleaved running maxima: the same maximum,
+    without one long chain of dependent comparisons; indexed, not a row view, which would
+    cost reference counting per row)."""
+    n = x.shape[1]
+    p0 = p1 = p2 = p3 = abs(x[b, 0])
+    quads = n // 4
     for k in range(quads):
         i = 4 * k
-        p0, p1 = max(p0, abs(v[i])), max(p1, abs(v[i + 1]))
-        p2, p3 = max(p2, abs(v[i + 2])), max(p3, abs(v[i + 3]))
-    for i in range(4 * quads, v.size):
-        p0 = max(p0, abs(v[i]))
+        p0, p1 = max(p0, abs(x[b, i])), max(p1, abs(x[b, i + 1]))
+        p2, p3 = max(p2, abs(x[b, i + 2])), max(p3, abs(x[b, i + 3]))
+    for i in range(4 * quads, n):
+        p0 = max(p0, abs(x[b, i]))
     return max(max(p0, p1), max(p2, p3))
 
 
@@ -381,6 +395,42 @@ def _round_codes(v: np.ndarray, n_codes: float) -> None:
     """v = rint(n·v), in place."""
     for i in range(v.size):
         v[i] = np.rint(v[i] * n_codes)
+
+
+@_row_kernel
+def _one_phase_codes(
+    c: np.ndarray,
+    squared: np.ndarray,
+    sums: np.ndarray,
+    x: np.ndarray,
+    b: int,
+    base: int,
+    divisor: float,
+    n_codes: float,
+    quantise: bool,
+    write_squares: bool,
+) -> None:
+    """Sample b's codes of one phase in one loop over the row block's r = ``sums.size``
+    columns from ``base``: c_bi = rint(n·(x_b,base+i/divisor)) (x/divisor without
+    ``quantise``), ``squared``_bi = c_bi² (``write_squares``), and sums_i += c_bi² in float64
+    — :func:`_quotient`, :func:`_round_codes`, :func:`_product` and :func:`_add_squares` in
+    one pass. The arrays are indexed, not sliced: a row view per sample would cost reference
+    counting on every call."""
+    start = np.uint64(base)  # an unsigned index: no wraparound test, so the loads vectorise
+    if quantise:
+        for i in range(c.shape[1]):
+            code = np.rint((x[b, start + np.uint64(i)] / divisor) * n_codes)
+            c[b, i] = code
+            if write_squares:
+                squared[b, i] = code * code
+            sums[i] += float(code) * float(code)
+    else:
+        for i in range(c.shape[1]):
+            code = x[b, start + np.uint64(i)] / divisor
+            c[b, i] = code
+            if write_squares:
+                squared[b, i] = code * code
+            sums[i] += float(code) * float(code)
 
 
 @_row_kernel

@@ -12,7 +12,7 @@ levels and 2 % read noise on (128×128 tiles: every layer needs two row blocks, 
   batch 1024 ``output`` ≤ 3× torch, batch 1 ≤ 2.5× torch;
 * the floor of the exact read-noise model in float32, in its three parts, each timed alone
   as a ratio to torch: per layer, the batched signal product, the variance product (per-cell
-  noise) and one Gaussian draw per output (:mod:`accel.readpath`). Signal and draws alone are
+  noise) and one Gaussian draw per output (:mod:`accel.normals`). Signal and draws alone are
   the least that a read with one independent Gaussian per output costs done this way,
   whatever variance its noise model gives each output;
 * the ratio to IBM aihwkit's ``AnalogLinear`` layers with ``TorchInferenceRPUConfig`` (8-bit
@@ -63,6 +63,8 @@ from accel.crossbar import TileConfig, TiledCrossbar
 from accel.digital import measure_wall_time
 from accel.mapping import MappingConfig
 from accel.network import MemristiveMLP
+from accel.normals import fill_normals
+from accel.readkernel import EXACT_STREAM
 from memcosim.outputs import write_benchmark_json
 from memcosim.provenance import cpu_model
 
@@ -109,7 +111,7 @@ def build_model(seed: int) -> nn.Sequential:
 FLOOR_PARTS = {
     "signal": "Σ c·M, one batched product per layer",
     "variance": "Σ c²·Q, one batched product per layer",
-    "normals": "one N(0, 1) per output",
+    "normals": "one N(0, 1) per output (accel.normals)",
 }
 #: Issue #15's goals: (figure key, at most).
 GOALS = {
@@ -124,7 +126,8 @@ def exact_noise_floor(net: MemristiveMLP, batch: int) -> dict[str, Callable[[], 
     """The arithmetic no exact per-cell read-noise model can skip, for every layer of ``net``
     at ``batch``, as three calls timed apart (:mod:`accel.readpath`'s equations): ``signal``
     a = c·M and ``variance`` Σ c²·Q over the layer's tile stack into kept buffers, and
-    ``normals``, one N(0, 1) per output — no converters, clipping, ledger or ReLU."""
+    ``normals``, one N(0, 1) per output (:func:`accel.normals.fill_normals`, the read's own
+    generator, into a buffer) — no converters, clipping, ledger or ReLU."""
     rng = np.random.default_rng(0)
     signal, variance, normals = [], [], []
     for layer in net.layers:
@@ -134,7 +137,7 @@ def exact_noise_floor(net: MemristiveMLP, batch: int) -> dict[str, Callable[[], 
         out = np.empty((path.n_blocks, batch, path.n_out), dtype=path.dtype)
         signal.append((path, codes, path.signal, out))
         variance.append((path, [c * c for c in codes], path.variance, out.copy()))
-        normals.append(torch.empty(out.shape))
+        normals.append(np.empty(out.shape, dtype=np.float32))
 
     def products(work: list[tuple[Any, list, Any, np.ndarray]]) -> Callable[[], None]:
         def run() -> None:
@@ -144,8 +147,8 @@ def exact_noise_floor(net: MemristiveMLP, batch: int) -> dict[str, Callable[[], 
         return run
 
     def draws() -> None:
-        for z in normals:
-            z.normal_()
+        for n, z in enumerate(normals):
+            fill_normals(z, n, 1, EXACT_STREAM)
 
     return {"signal": products(signal), "variance": products(variance), "normals": draws}
 
