@@ -31,9 +31,9 @@ Non-idealities — each off by default, each switchable, all drawn from the gene
   current's noise is then exactly Gaussian with variance σ²·Σ_i v_i²·(G⁺_ij² + G⁻_ij²), so it
   is drawn per output (one extra matrix product) instead of per cell, the same distribution
   at a fraction of the cost; and ``output``, a Gaussian of constant σ per output
-  (``out_noise``, aihwkit's model). The normals come from a ``torch.Generator`` seeded from a
-  child of the tile's ``rng`` (:func:`accel.readpath.noise_generator`), so programming draws
-  do not depend on it.
+  (``out_noise``, aihwkit's model). The normals are counter-based (:mod:`accel.normals`), keyed per
+  read by one draw from a ``torch.Generator`` seeded from a child of the tile's ``rng``
+  (:func:`accel.readpath.noise_generator`), so programming draws do not depend on it.
 * **Line resistance / IR drop** (``r_line_ohm`` per wire segment): the tile's resistive network
   is solved exactly (:func:`accel.irdrop.solve_ir_drop`) or, for small drops only, to first
   order (:func:`accel.irdrop.approx_ir_drop`). Both give a linear map from v to I, computed

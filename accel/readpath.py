@@ -41,11 +41,15 @@ A pre-drawn pool of normals reused across reads (cheaper than fresh draws) is no
 a pool of P values makes reads whose windows overlap correlated and reads a pool apart
 identical, which no per-read model has.
 
-Normals come from one ``torch.Generator`` (:func:`noise_generator`), drawn per layer read as
-one float32 ``[n_r, P·B, n_out]`` tensor (P phases, B samples; torch's vectorised Box–Muller is
-several times faster than numpy's; a float64 read promotes them, their own rounding, ~6e-8
-relative, far below any read-noise σ), the exact noise's first, then the output noise's, into
-buffers kept per batch size. The products are numpy's stacked BLAS products on arrays kept per
+Normals are counter-based (:mod:`accel.normals`: Philox4x32-10 and a float32 Box–Muller
+transform, compiled): the normal of an output is a function of the read's 64-bit key, its row
+and column and its noise stream (0 the exact noise's, 1 the output noise's), and the key is the
+one draw a read takes from its ``torch.Generator`` (:func:`noise_generator`; a read without
+noise draws nothing). The compiled output pass computes each row's normals where it uses them,
+and the stacked path has the same values filled into a float32 ``[n_r, P·B, n_out]`` buffer
+(:func:`accel.normals.fill_normals`), so both paths read the same noise (a float64 read
+promotes the float32 normals: their own rounding, ~6e-8 relative, far below any read-noise
+σ). The products are numpy's stacked BLAS products on arrays kept per
 batch size: one stacked product per layer keeps the Python work per layer, not per tile. What
 comes before and after them is compiled (:mod:`accel.readkernel`, numba): batches of up to
 :data:`accel.readkernel.SMALL_BATCH` samples, where per-call overhead rather than arithmetic
