@@ -376,3 +376,20 @@ def test_a_read_takes_rescale_and_out_together():
     x = np.ones((1, layer.n_rows), dtype=np.float64)
     with pytest.raises(ValueError, match="rescale and out go together"):
         layer.read_path.read(x, rescale=np.ones((1, 1, 3)))
+
+
+@pytest.mark.parametrize("batch", [1, readkernel.SMALL_BATCH + 1])
+def test_a_noisy_read_takes_one_key_and_a_quiet_one_none(batch, monkeypatch):
+    """The read's normals are keyed by one 64-bit draw from the layer's generator
+    (:mod:`accel.normals`), on every path; a read without read noise draws nothing."""
+    w, b, x = layer_problem(n_out=20, n_in=30, batch=batch)
+    for fused in (True, False):
+        monkeypatch.setattr(readpath, "FUSED", fused)
+        for kwargs, keys in (({"read_sigma_c2c": 0.02, "out_noise": 0.01}, 1), ({}, 0)):
+            generator = torch.Generator().manual_seed(5)
+            config = TileConfig().with_crossbar(**kwargs)
+            layer = TiledCrossbar(w, b, config, rng=np.random.default_rng(0), generator=generator)
+            expected = torch.Generator().manual_seed(5)
+            torch.empty(keys, dtype=torch.int64).random_(generator=expected)
+            layer.matvec(x)
+            assert torch.equal(generator.get_state(), expected.get_state())
