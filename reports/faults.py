@@ -88,6 +88,8 @@ ADC_BITS = "accelerator.adc_bits"
 LINE_R = "accelerator.r_line_ohm"
 #: The stuck-at rates the flown policy was trained with (fault-injection training; 0: none).
 POLICY_RATE_ON = "policy_stuck_on_rate"
+#: The flown policy's name, a column of sweep.csv when the sweep varies it.
+POLICY_NAME = "policy.name"
 #: The mitigation's fields. One a sweep does not vary is not a column of its sweep.csv: its
 #: value (the same for every point) is read from a finished point's summary.json
 #: (``scenario_config``), else the default here (None: required).
@@ -234,8 +236,7 @@ def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
                 frame[column] = _fixed_value(Path(folder), frame, column, default)
             elif default is not None:
                 frame[column] = frame[column].fillna(default)
-        rate = frame[POLICY_RATE_ON] if POLICY_RATE_ON in frame else pd.Series(np.nan, frame.index)
-        frame[POLICY_RATE_ON] = pd.to_numeric(rate, errors="coerce").fillna(0.0)
+        frame[POLICY_RATE_ON] = _policy_rate(frame)
         frames.append(frame)
     table = pd.concat(frames, ignore_index=True)
     table = unique_points(
@@ -254,6 +255,19 @@ def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
             "scaled together (as in the bundled mdqn-stuck-at sweeps)"
         )
     return table
+
+
+def _policy_rate(frame: pd.DataFrame) -> pd.Series:
+    """Each point's :data:`POLICY_RATE_ON` (a sweep output, empty for a point not run): where
+    the sweep varies ``policy.name``, a point without it takes the value of the finished
+    points flying the same policy, so that a missing point is counted in its own row; 0 where
+    nothing gives it (a folder older than the column)."""
+    empty = pd.Series(np.nan, frame.index)
+    rate = pd.to_numeric(frame.get(POLICY_RATE_ON, empty), errors="coerce")
+    if POLICY_NAME in frame:
+        known = rate.groupby(frame[POLICY_NAME]).first()
+        rate = rate.fillna(frame[POLICY_NAME].map(known))
+    return rate.fillna(0.0)
 
 
 def _fixed_value(folder: Path, frame: pd.DataFrame, column: str, default: Any) -> Any:

@@ -132,6 +132,26 @@ def test_a_fault_injection_trained_policy_is_its_own_line(tmp_path):
     assert "naive + fault-injection training" in set(injected["mitigation"])
 
 
+def test_a_point_not_run_is_counted_with_the_policy_it_would_fly(tmp_path):
+    """A sweep that varies policy.name, stopped part-way: its missing points have no
+    policy_stuck_on_rate (an output); each is counted (points_not_ok) in the row of the
+    policy it names, not in the row of a policy trained without faults."""
+    frame = _sweep_csv(tmp_path / "s")
+    frame["policy.name"] = np.where(frame["seed"] % 2 == 0, "auto", "dynamic_fi")
+    frame["policy_stuck_on_rate"] = np.where(frame["policy.name"] == "auto", 0.0, 0.0904)
+    not_run = frame["seed"] == frame.loc[frame["policy.name"] == "dynamic_fi", "seed"].max()
+    frame.loc[not_run, "status"] = "missing"
+    frame.loc[not_run, ["policy_stuck_on_rate", "success_rate"]] = np.nan
+    frame.to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    rows = faults_frame(read_sweeps([tmp_path / "s"]))
+    trained = rows["mitigation"].str.contains("fault-injection training")
+    per_policy = frame.groupby(frame["policy.name"] == "dynamic_fi")["seed"].nunique()
+    assert set(rows.loc[trained, "points"]) == {per_policy[True]}
+    assert set(rows.loc[trained, "points_not_ok"]) == {1}
+    assert set(rows.loc[~trained, "points"]) == {per_policy[False]}
+    assert len(rows) == 2 * len(RATES) * len(MITIGATIONS)
+
+
 def _drawn_faults_figure(folder: Path, monkeypatch: pytest.MonkeyPatch) -> tuple[Any, Any]:
     """The faults section's figure of the sweep in ``folder``, drawn: (figure, renderer)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
