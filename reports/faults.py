@@ -363,15 +363,17 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     if x_column != "stuck_on_rate_pct":  # the rates, then, are one pair: say which
         on, off = frame["stuck_on_rate_pct"].iloc[0], frame["stuck_off_rate_pct"].iloc[0]
         shared.insert(0, f"{on:g} % stuck at Ron, {off:g} % at Roff")
-    columns = 2 if len(groups) > 3 else max(len(groups), 1)
+    names = [", ".join([n[0], *(p for p in n[1:] if p not in shared)]) for n in parts]
+    # two legend columns fit the figure's width for names up to ~75 characters
+    wide = max(map(len, names), default=0) > 75
+    columns = 1 if wide else 2 if len(groups) > 3 else max(len(groups), 1)
     legend_in = 0.2 * -(-len(groups) // columns) + 0.1  # the legend's rows below the panels
     height_in = 3.4 + legend_in
     fig, axes = plt.subplots(1, 3, figsize=(12.0, height_in))
     for ax, (prefix, label) in zip(axes, panels, strict=True):
-        for (_, rows), names in zip(groups, parts, strict=True):
+        for (_, rows), name in zip(groups, names, strict=True):
             rows = rows.sort_values(x_column)
             lo, hi = int(rows["success_rate_n"].min()), int(rows["success_rate_n"].max())
-            name = ", ".join([names[0], *(p for p in names[1:] if p not in shared)])
             yerr = rows[f"{prefix}_ci95"].fillna(0.0).to_numpy()
             if prefix == "success_rate" and rows["success_rate_lo95"].notna().all():
                 yerr = np.vstack([rows[prefix] - rows["success_rate_lo95"],
