@@ -142,6 +142,7 @@ class AnalogTile:
         )
         self._dac_step_v = dac.dac_v_max / (dac.codes or 1)  # volts per DAC code
         self._update_conductances()
+        self._compensate_ir_drop(target_pos - target_neg)
         self.adc_v_fs = self._initial_adc_range()
         self.adc_calibrated = False
         self._read_path: ReadPath | None = None
@@ -335,20 +336,27 @@ class AnalogTile:
         """Re-program the pairs toward new differences ΔG (r, c) [S]; return devices written.
 
         Each ΔG is mapped like :func:`accel.mapping.map_weights` (the device of its sign at
-        G_min + |ΔG|, the other at G_min), then the partner of every device in the
+        G_min + |ΔG|, the other at G_min; a device saturates at its own 1/Ron, which may lie
+        above the mapping's G_max), then the partner of every device in the
         :meth:`march_map` is compensated (:meth:`_compensate`) whatever ``fault_aware``
         says: the repair knows its defects. Only healthy devices whose target changed are
         programmed, from their present states (write-verify charges the ledger; a device
-        already within tolerance takes its verify read and no pulse). The read path is
-        rebuilt (the ADC ranges are kept).
+        already within tolerance takes its verify read and no pulse). With
+        ``ir_compensation_passes`` the IR drop is then compensated toward the same ΔG
+        (:meth:`_compensate_ir_drop`; its writes are counted in the return value too). The
+        read path is rebuilt (the ADC ranges are kept).
         """
         dg = np.asarray(dg_target_s, dtype=float)
         if dg.shape != (self.rows, self.cols) or not np.all(np.isfinite(dg)):
             raise ValueError(f"dg_target_s must be finite with shape {(self.rows, self.cols)}")
-        mapping, dev = self.config.mapping, self.devices
-        span = mapping.g_max_s - mapping.g_min_s
-        pos = mapping.g_min_s + np.clip(dg, 0.0, span)
-        neg = mapping.g_min_s + np.clip(-dg, 0.0, span)
+        return self._write_pairs(dg) + self._compensate_ir_drop(dg)
+
+    def _write_pairs(self, dg: FloatArray) -> int:
+        """:meth:`reprogram`'s write of the pairs toward ΔG ``dg`` (r, c) [S], without IR-drop
+        compensation; return the devices written."""
+        g_min, dev = self.config.mapping.g_min_s, self.devices
+        pos = g_min + np.maximum(dg, 0.0)
+        neg = g_min + np.maximum(-dg, 0.0)
         found = self.march_map().ravel()
         lo, hi = 1.0 / dev.r_off_ohm, 1.0 / dev.r_on_ohm
         target = self._compensate(_interleave(pos, neg), found == 1, found == -1, lo, hi)
@@ -365,6 +373,41 @@ class AnalogTile:
             self.g_target = g_target.reshape(self.stuck.shape)
             self._refresh()
         return int(changed.size)
+
+    def _compensate_ir_drop(self, dg_wanted: FloatArray) -> int:
+        """Pre-distort the pairs so that the read, IR drop included, applies ``dg_wanted``
+        (r, c) [S]; return the devices written (``ir_compensation_passes`` passes, none
+        without line resistance).
+
+        The effective ΔG_eff(G) (:meth:`effective_dg`, the network solved from the
+        conductances the devices hold) is attenuated, mostly cell by cell (the wire between
+        a cell and its driver and TIA), so the fixed-point iteration
+
+            c_{n+1} = clip(c_n + (ΔG_wanted − ΔG_eff(c_n)), lo, hi),  c_0 = ΔG_wanted,
+
+        with [lo, hi] the range each pair can still hold (:meth:`pair_dg_bounds`: the
+        devices' own [1/Roff, 1/Ron], stuck devices at their values), contracts by about the
+        relative drop per pass where that drop is well below 1. The programmer knows what
+        it needs: the devices' conductances from its verify reads of each device alone
+        (exact in this model) and the wire resistance from the design. A pair that would
+        need more than its range saturates (the drop it cannot undo stays: a mapping whose
+        G_max lies below 1/Ron leaves headroom), and each pass's write-verify leaves its
+        tolerance (a correction within it writes nothing). Once pairs saturate the error
+        need not fall every pass (the saturated pairs' neighbours still draw more current).
+        Every pass is charged to the ledger as ``programming``, its writes counted as
+        ``ir_compensation_writes``.
+        """
+        xbar = self.config.crossbar
+        if xbar.r_line_ohm == 0 or xbar.ir_compensation_passes == 0:
+            return 0
+        lo, hi = self.pair_dg_bounds()
+        command, written = dg_wanted, 0
+        for _ in range(xbar.ir_compensation_passes):
+            command = np.clip(command + (dg_wanted - self._dg), lo, hi)
+            written += self._write_pairs(command)
+        if self.ledger is not None:
+            self.ledger.count("ir_compensation_writes", written)
+        return written
 
     def defect_map(self, rel_tol: float | None = None) -> NDArray[np.int8]:
         """What a final verify read of every device finds, shape (r, 2c): +1 stuck on, −1

@@ -90,6 +90,15 @@ class CrossbarConfig:
         ``"exact"`` (direct nodal solve, default) or ``"approx"`` (first order; refuses
         drops where it would err by more than ~1 %) when ``r_line_ohm > 0``; see
         :mod:`accel.irdrop`.
+    ir_compensation_passes : int
+        Passes of model-based IR-drop compensation after every programming (default 0:
+        none; nothing to do at ``r_line_ohm = 0``). Each pass solves the tile's network
+        from the conductances its devices hold (what write-verify's reads of each device
+        alone find) and the design's ``r_line_ohm``, and re-programs every pair toward
+        command + (ΔG_wanted − ΔG_effective) (:meth:`AnalogTile._compensate_ir_drop`;
+        Liu et al., "Reduction and IR-drop compensations techniques for reliable
+        neuromorphic computing systems", ICCAD 2014, pre-distort the programmed
+        conductances the same way). Each pass's write-verify is charged as programming.
     read_disturb : bool
         Let reads above a device's threshold move its state (default False; with the default
         ``dac_v_max`` below v_th no read can anyway).
@@ -111,6 +120,7 @@ class CrossbarConfig:
     spare_cols: int = 0
     r_line_ohm: float = 0.0
     ir_drop: str = "exact"
+    ir_compensation_passes: int = 0
     read_disturb: bool = False
 
     def __post_init__(self) -> None:
@@ -131,6 +141,7 @@ class CrossbarConfig:
         if self.stuck_on_rate + self.stuck_off_rate > 1:
             raise ValueError("stuck_on_rate + stuck_off_rate must be <= 1")
         check("spare_cols", self.spare_cols, Bounds(int, lo=0))
+        check("ir_compensation_passes", self.ir_compensation_passes, Bounds(int, lo=0, hi=100))
         if self.spare_cols and not self.fault_aware:
             raise ValueError(
                 "spare_cols > 0 needs fault_aware=True (spares are chosen from the march test)"

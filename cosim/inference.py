@@ -27,6 +27,7 @@ from accel.crossbar import CrossbarConfig, TileConfig
 from accel.device import Variation
 from accel.digital import digital_baseline, get_platform
 from accel.ledger import Ledger
+from accel.mapping import MappingConfig
 from accel.network import MemristiveMLP
 from accel.peripherals import ADCConfig, DACConfig
 from accel.repair import RepairConfig, RepairResult, repair
@@ -76,9 +77,14 @@ def tile_config(section: AcceleratorSection) -> TileConfig:
         spare_cols=section.spare_cols,
         r_line_ohm=section.r_line_ohm,
         ir_drop=section.ir_drop,
+        ir_compensation_passes=section.ir_compensation_passes,
     )
+    full = MappingConfig()
     return TileConfig(
         crossbar=crossbar,
+        mapping=MappingConfig(
+            g_max_s=full.g_min_s + section.weight_span * (full.g_max_s - full.g_min_s)
+        ),
         dac=DACConfig(dac_bits=section.dac_bits, dac_scheme=section.dac_scheme),
         adc=ADCConfig(adc_bits=section.adc_bits, adc_range=section.adc_range),
     )

@@ -436,6 +436,20 @@ class AcceleratorSection:
         "IR-drop solver when r_line_ohm > 0 (approx refuses first-order drops above 8 %)",
         choices=("exact", "approx"),
     )
+    ir_compensation_passes: int = overriding(
+        "accel.crossbar.TileConfig.crossbar.ir_compensation_passes",
+        "passes of model-based IR-drop compensation after programming (0: none)",
+        lo=0,
+        hi=100,
+    )
+    weight_span: float = spec(
+        1.0,
+        "fraction of [G_min, G_max] a layer's largest weight is mapped onto (the rest is "
+        "headroom for IR-drop compensation) [-]",
+        lo=0,
+        hi=1,
+        lo_open=True,
+    )
     tile_rows: int = overriding(
         "accel.crossbar.TileConfig.crossbar.rows", "crossbar tile rows", lo=2, hi=4096
     )

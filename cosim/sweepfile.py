@@ -145,6 +145,7 @@ BUNDLED_SWEEPS = (
     "mdqn-spread-adc-chips",
     "mdqn-spread-adc-chips-fi",
     "mdqn-ir-drop-chips",
+    "mdqn-ir-comp-chips",
     "table9-lr",
     "sensing-modes",
     "sensing-modes-realistic",

@@ -19,8 +19,10 @@ false                                ``"distill"``               ``repair (naive
 (another repair method is named ``+ <method>``). The defect-avoiding mappings add to the name
 in order: ``accelerator.spare_cols`` > 0 adds `` + spares``, ``accelerator.permute_hidden``
 adds `` + permutation`` (both presuppose fault-aware pairs), before the repair: e.g.
-``fault-aware + spares + permutation``. Sweeps without these columns (older ones) count as
-0 spares and no permutation. When a sweep varies the programming spread
+``fault-aware + spares + permutation``; ``accelerator.ir_compensation_passes`` > 0 adds
+`` + IR compensation ×N`` and ``accelerator.weight_span`` < 1 `` + headroom H %`` (H = 100·(1 −
+span)). Sweeps without these columns (older ones) count as 0 spares, no permutation, no IR
+compensation and the full span. When a sweep varies the programming spread
 (``accelerator.d2d``) or the ADC resolution (``accelerator.adc_bits``), those values are kept
 apart as columns of the table and lines of the figure (empty where not swept: the sweep
 scenario's value); the figure's x axis is the stuck-at rate where it varies, else the
@@ -83,6 +85,8 @@ FAULT_AWARE = "accelerator.fault_aware"
 REPAIR = "accelerator.repair"
 SPARES = "accelerator.spare_cols"
 PERMUTE = "accelerator.permute_hidden"
+IR_PASSES = "accelerator.ir_compensation_passes"
+WEIGHT_SPAN = "accelerator.weight_span"
 SPREAD = "accelerator.d2d"
 ADC_BITS = "accelerator.adc_bits"
 LINE_R = "accelerator.r_line_ohm"
@@ -93,7 +97,14 @@ POLICY_NAME = "policy.name"
 #: The mitigation's fields. One a sweep does not vary is not a column of its sweep.csv: its
 #: value (the same for every point) is read from a finished point's summary.json
 #: (``scenario_config``), else the default here (None: required).
-MITIGATION_FIELDS = {FAULT_AWARE: None, REPAIR: None, SPARES: 0, PERMUTE: False}
+MITIGATION_FIELDS = {
+    FAULT_AWARE: None,
+    REPAIR: None,
+    SPARES: 0,
+    PERMUTE: False,
+    IR_PASSES: 0,
+    WEIGHT_SPAN: 1.0,
+}
 #: Optional swept axes kept apart: sweep.csv column -> the table's column.
 AXES = {SPREAD: "programming_spread", ADC_BITS: "adc_bits"}
 #: The crossbar's line resistance per wire segment (0: no IR drop), read like a mitigation
@@ -124,8 +135,8 @@ FAULTS_COLUMNS = {
     "run": "flown (the co-simulation with the vehicle) or evaluated (the chip in the "
     "navigation environment alone: no vehicle dynamics, link or decision latency)",
     "mitigation": "naive, fault-aware, + spares, + permutation, + fault-injection training, "
-    "+ repair (from fault_aware, spare_cols, permute_hidden, the policy's training faults and "
-    "repair)",
+    "+ IR compensation, + headroom, + repair (from fault_aware, spare_cols, permute_hidden, "
+    "the policy's training faults, ir_compensation_passes, weight_span and repair)",
     "policy_stuck_on_rate_pct": "stuck-at-Ron rate the policy was trained with by "
     "fault-injection training [%] (0: trained without faults)",
     "programming_spread": "device-to-device spread accelerator.d2d when swept [-] (empty: the "
@@ -196,6 +207,8 @@ def mitigation(
     spare_cols: Any = 0,
     permute: Any = False,
     policy_stuck_on_rate: Any = 0.0,
+    ir_passes: Any = 0,
+    weight_span: Any = 1.0,
 ) -> str:
     """The mitigation's name of a point (the module doc's table and additions)."""
     method = str(repair).strip()
@@ -204,6 +217,10 @@ def mitigation(
         base += " + spares"
     if _true(permute):
         base += " + permutation"
+    if float(ir_passes) > 0:
+        base += f" + IR compensation ×{int(float(ir_passes))}"
+    if float(weight_span) < 1:
+        base += f" + headroom {100 * (1 - float(weight_span)):.0f} %"
     if float(policy_stuck_on_rate) > 0:
         base += " + fault-injection training"
     if method == "none":
@@ -242,8 +259,10 @@ def read_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFrame:
     table = unique_points(
         table, key=["run", RATE_ON, RATE_OFF, FAULT_AWARE, REPAIR, POLICY_RATE_ON]
     )
-    columns = (table[c] for c in (FAULT_AWARE, REPAIR, SPARES, PERMUTE, POLICY_RATE_ON))
-    table["mitigation"] = [mitigation(*point) for point in zip(*columns, strict=True)]
+    fields = (FAULT_AWARE, REPAIR, SPARES, PERMUTE, POLICY_RATE_ON, IR_PASSES, WEIGHT_SPAN)
+    table["mitigation"] = [
+        mitigation(*point) for point in zip(*(table[c] for c in fields), strict=True)
+    ]
     for column, name in AXES.items():
         table[name] = pd.to_numeric(table[column]) if column in table else np.nan
     table[LINE_R_COLUMN] = pd.to_numeric(table[LINE_R], errors="coerce")

@@ -753,3 +753,24 @@ def test_ir_drop_chips_sweep_is_the_top_rung_with_resistive_wires() -> None:
         for rate in (0.0226, 0.0904)
         for r in (0.67, 2.5, 5.0)
     }
+
+
+def test_ir_comp_chips_sweep_is_the_5_ohm_ir_drop_sweep_with_compensation() -> None:
+    """Each point is the 5 Ω point of `mdqn-ir-drop-chips` of its seed, policy and rates with
+    only ir_compensation_passes changed, so its uncompensated twin is already in that folder."""
+    twins = {
+        (p.scenario.policy.name, *_chip(p)): p.scenario
+        for p in load_sweep("mdqn-ir-drop-chips").points
+        if p.scenario.accelerator.r_line_ohm == 5.0
+    }
+    comp = load_sweep("mdqn-ir-comp-chips")
+    assert comp.action == "evaluate" and len(comp.points) == 300
+    combos = set()
+    for p in comp.points:
+        acc = p.scenario.accelerator
+        twin = twins[(p.scenario.policy.name, *_chip(p))]
+        assert twin.accelerator.ir_compensation_passes == 0 and acc.ir_compensation_passes == 3
+        expected = dataclasses.replace(twin.accelerator, ir_compensation_passes=3)
+        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
+        combos.add((p.scenario.policy.name, acc.stuck_on_rate))
+    assert combos == {("auto", 0.0226), ("auto", 0.0904), ("dynamic_fi", 0.0904)}

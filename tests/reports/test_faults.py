@@ -113,6 +113,39 @@ def test_mitigation_names():
         "fault-aware + spares + permutation + fault-injection training + repair"
     )
     assert mitigation(True, "none", 0, False, 0.0) == "fault-aware"
+    assert mitigation(True, "none", 8, True, 0.0, 3, 1.0) == (
+        "fault-aware + spares + permutation + IR compensation ×3"
+    )
+    assert mitigation(True, "distill", 0, False, 0.0, "2", "0.7") == (
+        "fault-aware + IR compensation ×2 + headroom 30 % + repair"
+    )
+
+
+def test_ir_compensation_fixed_per_folder_keeps_the_folders_apart(tmp_path):
+    """Two folders of the same seeds and rates that differ only in the compensation their
+    [set] fixes (read from a finished point's summary.json; a folder without it, as older
+    ones, is uncompensated at the full span) are two rows each, not one point found twice."""
+    import json
+
+    def sweep(name: str, accelerator: dict[str, Any]) -> Path:
+        raw = _sweep_csv(tmp_path / name)
+        point = tmp_path / name / "points" / raw.loc[raw["status"] == "ok", "id"].iloc[0]
+        point.mkdir(parents=True)
+        (point / "summary.json").write_text(
+            json.dumps({"scenario_config": {"accelerator": accelerator}})
+        )
+        return tmp_path / name
+
+    plain = sweep("plain", {"r_line_ohm": 5.0})
+    compensated = sweep(
+        "comp", {"r_line_ohm": 5.0, "ir_compensation_passes": 3, "weight_span": 0.7}
+    )
+    table = read_sweeps([plain, compensated])
+    names = set(table["mitigation"])
+    assert "fault-aware + IR compensation ×3 + headroom 30 %" in names
+    assert "fault-aware" in names
+    frame = faults_frame(table)
+    assert len(frame) == 2 * len(RATES) * len(MITIGATIONS)
 
 
 def test_a_fault_injection_trained_policy_is_its_own_line(tmp_path):
