@@ -389,13 +389,15 @@ class AnalogTile:
         devices' own [1/Roff, 1/Ron], stuck devices at their values), contracts by about the
         relative drop per pass where that drop is well below 1. The programmer knows what
         it needs: the devices' conductances from its verify reads of each device alone
-        (exact in this model) and the wire resistance from the design. A pair that would
-        need more than its range saturates (the drop it cannot undo stays: a mapping whose
-        G_max lies below 1/Ron leaves headroom), and each pass's write-verify leaves its
-        tolerance (a correction within it writes nothing). Once pairs saturate the error
-        need not fall every pass (the saturated pairs' neighbours still draw more current).
-        Every pass is charged to the ledger as ``programming``, its writes counted as
-        ``ir_compensation_writes``.
+        (exact in this model) and the wire resistance from the design; reading every
+        device, it finds the stuck ones too, so each pass compensates their partners
+        (:meth:`_write_pairs`) even on a chip programmed without ``fault_aware``. A pair
+        that would need more than its range saturates (the drop it cannot undo stays: a
+        mapping whose G_max lies below 1/Ron leaves headroom), and each pass's write-verify
+        leaves its tolerance (a correction within it writes nothing). Once pairs saturate
+        the error need not fall every pass (the saturated pairs' neighbours still draw more
+        current). Every pass is charged to the ledger as ``programming``, its writes
+        counted as ``ir_compensation_writes``.
         """
         xbar = self.config.crossbar
         if xbar.r_line_ohm == 0 or xbar.ir_compensation_passes == 0:
