@@ -13,7 +13,8 @@ with G = ⌈n_out/4⌉ groups per row (the Box–Muller transform, Box & Muller,
 29, 610 (1958), of the counter-based generator Philox4x32 with 10 rounds, Salmon et al.,
 "Parallel random numbers: as easy as 1, 2, 3", SC'11, the Random123 default; its published
 known-answer vectors are in ``tests/accel/test_normals.py``). So the compiled output pass of
-:mod:`accel.readkernel` draws each row's normals where it uses them, and
+:mod:`accel.readkernel` draws the normals of a block of rows just before it uses them
+(:func:`block_normals`), and
 :func:`fill_normals` gives numpy's stacked path the same values in a buffer: every path reads
 the same noise, and a read's noise depends only on its key (drawn per read from the read
 path's ``torch.Generator``).
@@ -171,39 +172,130 @@ def turn(word: np.uint64) -> tuple[np.float32, np.float32]:
     return (-cos_q if cos_negative else cos_q), (-sin_q if sin_negative else sin_q)
 
 
+#: Groups (four normals each) per row from which :func:`block_normals` draws a row at a time,
+#: vectorised across its groups; narrower rows are drawn a group at a time, vectorised across
+#: the rows of the block (a loop of two groups, for six outputs, would not fill a vector).
+#: Measured on AVX2: both ways cost the same near 8 groups (32 outputs).
+WIDE_GROUPS = 8
+
+#: Normals per block of rows (:func:`block_rows`), 8 KiB of float32: a block's normals are
+#: still in the L1 cache when they are used.
+BLOCK_VALUES = 2048
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def row_normals(out: np.ndarray, key0: int, key1: int, row: int, stream: int) -> None:
-    """The normals of flat row ``row`` of ``stream`` under the key (key0, key1) (module
-    docstring) into ``out`` (4·G,) float32, G groups of four: the row's n_out ≤ 4·G normals
-    are ``out[:n_out]`` when G = ⌈n_out/4⌉ (the rest is the groups' spare draws)."""
-    groups = out.size // 4
+def block_rows(n_out: int) -> int:
+    """Rows of ``n_out`` columns per block of :data:`BLOCK_VALUES` normals (at least 1)."""
+    return max(1, BLOCK_VALUES // max(n_out, 1))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def block_scratch(n_out: int, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """The scratch of :func:`block_normals` for blocks of up to ``rows`` rows of ``n_out``
+    columns: the Philox words (uint32) and the transform's normals (float32), both
+    (4, max(G, rows)), G = ⌈n_out/4⌉."""
+    size = max((n_out + 3) // 4, rows)
+    return np.empty((4, size), dtype=np.uint32), np.empty((4, size), dtype=np.float32)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def block_normals(
+    out: np.ndarray,
+    words: np.ndarray,
+    floats: np.ndarray,
+    key0: int,
+    key1: int,
+    first_row: int,
+    stream: int,
+) -> None:
+    """The normals of flat rows ``first_row`` … ``first_row`` + K − 1 of ``stream`` under
+    the key (key0, key1) (module docstring) into ``out`` (K, n_out) float32 (rows of
+    G = ⌈n_out/4⌉ groups of four, of which the first n_out columns are kept; the rest are the
+    groups' spare draws). ``words`` and ``floats`` are :func:`block_scratch` (overwritten).
+
+    The Philox words are computed in one loop and transformed in another: the transform,
+    all 32-bit, then fills eight-float vectors, where in one loop with the words' 64-bit
+    arithmetic it would fill four. Rows of at least :data:`WIDE_GROUPS` groups are drawn
+    one after another, each across its groups; narrower ones a group at a time across the
+    block's rows. Either way the values are those of the module docstring, bit for bit."""
+    rows, n_out = out.shape[0], out.shape[1]
+    groups = (n_out + 3) // 4
     k0, k1 = np.uint64(key0), np.uint64(key1)
-    m, s, zero = np.uint64(row), np.uint64(stream), np.uint64(0)
+    s, zero = np.uint64(stream), np.uint64(0)
+    if groups >= WIDE_GROUPS:
+        for r in range(rows):
+            m = np.uint64(first_row + r)
+            for g in range(groups):
+                _draw(words, g, np.uint64(g), m, s, zero, k0, k1)
+            _transform(floats, words, groups)
+            for q in range(4):
+                _place(out, floats, q, r, q * groups, min(groups, n_out - q * groups), False)
+        return
+    first = np.uint64(first_row)
     for g in range(groups):
-        w0, w1, w2, w3 = philox4x32(np.uint64(g), m, s, zero, k0, k1)
-        rho0, rho2 = radius(w0), radius(w2)
-        cos1, sin1 = turn(w1)
-        cos3, sin3 = turn(w3)
-        out[g] = rho0 * cos1
-        out[groups + g] = rho0 * sin1
-        out[2 * groups + g] = rho2 * cos3
-        out[3 * groups + g] = rho2 * sin3
+        counter = np.uint64(g)
+        for r in range(rows):
+            _draw(words, r, counter, first + np.uint64(r), s, zero, k0, k1)
+        _transform(floats, words, rows)
+        for q in range(4):
+            if q * groups + g < n_out:
+                _place(out, floats, q, q * groups + g, 0, rows, True)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def row_scratch(n_out: int) -> np.ndarray:
-    """A float32 row for :func:`row_normals` of rows of ``n_out`` columns, (4·⌈n_out/4⌉,)."""
-    return np.empty(4 * ((n_out + 3) // 4), dtype=np.float32)
+@_inline
+def _draw(
+    words: np.ndarray,
+    i: int,
+    c0: np.uint64,
+    c1: np.uint64,
+    c2: np.uint64,
+    c3: np.uint64,
+    k0: np.uint64,
+    k1: np.uint64,
+) -> None:
+    """The four Philox words of counter (c0, c1, c2, c3) into ``words[:, i]``."""
+    w0, w1, w2, w3 = philox4x32(c0, c1, c2, c3, k0, k1)
+    words[0, i], words[1, i] = np.uint32(w0), np.uint32(w1)
+    words[2, i], words[3, i] = np.uint32(w2), np.uint32(w3)
+
+
+@_inline
+def _transform(floats: np.ndarray, words: np.ndarray, count: int) -> None:
+    """Box–Muller of ``words[:, :count]`` into ``floats[:, :count]``: ρ₀·cos θ₁, ρ₀·sin θ₁,
+    ρ₂·cos θ₃, ρ₂·sin θ₃ in rows 0 to 3."""
+    for i in range(count):
+        rho0, rho2 = radius(np.uint64(words[0, i])), radius(np.uint64(words[2, i]))
+        cos1, sin1 = turn(np.uint64(words[1, i]))
+        cos3, sin3 = turn(np.uint64(words[3, i]))
+        floats[0, i] = rho0 * cos1
+        floats[1, i] = rho0 * sin1
+        floats[2, i] = rho2 * cos3
+        floats[3, i] = rho2 * sin3
+
+
+@_inline
+def _place(
+    out: np.ndarray, floats: np.ndarray, q: int, index: int, start: int, count: int, down: bool
+) -> None:
+    """``floats[q, :count]`` into ``out``: along row ``index`` from column ``start``, or with
+    ``down`` along column ``index`` from row ``start``."""
+    for i in range(count):
+        if down:
+            out[start + i, index] = floats[q, i]
+        else:
+            out[index, start + i] = floats[q, i]
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def fill_normals(z: np.ndarray, key0: int, key1: int, stream: int) -> None:
     """The normals of every row of ``z`` (n_r, P·B, n_out) float32 under the key (key0,
-    key1), row n·P·B + r of :func:`row_normals` into ``z[n, r]``: what the output pass of
-    :mod:`accel.readkernel` draws for the same read."""
+    key1), flat row n·P·B + r into ``z[n, r]`` (:func:`block_normals`, blocks of
+    :func:`block_rows` rows): what the output pass of :mod:`accel.readkernel` draws for the
+    same read."""
     rows, n_out = z.shape[1], z.shape[2]
-    scratch = row_scratch(n_out)
+    step = block_rows(n_out)
+    words, floats = block_scratch(n_out, step)
     for n in range(z.shape[0]):
-        for r in range(rows):
-            row_normals(scratch, key0, key1, n * rows + r, stream)
-            z[n, r] = scratch[:n_out]
+        for r in range(0, rows, step):
+            block = z[n, r : min(r + step, rows)]
+            block_normals(block, words, floats, key0, key1, n * rows + r, stream)

@@ -25,9 +25,9 @@ a = Σ_i c_i·M_ij, a += √(Σ_i c_i²·Q_ij)·z, a += s_j·z' (second phases o
 that read them), saturation counted against the TIA and ADC limits and clipped, rint, phases
 subtracted, y = s_b·Σ_n a_n·k_n (and max(y, 0), a hidden layer's ReLU, on request); array
 energy Σ_i e_i·Σ_p Σ_b c_pbi² (float64) or Σ_p c_pᵀ·S·c_p (float64). The normals z, z' are
-counter-based (:mod:`accel.normals`): :func:`convert_outputs` draws each row's where it uses
-them, from the read's key, and the stacked path has the same values filled into a buffer, so
-the noise is the same on every path.
+counter-based (:mod:`accel.normals`): :func:`convert_outputs` draws them a block of samples
+at a time just before it uses them, from the read's key, and the stacked path has the same
+values filled into a buffer, so the noise is the same on every path.
 
 What differs from the stacked path is the order of sums: the products' in
 :func:`small_products` (a loop over rows there, BLAS's blocking in the stacked path; a large
@@ -44,9 +44,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from accel.normals import row_normals, row_scratch
+from accel.normals import block_normals, block_rows, block_scratch
 
-#: Streams of :func:`accel.normals.row_normals`: the ``exact`` noise's normals z and the
+#: Streams of :func:`accel.normals.block_normals`: the ``exact`` noise's normals z and the
 #: ``output`` noise's z' of one read.
 EXACT_STREAM, OUTPUT_STREAM = 0, 1
 
@@ -220,8 +220,9 @@ def convert_outputs(
     Per output, in this order: a += √spread·z (``spread`` the variance sum Σ_i c_i²·Q_ij
     (n_r, P·B, n_out); empty: no exact noise); a += s_j·z' (``out_sigma`` (n_r, 1, n_out)
     [codes]; empty: no output noise) on the first phase of every sample and on the second
-    only of those with ``negative`` (B, n_r). The normals z and z' are drawn row by row where
-    they are used, streams 0 and 1 of :func:`accel.normals.row_normals` under the read's key
+    only of those with ``negative`` (B, n_r). The normals z and z' are drawn a block of
+    samples at a time (:func:`accel.normals.block_rows`) just before they are used, streams 0
+    and 1 of :func:`accel.normals.block_normals` under the read's key
     (key0, key1) (row n·P·B + r of ``a``: what :func:`accel.normals.fill_normals` gives
     the stacked path). Counted as TIA-saturated where
     |a| > ``limits[0]`` and ADC-saturated where |a| > ``limits[1]`` ((3, n_r, n_out): TIA
@@ -239,34 +240,48 @@ def convert_outputs(
     has_rescale = rescale.size > 0
     has_scale = scale.shape[0] > 0
     codes = out if phases == 2 else a
-    rows = a.shape[1]
-    z_exact, z_out = row_scratch(a.shape[2]), row_scratch(a.shape[2])
+    rows, n_out = a.shape[1], a.shape[2]
+    # The normals of a block of samples are drawn before the block's outputs use them
+    # (accel.normals.block_normals), per row block and phase, into buffers that stay cached.
+    step = min(block_rows(n_out), batch)
+    words, floats = block_scratch(n_out, step)
+    z_exact = np.empty((n_blocks, phases, step if has_variance else 0, n_out), np.float32)
+    z_out = np.empty((n_blocks, phases, step if has_out_noise else 0, n_out), np.float32)
     # Counts per column (vectorised over columns), summed at the end: int32 holds any count
     # of a batch that fits in memory (at most n_r·P·B per column).
-    counts = np.zeros((2, a.shape[2]), dtype=np.int32)
-    total = np.zeros(a.shape[2], dtype=y.dtype)
+    counts = np.zeros((2, n_out), dtype=np.int32)
+    total = np.zeros(n_out, dtype=y.dtype)
     zero = total[0]  # in y's dtype
-    for b in range(batch):
+    for start in range(0, batch, step):
+        stop = min(start + step, batch)
         for n in range(n_blocks):
             for p in range(phases):
-                row = p * batch + b
+                first = n * rows + p * batch + start
                 if has_variance:
-                    row_normals(z_exact, key0, key1, n * rows + row, EXACT_STREAM)
-                    _add_root_product(a, spread, n, row, z_exact)
-                if has_out_noise and (p == 0 or negative[b, n]):
-                    row_normals(z_out, key0, key1, n * rows + row, OUTPUT_STREAM)
-                    _add_scaled(a, out_sigma, n, row, z_out)
-                _saturate(a, limits, n, row, counts, quantise)
-            if phases == 2:
-                _difference(out, a, n, b, batch + b)
-        if has_rescale:
-            _rescaled_sum(total, codes, rescale, b)
-            if has_scale:
-                _scale(total, scale[b, 0])
-            if relu:
-                _positive_part(total, False, zero)
-            for j in range(total.size):  # y may be a strided view, whose rows do not vectorise
-                y[b, j] = total[j]
+                    block = z_exact[n, p, : stop - start]
+                    block_normals(block, words, floats, key0, key1, first, EXACT_STREAM)
+                if has_out_noise and (p == 0 or _any_true(negative, start, stop, n)):
+                    block = z_out[n, p, : stop - start]
+                    block_normals(block, words, floats, key0, key1, first, OUTPUT_STREAM)
+        for b in range(start, stop):
+            for n in range(n_blocks):
+                for p in range(phases):
+                    row = p * batch + b
+                    if has_variance:
+                        _add_root_product(a, spread, n, row, z_exact, p, b - start)
+                    if has_out_noise and (p == 0 or negative[b, n]):
+                        _add_scaled(a, out_sigma, n, row, z_out, p, b - start)
+                    _saturate(a, limits, n, row, counts, quantise)
+                if phases == 2:
+                    _difference(out, a, n, b, batch + b)
+            if has_rescale:
+                _rescaled_sum(total, codes, rescale, b)
+                if has_scale:
+                    _scale(total, scale[b, 0])
+                if relu:
+                    _positive_part(total, False, zero)
+                for j in range(total.size):  # y may be a strided view, whose rows do not vectorise
+                    y[b, j] = total[j]
     return int(counts[0].sum()), int(counts[1].sum())
 
 
@@ -278,17 +293,21 @@ _row_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="al
 
 
 @_row_kernel
-def _add_root_product(a: np.ndarray, s: np.ndarray, n: int, row: int, z: np.ndarray) -> None:
-    """a[n, row] += √s[n, row]·z, element-wise over the row (z may be longer)."""
+def _add_root_product(
+    a: np.ndarray, s: np.ndarray, n: int, row: int, z: np.ndarray, p: int, i: int
+) -> None:
+    """a[n, row] += √s[n, row]·z[n, p, i], element-wise over the row."""
     for j in range(a.shape[2]):
-        a[n, row, j] += np.sqrt(s[n, row, j]) * z[j]
+        a[n, row, j] += np.sqrt(s[n, row, j]) * z[n, p, i, j]
 
 
 @_row_kernel
-def _add_scaled(a: np.ndarray, sigma: np.ndarray, n: int, row: int, z: np.ndarray) -> None:
-    """a[n, row] += sigma[n, 0]·z, element-wise over the row (z may be longer)."""
+def _add_scaled(
+    a: np.ndarray, sigma: np.ndarray, n: int, row: int, z: np.ndarray, p: int, i: int
+) -> None:
+    """a[n, row] += sigma[n, 0]·z[n, p, i], element-wise over the row."""
     for j in range(a.shape[2]):
-        a[n, row, j] += sigma[n, 0, j] * z[j]
+        a[n, row, j] += sigma[n, 0, j] * z[n, p, i, j]
 
 
 @_row_kernel
@@ -355,6 +374,15 @@ def _abs_peak(x: np.ndarray, b: int) -> float:
     for i in range(4 * quads, n):
         p0 = max(p0, abs(x[b, i]))
     return max(max(p0, p1), max(p2, p3))
+
+
+@_row_kernel
+def _any_true(flags: np.ndarray, start: int, stop: int, column: int) -> bool:
+    """Whether some flags[b, column] is set for b in [start, stop)."""
+    found = False
+    for b in range(start, stop):
+        found |= flags[b, column]
+    return found
 
 
 @_row_kernel

@@ -45,11 +45,11 @@ Normals are counter-based (:mod:`accel.normals`: Philox4x32-10 and a float32 Box
 transform, compiled): the normal of an output is a function of the read's 64-bit key, its row
 and column and its noise stream (0 the exact noise's, 1 the output noise's), and the key is the
 one draw a read takes from its ``torch.Generator`` (:func:`noise_generator`; a read without
-noise draws nothing). The compiled output pass computes each row's normals where it uses them,
-and the stacked path has the same values filled into a float32 ``[n_r, P·B, n_out]`` buffer
-(:func:`accel.normals.fill_normals`), so both paths read the same noise (a float64 read
-promotes the float32 normals: their own rounding, ~6e-8 relative, far below any read-noise
-σ). The products are numpy's stacked BLAS products on arrays kept per
+noise draws nothing). The compiled output pass computes a block of rows' normals just before
+it uses them, and the stacked path has the same values filled into a float32
+``[n_r, P·B, n_out]`` buffer (:func:`accel.normals.fill_normals`), so both paths read the same
+noise (a float64 read promotes the float32 normals: their own rounding, ~6e-8 relative, far
+below any read-noise σ). The products are numpy's stacked BLAS products on arrays kept per
 batch size: one stacked product per layer keeps the Python work per layer, not per tile. What
 comes before and after them is compiled (:mod:`accel.readkernel`, numba): batches of up to
 :data:`accel.readkernel.SMALL_BATCH` samples, where per-call overhead rather than arithmetic

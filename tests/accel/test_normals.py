@@ -13,7 +13,16 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from accel.normals import fill_normals, philox4x32, radius, row_normals, row_scratch, turn
+from accel.normals import (
+    WIDE_GROUPS,
+    block_normals,
+    block_rows,
+    block_scratch,
+    fill_normals,
+    philox4x32,
+    radius,
+    turn,
+)
 
 Z_MAX = 5.0  # two-sided false-alarm rate 5.7e-7 per statistic
 MASK = 0xFFFFFFFF
@@ -76,17 +85,42 @@ def test_box_muller_pieces_equal_numpys_functions():
     assert np.abs(sin - np.sin(theta)).max() < 3e-7
 
 
-def test_a_rows_normals_depend_only_on_key_row_and_stream():
-    """fill_normals is row_normals row by row; rows of 6 columns are the first 6 of their
-    groups' 8; other rows, streams and keys give other values."""
-    z = np.empty((2, 5, 6), np.float32)
+@numba.njit
+def _reference_row(n_out, key0, key1, row, stream):
+    """The module docstring's normals of flat row ``row``, group by group, each group's
+    Philox words transformed as they are drawn (n_out,)."""
+    groups = (n_out + 3) // 4
+    z = np.empty(4 * groups, np.float32)
+    k0, k1 = np.uint64(key0), np.uint64(key1)
+    for g in range(groups):
+        w = philox4x32(np.uint64(g), np.uint64(row), np.uint64(stream), np.uint64(0), k0, k1)
+        rho0, rho2 = radius(w[0]), radius(w[2])
+        cos1, sin1 = turn(w[1])
+        cos3, sin3 = turn(w[3])
+        z[g], z[groups + g] = rho0 * cos1, rho0 * sin1
+        z[2 * groups + g], z[3 * groups + g] = rho2 * cos3, rho2 * sin3
+    return z[:n_out]
+
+
+# Rows narrower and wider than WIDE_GROUPS groups (drawn across rows and across groups), at
+# the threshold, with spare draws in the last group or none.
+WIDTHS = (1, 6, 9, 4 * WIDE_GROUPS - 1, 4 * WIDE_GROUPS, 4 * WIDE_GROUPS + 1, 128)
+
+
+@pytest.mark.parametrize("n_out", WIDTHS)
+def test_a_rows_normals_depend_only_on_key_row_and_stream(n_out):
+    """fill_normals and block_normals (from any first row) give the docstring's values
+    bit for bit, row by row across blocks of block_rows rows; rows of n_out columns are the
+    first n_out of their groups' draws; other streams and keys give other values."""
+    rows = block_rows(n_out) + 3  # two blocks, the second short
+    z = np.empty((2, rows, n_out), np.float32)
     fill_normals(z, 11, 12, 1)
-    scratch = row_scratch(6)
-    assert scratch.size == 8
     for n in range(2):
-        for r in range(5):
-            row_normals(scratch, 11, 12, n * 5 + r, 1)
-            assert np.array_equal(z[n, r], scratch[:6])
+        for r in range(rows):
+            assert z[n, r].tobytes() == _reference_row(n_out, 11, 12, n * rows + r, 1).tobytes()
+    block = np.empty((3, n_out), np.float32)
+    block_normals(block, *block_scratch(n_out, 3), 11, 12, rows + 5, 1)
+    assert block.tobytes() == z[1, 5:8].tobytes()
     again = np.empty_like(z)
     fill_normals(again, 11, 12, 1)
     assert again.tobytes() == z.tobytes()
