@@ -48,6 +48,7 @@ from accel.digital import (
 )
 from accel.ledger import Ledger
 from accel.mapping import map_weights
+from accel.readkernel import copy_finite
 from accel.readpath import noise_generator
 
 FloatArray = NDArray[np.float64]
@@ -255,12 +256,11 @@ class MemristiveMLP:
             raise ValueError(
                 f"x must have shape (B, {self.n_in}) or ({self.n_in},), got {np.shape(x)}"
             )
-        if not np.isfinite(array).all():
-            raise ValueError("x must be finite (no NaN or inf)")
-        bill = Ledger()
         batch = array.shape[0]
         h = self.layers[0].input_buffer(batch)
-        h[:, : self.n_in] = array
+        if not copy_finite(array, h):
+            raise ValueError("x must be finite (no NaN or inf)")
+        bill = Ledger()
         for k, layer in enumerate(self.layers):
             if k + 1 < len(self.layers):
                 following = self.layers[k + 1].input_buffer(batch)

@@ -57,6 +57,21 @@ SMALL_BATCH = 16
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def copy_finite(x: np.ndarray, out: np.ndarray) -> bool:
+    """out[:, :n] = x (B, n), in out's dtype, and whether every x_bi is finite (no NaN or
+    inf): a layer's input check and its copy into the input buffer in one pass over x."""
+    finite = True
+    for b in range(x.shape[0]):
+        row_finite = True
+        for i in range(x.shape[1]):
+            v = x[b, i]
+            out[b, i] = v
+            row_finite &= np.isfinite(v)
+        finite &= row_finite
+    return finite
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def convert_inputs(
     x: np.ndarray,
     scale: np.ndarray,
@@ -230,9 +245,9 @@ def convert_outputs(
     [−L, L], rounded (``quantise``). With two phases the codes a_b − a_{B+b} go into ``out``
     (n_r, B, n_out) (with one they stay in ``a``). With a non-empty ``rescale`` k
     (n_r, 1, n_out), the layer's output y_bj = s_b·Σ_n a_nbj·k_nj (the digital rescaling
-    and partial sums, in that order; ``scale`` (B, 1) s_b, empty: 1) goes into ``y``
-    (B, n_out), with ``relu`` as max(y_bj, 0) (a hidden layer's digital ReLU). Returns the
-    TIA- and ADC-saturated output counts.
+    and partial sums, in that order; ``scale`` (B, 1) s_b, empty: 1) goes into the first
+    n_out columns of ``y`` (B, ≥ n_out), with ``relu`` as max(y_bj, 0) (a hidden layer's
+    digital ReLU). Returns the TIA- and ADC-saturated output counts.
     """
     n_blocks = a.shape[0]
     has_variance = spread.size > 0
@@ -247,11 +262,12 @@ def convert_outputs(
     words, floats = block_scratch(n_out, step)
     z_exact = np.empty((n_blocks, phases, step if has_variance else 0, n_out), np.float32)
     z_out = np.empty((n_blocks, phases, step if has_out_noise else 0, n_out), np.float32)
-    # Counts per column (vectorised over columns), summed at the end: int32 holds any count
-    # of a batch that fits in memory (at most n_r·P·B per column).
-    counts = np.zeros((2, n_out), dtype=np.int32)
+    tia_saturated = adc_saturated = 0
     total = np.zeros(n_out, dtype=y.dtype)
-    zero = total[0]  # in y's dtype
+    # In y's dtype: the factor without a scale (1) and the floor without a ReLU (−∞).
+    bounds = np.empty(2, dtype=y.dtype)
+    bounds[0], bounds[1] = 1.0, 0.0 if relu else -np.inf
+    factor, floor = bounds[0], bounds[1]
     for start in range(0, batch, step):
         stop = min(start + step, batch)
         for n in range(n_blocks):
@@ -271,18 +287,16 @@ def convert_outputs(
                         _add_root_product(a, spread, n, row, z_exact, p, b - start)
                     if has_out_noise and (p == 0 or negative[b, n]):
                         _add_scaled(a, out_sigma, n, row, z_out, p, b - start)
-                    _saturate(a, limits, n, row, counts, quantise)
+                    tia, adc = _saturate(a, limits, n, row, quantise)
+                    tia_saturated += tia
+                    adc_saturated += adc
                 if phases == 2:
                     _difference(out, a, n, b, batch + b)
             if has_rescale:
-                _rescaled_sum(total, codes, rescale, b)
                 if has_scale:
-                    _scale(total, scale[b, 0])
-                if relu:
-                    _positive_part(total, False, zero)
-                for j in range(total.size):  # y may be a strided view, whose rows do not vectorise
-                    y[b, j] = total[j]
-    return int(counts[0].sum()), int(counts[1].sum())
+                    factor = scale[b, 0]
+                _rescaled_output(y, total, codes, rescale, b, factor, floor)
+    return tia_saturated, adc_saturated
 
 
 # Row operations of the kernels: loops over one row's columns in functions of their own
@@ -312,20 +326,20 @@ def _add_scaled(
 
 @_row_kernel
 def _saturate(
-    a: np.ndarray, limits: np.ndarray, n: int, row: int, counts: np.ndarray, quantise: bool
-) -> None:
-    """Count |a[n, row]| above the TIA and ADC limits ``limits[0, n]``, ``limits[1, n]`` into
-    ``counts`` (2, c) per column, clip a[n, row] to ±``limits[2, n]`` and round it
-    (``quantise``), in place."""
+    a: np.ndarray, limits: np.ndarray, n: int, row: int, quantise: bool
+) -> tuple[int, int]:
+    """Clip a[n, row] to ±``limits[2, n]`` and round it (``quantise``), in place, in one loop;
+    return how many |a[n, row, j]| exceed the TIA limit ``limits[0, n, j]`` and the ADC limit
+    ``limits[1, n, j]`` (sums over the row, which vectorise)."""
+    tia = adc = np.int32(0)
     for j in range(a.shape[2]):
         v = a[n, row, j]
         magnitude = abs(v)
-        counts[0, j] += np.int32(magnitude > limits[0, n, j])
-        counts[1, j] += np.int32(magnitude > limits[1, n, j])
-        a[n, row, j] = max(min(v, limits[2, n, j]), -limits[2, n, j])
-    if quantise:
-        for j in range(a.shape[2]):
-            a[n, row, j] = np.rint(a[n, row, j])
+        tia += np.int32(magnitude > limits[0, n, j])
+        adc += np.int32(magnitude > limits[1, n, j])
+        clipped = max(min(v, limits[2, n, j]), -limits[2, n, j])
+        a[n, row, j] = np.rint(clipped) if quantise else clipped
+    return int(tia), int(adc)
 
 
 @_row_kernel
@@ -336,13 +350,30 @@ def _difference(out: np.ndarray, a: np.ndarray, n: int, first: int, second: int)
 
 
 @_row_kernel
-def _rescaled_sum(total: np.ndarray, codes: np.ndarray, rescale: np.ndarray, b: int) -> None:
-    """total = Σ_n codes[n, b]·rescale[n, 0], the row blocks added in order."""
+def _rescaled_output(
+    y: np.ndarray,
+    total: np.ndarray,
+    codes: np.ndarray,
+    rescale: np.ndarray,
+    b: int,
+    factor: float,
+    floor: float,
+) -> None:
+    """y[b, j] = max(factor·Σ_n codes[n, b, j]·rescale[n, 0, j], floor) for j < n_out, the
+    row blocks added in order; ``total`` (n_out,) is scratch for the sum of all but the last
+    block, the last one's term, the factor and the floor go in with the store."""
+    last = codes.shape[0] - 1
+    if last == 0:
+        for j in range(total.size):
+            y[b, j] = max(codes[0, b, j] * rescale[0, 0, j] * factor, floor)
+        return
     for j in range(total.size):
         total[j] = codes[0, b, j] * rescale[0, 0, j]
-    for n in range(1, codes.shape[0]):
+    for n in range(1, last):
         for j in range(total.size):
             total[j] += codes[n, b, j] * rescale[n, 0, j]
+    for j in range(total.size):
+        y[b, j] = max((total[j] + codes[last, b, j] * rescale[last, 0, j]) * factor, floor)
 
 
 @_row_kernel
@@ -350,13 +381,6 @@ def _product(out: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
     """out = first·second, element-wise."""
     for j in range(out.size):
         out[j] = first[j] * second[j]
-
-
-@_row_kernel
-def _scale(v: np.ndarray, factor: float) -> None:
-    """v *= factor, in place."""
-    for j in range(v.size):
-        v[j] *= factor
 
 
 @_row_kernel

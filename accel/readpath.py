@@ -139,6 +139,26 @@ def count_clipped(x_norm: FloatArray) -> int:
     return int(np.count_nonzero(np.abs(x_norm) > 1.0))
 
 
+def _row_major(out: FloatArray) -> FloatArray:
+    """``out`` (B, c), or, when it is the leading c columns of a C-contiguous (B, c') array
+    (such as the next layer's :meth:`~accel.tiled.TiledCrossbar.input_buffer`), that array:
+    the compiled output pass writes the first c columns of each row of a C-contiguous array
+    as vectors, but those of a strided view one element at a time."""
+    base = out.base
+    if (
+        out.flags.c_contiguous
+        or not isinstance(base, np.ndarray)
+        or not base.flags.c_contiguous
+        or base.ndim != 2
+        or base.dtype != out.dtype
+        or base.shape[0] != out.shape[0]
+        or base.strides != out.strides
+        or base.__array_interface__["data"][0] != out.__array_interface__["data"][0]
+    ):
+        return out
+    return base
+
+
 class Conversion(NamedTuple):
     """The converters of one tile's read, as a :class:`ReadPath` needs them."""
 
@@ -594,7 +614,7 @@ class ReadPath:
         spread = k.empty_3d if self.variance is None else ws.spread
         negative = np.empty((batch, self.n_blocks), dtype=np.bool_)
         rescales = k.empty_3d if rescale is None else rescale
-        y = k.empty_2d if out is None else out
+        y = k.empty_2d if out is None else _row_major(out)
         if batch <= SMALL_BATCH:
             energy, tia_saturated, adc_saturated = read_small(
                 x,

@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from accel.ledger import Ledger
 from accel.mapping import map_weights
+from accel.readkernel import copy_finite
 from accel.readpath import Read, ReadPath, abs_max_scale, count_clipped, noise_generator
 from accel.tile import _DIGITAL, AnalogTile
 from accel.tileconfig import TileConfig
@@ -258,10 +259,9 @@ class TiledCrossbar:
         x = np.asarray(x, dtype=float)
         if x.ndim != 2 or x.shape[1] != self.n_in:
             raise ValueError(f"x must have shape (B, {self.n_in}), got {x.shape}")
-        if not np.all(np.isfinite(x)):
-            raise ValueError("x must be finite (no NaN or inf)")
         inputs = self.input_buffer(x.shape[0])
-        inputs[:, : self.n_in] = x
+        if not copy_finite(x, inputs):
+            raise ValueError("x must be finite (no NaN or inf)")
         out = np.empty((x.shape[0], self.n_out), dtype=self._dtype)
         self.run(inputs, ledger, out)
         return out

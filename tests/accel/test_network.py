@@ -150,6 +150,24 @@ def test_same_seed_same_q(trained):
     assert not np.array_equal(a, c)
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_input_anywhere_is_rejected_and_leaves_no_trace(trained, bad):
+    """One NaN or inf anywhere in the batch (first, last, inside) is an error, and the
+    networks' next reads are those of a network that never saw it (same seed, same q)."""
+    config = TileConfig().with_crossbar(out_noise=0.02)
+    x = random_inputs(40, seed=3)
+    net = MemristiveMLP(trained, config, seed=5)
+    for index in ((0, 0), (39, 9), (17, 4)):
+        poisoned = x.copy()
+        poisoned[index] = bad
+        with pytest.raises(ValueError, match="finite"):
+            net.forward(poisoned)
+        with pytest.raises(ValueError, match="finite"):
+            net.layers[0].matvec(poisoned)
+    fresh = MemristiveMLP(trained, config, seed=5)
+    assert net.forward(x).q.tobytes() == fresh.forward(x).q.tobytes()
+
+
 def test_unsupported_models_are_rejected():
     with pytest.raises(ValueError, match=r"model\[1\] is Tanh"):
         MemristiveMLP(nn.Sequential(nn.Linear(3, 3), nn.Tanh(), nn.Linear(3, 2)))
