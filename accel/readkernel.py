@@ -262,7 +262,9 @@ def convert_outputs(
     words, floats = block_scratch(n_out, step)
     z_exact = np.empty((n_blocks, phases, step if has_variance else 0, n_out), np.float32)
     z_out = np.empty((n_blocks, phases, step if has_out_noise else 0, n_out), np.float32)
-    tia_saturated = adc_saturated = 0
+    # Counts per column (vectorised over columns; sums over a row would not vectorise), summed
+    # at the end: int32 holds any count of a batch that fits in memory (at most n_r·P·B).
+    counts = np.zeros((2, n_out), dtype=np.int32)
     total = np.zeros(n_out, dtype=y.dtype)
     # In y's dtype: the factor without a scale (1) and the floor without a ReLU (−∞).
     bounds = np.empty(2, dtype=y.dtype)
@@ -282,21 +284,25 @@ def convert_outputs(
         for b in range(start, stop):
             for n in range(n_blocks):
                 for p in range(phases):
-                    row = p * batch + b
-                    if has_variance:
-                        _add_root_product(a, spread, n, row, z_exact, p, b - start)
-                    if has_out_noise and (p == 0 or negative[b, n]):
-                        _add_scaled(a, out_sigma, n, row, z_out, p, b - start)
-                    tia, adc = _saturate(a, limits, n, row, quantise)
-                    tia_saturated += tia
-                    adc_saturated += adc
+                    output = has_out_noise and (p == 0 or negative[b, n])
+                    _convert_row(
+                        a,
+                        n,
+                        p * batch + b,
+                        (spread, z_exact, has_variance),
+                        (out_sigma, z_out, output),
+                        (p, b - start),
+                        limits,
+                        counts,
+                        quantise,
+                    )
                 if phases == 2:
                     _difference(out, a, n, b, batch + b)
             if has_rescale:
                 if has_scale:
                     factor = scale[b, 0]
                 _rescaled_output(y, total, codes, rescale, b, factor, floor)
-    return tia_saturated, adc_saturated
+    return int(counts[0].sum()), int(counts[1].sum())
 
 
 # Row operations of the kernels: loops over one row's columns in functions of their own
@@ -307,39 +313,37 @@ _row_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="al
 
 
 @_row_kernel
-def _add_root_product(
-    a: np.ndarray, s: np.ndarray, n: int, row: int, z: np.ndarray, p: int, i: int
+def _convert_row(
+    a: np.ndarray,
+    n: int,
+    row: int,
+    exact: tuple[np.ndarray, np.ndarray, bool],
+    output: tuple[np.ndarray, np.ndarray, bool],
+    at: tuple[int, int],
+    limits: np.ndarray,
+    counts: np.ndarray,
+    quantise: bool,
 ) -> None:
-    """a[n, row] += √s[n, row]·z[n, p, i], element-wise over the row."""
-    for j in range(a.shape[2]):
-        a[n, row, j] += np.sqrt(s[n, row, j]) * z[n, p, i, j]
-
-
-@_row_kernel
-def _add_scaled(
-    a: np.ndarray, sigma: np.ndarray, n: int, row: int, z: np.ndarray, p: int, i: int
-) -> None:
-    """a[n, row] += sigma[n, 0]·z[n, p, i], element-wise over the row."""
-    for j in range(a.shape[2]):
-        a[n, row, j] += sigma[n, 0, j] * z[n, p, i, j]
-
-
-@_row_kernel
-def _saturate(
-    a: np.ndarray, limits: np.ndarray, n: int, row: int, quantise: bool
-) -> tuple[int, int]:
-    """Clip a[n, row] to ±``limits[2, n]`` and round it (``quantise``), in place, in one loop;
-    return how many |a[n, row, j]| exceed the TIA limit ``limits[0, n, j]`` and the ADC limit
-    ``limits[1, n, j]`` (sums over the row, which vectorise)."""
-    tia = adc = np.int32(0)
+    """Row ``row`` of row block n of the products ``a`` to ADC codes, in place, in one loop:
+    a += √s[n, row]·z[n, p, i] with ``exact`` = (s, z, on), then a += σ[n, 0]·z'[n, p, i]
+    with ``output`` = (σ, z', on), ``at`` = (p, i); |a| above the TIA and ADC limits
+    ``limits[0, n]``, ``limits[1, n]`` counted into ``counts`` (2, c) per column; clipped to
+    ±``limits[2, n]`` and rounded (``quantise``). (The noise terms' switches are the same
+    for the whole loop, which the compiler takes out of it.)"""
+    spread, z_exact, has_exact = exact
+    sigma, z_out, has_output = output
+    p, i = at
     for j in range(a.shape[2]):
         v = a[n, row, j]
+        if has_exact:
+            v += np.sqrt(spread[n, row, j]) * z_exact[n, p, i, j]
+        if has_output:
+            v += sigma[n, 0, j] * z_out[n, p, i, j]
         magnitude = abs(v)
-        tia += np.int32(magnitude > limits[0, n, j])
-        adc += np.int32(magnitude > limits[1, n, j])
+        counts[0, j] += np.int32(magnitude > limits[0, n, j])
+        counts[1, j] += np.int32(magnitude > limits[1, n, j])
         clipped = max(min(v, limits[2, n, j]), -limits[2, n, j])
         a[n, row, j] = np.rint(clipped) if quantise else clipped
-    return int(tia), int(adc)
 
 
 @_row_kernel
