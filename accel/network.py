@@ -264,8 +264,9 @@ class MemristiveMLP:
         for k, layer in enumerate(self.layers):
             if k + 1 < len(self.layers):
                 following = self.layers[k + 1].input_buffer(batch)
-                out = following[:, : layer.n_out]
-                layer.run(h, bill, out, relu=True)  # the digital ReLU, on the read's output
+                # y into the next layer's inputs (its first n_out columns; the last is its
+                # bias input), with the digital ReLU on the read's output
+                layer.run(h, bill, following, relu=True)
                 h = following
             else:
                 out = np.empty((batch, layer.n_out), dtype=h.dtype)

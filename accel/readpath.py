@@ -139,26 +139,6 @@ def count_clipped(x_norm: FloatArray) -> int:
     return int(np.count_nonzero(np.abs(x_norm) > 1.0))
 
 
-def _row_major(out: FloatArray) -> FloatArray:
-    """``out`` (B, c), or, when it is the leading c columns of a C-contiguous (B, c') array
-    (such as the next layer's :meth:`~accel.tiled.TiledCrossbar.input_buffer`), that array:
-    the compiled output pass writes the first c columns of each row of a C-contiguous array
-    as vectors, but those of a strided view one element at a time."""
-    base = out.base
-    if (
-        out.flags.c_contiguous
-        or not isinstance(base, np.ndarray)
-        or not base.flags.c_contiguous
-        or base.ndim != 2
-        or base.dtype != out.dtype
-        or base.shape[0] != out.shape[0]
-        or base.strides != out.strides
-        or base.__array_interface__["data"][0] != out.__array_interface__["data"][0]
-    ):
-        return out
-    return base
-
-
 class Conversion(NamedTuple):
     """The converters of one tile's read, as a :class:`ReadPath` needs them."""
 
@@ -522,9 +502,12 @@ class ReadPath:
         ``scale`` is then ignored).
 
         With ``rescale`` k (n_r, 1, n_out), the codes' factor to the layer's output, the
-        layer's output y_bj = s_b·Σ_n a_nbj·k_nj is written into ``out`` (B, n_out) (the
-        returned codes may then hold a_nbj·k_nj instead); give both or neither. With ``relu``
-        ``out`` receives max(y_bj, 0) instead (the digital ReLU of a hidden layer).
+        layer's output y_bj = s_b·Σ_n a_nbj·k_nj is written into the first n_out columns of
+        ``out`` (B, ≥ n_out), its other columns left as they are (the returned codes may then
+        hold a_nbj·k_nj instead); give both or neither. With ``relu`` ``out`` receives
+        max(y_bj, 0) instead (the digital ReLU of a hidden layer). A C-contiguous ``out``
+        is written a row at a time in vectors: a network gives each layer the next layer's
+        whole input array, not a view of its columns.
 
         Batches of up to :data:`accel.readkernel.SMALL_BATCH` samples are read by one
         compiled call (:func:`accel.readkernel.read_small`, the same equations) unless the
@@ -569,6 +552,7 @@ class ReadPath:
         energy = self._energy(codes, squares)
         if rescale is not None and out is not None:  # (both or neither)
             np.multiply(a, rescale, out=a)
+            out = out[:, : self.n_out]
             out[...] = a[0]
             for partial in a[1:]:  # the partial sums of the row blocks
                 out += partial
@@ -614,7 +598,7 @@ class ReadPath:
         spread = k.empty_3d if self.variance is None else ws.spread
         negative = np.empty((batch, self.n_blocks), dtype=np.bool_)
         rescales = k.empty_3d if rescale is None else rescale
-        y = k.empty_2d if out is None else _row_major(out)
+        y = k.empty_2d if out is None else out
         if batch <= SMALL_BATCH:
             energy, tia_saturated, adc_saturated = read_small(
                 x,

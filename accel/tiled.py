@@ -350,8 +350,9 @@ class TiledCrossbar:
         ledger : Ledger
             Charged with every tile's reads (dac, array, tia, adc energy, the slowest tile's
             time, event counters) and the digital unit's work (see ``_prepare_costs``).
-        out : ndarray, shape (B, n_out)
-            Receives y (may be a view, such as the next layer's :meth:`input_buffer`).
+        out : ndarray, shape (B, >= n_out)
+            Receives y in its first n_out columns, the others left as they are (such as the
+            next layer's :meth:`input_buffer`, whose last column is its bias input).
         """
         raw, clipped = self._forward(self.read_path, inputs, out, relu)
         disturbed = 0

@@ -371,23 +371,24 @@ def test_fused_passes_read_a_network_as_the_stacked_path_does(monkeypatch):
         assert fused.ledger.energy_j[component] == pytest.approx(energy, rel=1e-6, abs=0)
 
 
+@pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("batch", [3, readkernel.SMALL_BATCH + 5])
-def test_a_read_into_a_view_writes_only_the_views_columns(batch):
-    """A layer's output into the leading columns of a wider array (as a network writes the
-    next layer's input buffer, written as that array's rows), into columns further in, and
-    into a transposed array: the values of a read into a fresh array, the other columns
-    untouched."""
+def test_a_read_writes_only_the_first_n_out_columns_of_its_output(batch, fused, monkeypatch):
+    """A layer's output into a wider array (as a network writes the next layer's input
+    array), into a view of columns further in, and into a transposed array: the values of a
+    read into an array of its own shape, the other columns untouched."""
+    monkeypatch.setattr(readpath, "FUSED", fused)
     w, b, x = layer_problem(n_out=40, n_in=70, batch=batch)
     layer = TiledCrossbar(w, b, TileConfig(), rng=np.random.default_rng(0))
     inputs = layer.input_buffer(batch)
     inputs[:, : layer.n_in] = x
     expected = np.empty((batch, layer.n_out))
     layer.run(inputs.copy(), Ledger(), expected, relu=True)
-    for start in (0, 3):
-        wide = np.full((batch, layer.n_out + 5), -7.0)
-        view = wide[:, start : start + layer.n_out]
-        layer.run(inputs.copy(), Ledger(), view, relu=True)
-        assert view.tobytes() == expected.tobytes()
+    wide = np.full((batch, layer.n_out + 5), -7.0)
+    for start, target in ((0, wide), (3, wide[:, 3 : 3 + layer.n_out])):
+        wide[...] = -7.0
+        layer.run(inputs.copy(), Ledger(), target, relu=True)
+        assert wide[:, start : start + layer.n_out].tobytes() == expected.tobytes()
         others = np.delete(wide, np.arange(start, start + layer.n_out), axis=1)
         assert np.all(others == -7.0)
     transposed = np.full((layer.n_out, batch), -7.0).T
