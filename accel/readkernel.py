@@ -41,10 +41,14 @@ deterministic, and a batch's size decides which one reads it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numba
 import numpy as np
+from numba.core import types
+from numba.extending import overload
 
-from accel.normals import block_normals, block_rows, block_scratch
+from accel.normals import _bits_float, _float_bits, block_normals, block_rows, block_scratch
 
 #: Streams of :func:`accel.normals.block_normals`: the ``exact`` noise's normals z and the
 #: ``output`` noise's z' of one read.
@@ -387,8 +391,31 @@ def _product(out: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
         out[j] = first[j] * second[j]
 
 
-@_row_kernel
 def _abs_peak(x: np.ndarray, b: int) -> float:
+    """max_i |x_bi| of row b of x (B, n), finite (compiled only: :func:`_abs_peak_typed`)."""
+    raise NotImplementedError("compiled only")
+
+
+@overload(_abs_peak, inline="always")
+def _abs_peak_typed(x: np.ndarray, b: int) -> Callable[[np.ndarray, int], float]:
+    """:func:`_abs_peak` by dtype (at compile time, ``x`` and ``b`` are numba types, named
+    and annotated as the implementations' arguments, as numba requires): float32 rows by
+    their magnitudes' bits, others by floats."""
+    return _abs_peak_bits if x.dtype == types.float32 else _abs_peak_floats
+
+
+def _abs_peak_bits(x: np.ndarray, b: int) -> float:
+    """max_i |x_bi| of row b of a float32 x: the largest of the magnitudes' bit patterns as
+    unsigned integers, whose order is the magnitudes' (IEEE 754, sign bit cleared; inf
+    included, NaN not: rows are finite). A maximum of integers vectorises; one of floats,
+    whose comparisons order NaN, does not."""
+    top = np.uint32(0)
+    for i in range(x.shape[1]):
+        top = max(top, np.uint32(_float_bits(x[b, i]) & np.int32(0x7FFFFFFF)))
+    return _bits_float(np.int32(top))
+
+
+def _abs_peak_floats(x: np.ndarray, b: int) -> float:
     """max_i |x_bi| of row b of x (of four interleaved running maxima: the same maximum,
     without one long chain of dependent comparisons; indexed, not a row view, which would
     cost reference counting per row)."""

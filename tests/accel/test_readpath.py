@@ -6,6 +6,7 @@ tiles were batched into one torch product: kept here only, as an independent che
 
 import math
 
+import numba
 import numpy as np
 import pytest
 import torch
@@ -394,6 +395,33 @@ def test_a_read_writes_only_the_first_n_out_columns_of_its_output(batch, fused, 
     transposed = np.full((layer.n_out, batch), -7.0).T
     layer.run(inputs.copy(), Ledger(), transposed, relu=True)
     assert np.array_equal(transposed, expected)
+
+
+@numba.njit
+def _row_peaks(x):
+    peaks = np.empty(x.shape[0], x.dtype)
+    for b in range(x.shape[0]):
+        peaks[b] = readkernel._abs_peak(x, b)
+    return peaks
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_input_scale_is_the_largest_magnitude_of_each_row(dtype):
+    """The compiled abs-max scale (float32: the largest bit pattern of the magnitudes) is
+    numpy's max |x| per row, with signed zeros, subnormals, the largest floats and inf;
+    it fails for the maximum of the signed values."""
+    info = np.finfo(dtype)
+    rng = np.random.default_rng(8)
+    x = rng.uniform(-2, 2, (64, 37)).astype(dtype)
+    x[0] = -0.0
+    x[1, :5] = [0.0, -0.0, info.smallest_subnormal, -3 * info.smallest_subnormal, 0.0]
+    x[1, 5:] = 0.0
+    x[2, 7], x[3, 36], x[4, 0] = -info.max, np.inf, -np.inf
+    x[5] = -np.abs(x[5])  # the peak is a negative input's magnitude
+    peaks = _row_peaks(x)
+    expected = np.abs(x).max(axis=1)
+    assert peaks.tobytes() == expected.tobytes()
+    assert not np.array_equal(peaks, x.max(axis=1))
 
 
 def test_a_read_takes_rescale_and_out_together():
