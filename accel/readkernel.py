@@ -222,6 +222,7 @@ def convert_outputs(
     phases: int,
     a: np.ndarray,
     spread: np.ndarray,
+    last_row: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     out_sigma: np.ndarray,
     key0: int,
     key1: int,
@@ -235,6 +236,13 @@ def convert_outputs(
     relu: bool,
 ) -> tuple[int, int]:
     """The products ``a`` (n_r, P·B, n_out) [codes] to ADC codes, in place, in one pass.
+
+    ``last_row`` = (c, M, c², Q): a last row block of one row (a layer's bias row alone) as
+    its codes c (P·B, 1) and their squares, and its rows of the signal and variance stacks
+    (1, n_out), whose products c·M and c²·Q this pass writes into the last block of ``a``
+    and ``spread`` before it converts them (the BLAS path leaves them out: a broadcast
+    product over the whole batch is one more pass through memory); all four empty when
+    ``a`` and ``spread`` hold every block's products, c² and Q empty without exact noise.
 
     Per output, in this order: a += √spread·z (``spread`` the variance sum Σ_i c_i²·Q_ij
     (n_r, P·B, n_out); empty: no exact noise); a += s_j·z' (``out_sigma`` (n_r, 1, n_out)
@@ -255,6 +263,8 @@ def convert_outputs(
     """
     n_blocks = a.shape[0]
     has_variance = spread.size > 0
+    row_codes, row_signal, row_squares, row_variance = last_row
+    has_last_row = row_signal.size > 0
     has_out_noise = out_sigma.size > 0
     has_rescale = rescale.size > 0
     has_scale = scale.shape[0] > 0
@@ -288,11 +298,16 @@ def convert_outputs(
         for b in range(start, stop):
             for n in range(n_blocks):
                 for p in range(phases):
+                    row = p * batch + b
+                    if has_last_row and n == n_blocks - 1:
+                        _outer_row(a, n, row, row_codes, row_signal)
+                        if has_variance:
+                            _outer_row(spread, n, row, row_squares, row_variance)
                     output = has_out_noise and (p == 0 or negative[b, n])
                     _convert_row(
                         a,
                         n,
-                        p * batch + b,
+                        row,
                         (spread, z_exact, has_variance),
                         (out_sigma, z_out, output),
                         (p, b - start),
@@ -314,6 +329,14 @@ def convert_outputs(
 # are indexed (a[n, row, j]), not taken as views: a view per row and call costs reference
 # counting, more than the arithmetic of a short row.
 _row_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+
+
+@_row_kernel
+def _outer_row(a: np.ndarray, n: int, row: int, codes: np.ndarray, matrix: np.ndarray) -> None:
+    """a[n, row] = codes[row, 0]·matrix[0]: a row of the product of a one-row block."""
+    c = codes[row, 0]
+    for j in range(a.shape[2]):
+        a[n, row, j] = c * matrix[0, j]
 
 
 @_row_kernel
@@ -608,11 +631,13 @@ def read_small(
         a,
         spread,
     )
+    none = tail[:0, :0]
     tia_saturated, adc_saturated = convert_outputs(
         batch,
         phases,
         a,
         spread,
+        (none, none, none, none),
         out_sigma,
         key0,
         key1,

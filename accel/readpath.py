@@ -473,15 +473,19 @@ class ReadPath:
         codes: list[FloatArray],
         matrices: tuple[FloatArray, FloatArray | None],
         out: FloatArray,
+        single_row: bool = True,
     ) -> FloatArray:
         """Σ_i c_nbi·m_nij for every row block n of codes from :meth:`dac` into ``out``
-        (n_r, P·B, n_out)."""
+        (n_r, P·B, n_out); with ``single_row`` False, a last row block of one row (a bias row
+        alone) is left out, for :func:`accel.readkernel.convert_outputs` to multiply where it
+        uses it."""
         full, tail = matrices
         if tail is None:
             return np.matmul(codes[0], full, out=out)
         np.matmul(codes[0], full, out=out[:-1])
         if self.tail_rows == 1:  # the broadcast product: BLAS computes it several times slower
-            np.multiply(codes[1], tail, out=out[-1])
+            if single_row:
+                np.multiply(codes[1], tail, out=out[-1])
         else:
             np.matmul(codes[1], tail, out=out[-1])
         return out
@@ -655,15 +659,22 @@ class ReadPath:
                 k.code_sums,
             )
             tails = [] if ws.tail is None else [ws.tail]
-            self.product([ws.stack, *tails], self.signal, ws.out_full)
+            single = self.tail_rows != 1  # a bias row alone: convert_outputs multiplies it
+            self.product([ws.stack, *tails], self.signal, ws.out_full, single)
+            last_row = (k.empty_2d,) * 4
+            if not single:
+                last_row = (ws.tail, k.signal_tail, k.empty_2d, k.empty_2d)
             if self.variance is not None:
                 square_tails = [] if ws.tail_squares is None else [ws.tail_squares]
-                self.product([ws.squares, *square_tails], self.variance, ws.spread)
+                self.product([ws.squares, *square_tails], self.variance, ws.spread, single)
+                if not single:
+                    last_row = (ws.tail, k.signal_tail, ws.tail_squares, k.variance_tail)
             tia_saturated, adc_saturated = convert_outputs(
                 batch,
                 phases,
                 ws.out_full,
                 spread,
+                last_row,
                 k.out_sigma,
                 key0,
                 key1,
