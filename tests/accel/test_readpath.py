@@ -324,15 +324,17 @@ def test_small_batch_kernel_equals_the_stacked_read(name, dtype, monkeypatch):
     assert_reads_agree(name, dtype, layer, inputs, compiled, stacked)
 
 
+@pytest.mark.parametrize("n_in", [300, 256])
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("name", sorted(KERNEL_CASES))
-def test_large_batch_fused_passes_equal_the_stacked_read(name, dtype, monkeypatch):
+def test_large_batch_fused_passes_equal_the_stacked_read(name, dtype, n_in, monkeypatch):
     """Batches above SMALL_BATCH through the compiled passes around the BLAS products
     (:func:`accel.readkernel.convert_inputs`, :func:`~accel.readkernel.convert_outputs`)
     against the same reads through numpy's element-wise passes (the same products, the same
-    noise draws)."""
+    noise draws); 256 inputs leave the bias row alone in the last row block, whose product
+    the compiled output pass computes itself."""
     batch = readkernel.SMALL_BATCH + 24
-    w, b, x = layer_problem(n_out=150, n_in=300, batch=batch)
+    w, b, x = layer_problem(n_out=150, n_in=n_in, batch=batch)
     x[::2] = np.abs(x[::2])  # samples with no second phase to read beside ones with one
     config = TileConfig(**{**KERNEL_CASES[name].__dict__, "dtype": dtype})
     batches = (readkernel.SMALL_BATCH + 1, batch)
