@@ -663,12 +663,12 @@ class ReadPath:
             self.product([ws.stack, *tails], self.signal, ws.out_full, single)
             last_row = (k.empty_2d,) * 4
             if not single:
-                last_row = (ws.tail, k.signal_tail, k.empty_2d, k.empty_2d)
+                last_row = (tail, k.signal_tail, k.empty_2d, k.empty_2d)
             if self.variance is not None:
                 square_tails = [] if ws.tail_squares is None else [ws.tail_squares]
                 self.product([ws.squares, *square_tails], self.variance, ws.spread, single)
                 if not single:
-                    last_row = (ws.tail, k.signal_tail, ws.tail_squares, k.variance_tail)
+                    last_row = (tail, k.signal_tail, squares_tail, k.variance_tail)
             tia_saturated, adc_saturated = convert_outputs(
                 batch,
                 phases,
