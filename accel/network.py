@@ -48,6 +48,7 @@ from accel.digital import (
 )
 from accel.ledger import Ledger
 from accel.mapping import map_weights
+from accel.readkernel import copy_finite
 from accel.readpath import noise_generator
 
 FloatArray = NDArray[np.float64]
@@ -255,17 +256,17 @@ class MemristiveMLP:
             raise ValueError(
                 f"x must have shape (B, {self.n_in}) or ({self.n_in},), got {np.shape(x)}"
             )
-        if not np.isfinite(array).all():
-            raise ValueError("x must be finite (no NaN or inf)")
-        bill = Ledger()
         batch = array.shape[0]
         h = self.layers[0].input_buffer(batch)
-        h[:, : self.n_in] = array
+        if not copy_finite(array, h):
+            raise ValueError("x must be finite (no NaN or inf)")
+        bill = Ledger()
         for k, layer in enumerate(self.layers):
             if k + 1 < len(self.layers):
                 following = self.layers[k + 1].input_buffer(batch)
-                out = following[:, : layer.n_out]
-                layer.run(h, bill, out, relu=True)  # the digital ReLU, on the read's output
+                # y into the next layer's inputs (its first n_out columns; the last is its
+                # bias input), with the digital ReLU on the read's output
+                layer.run(h, bill, following, relu=True)
                 h = following
             else:
                 out = np.empty((batch, layer.n_out), dtype=h.dtype)

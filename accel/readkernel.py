@@ -25,9 +25,9 @@ a = Σ_i c_i·M_ij, a += √(Σ_i c_i²·Q_ij)·z, a += s_j·z' (second phases o
 that read them), saturation counted against the TIA and ADC limits and clipped, rint, phases
 subtracted, y = s_b·Σ_n a_n·k_n (and max(y, 0), a hidden layer's ReLU, on request); array
 energy Σ_i e_i·Σ_p Σ_b c_pbi² (float64) or Σ_p c_pᵀ·S·c_p (float64). The normals z, z' are
-counter-based (:mod:`accel.normals`): :func:`convert_outputs` draws each row's where it uses
-them, from the read's key, and the stacked path has the same values filled into a buffer, so
-the noise is the same on every path.
+counter-based (:mod:`accel.normals`): :func:`convert_outputs` draws them a block of samples
+at a time just before it uses them, from the read's key, and the stacked path has the same
+values filled into a buffer, so the noise is the same on every path.
 
 What differs from the stacked path is the order of sums: the products' in
 :func:`small_products` (a loop over rows there, BLAS's blocking in the stacked path; a large
@@ -41,12 +41,16 @@ deterministic, and a batch's size decides which one reads it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numba
 import numpy as np
+from numba.core import types
+from numba.extending import overload
 
-from accel.normals import row_normals, row_scratch
+from accel.normals import _bits_float, _float_bits, block_normals, block_rows, block_scratch
 
-#: Streams of :func:`accel.normals.row_normals`: the ``exact`` noise's normals z and the
+#: Streams of :func:`accel.normals.block_normals`: the ``exact`` noise's normals z and the
 #: ``output`` noise's z' of one read.
 EXACT_STREAM, OUTPUT_STREAM = 0, 1
 
@@ -54,6 +58,21 @@ EXACT_STREAM, OUTPUT_STREAM = 0, 1
 #: Below the crossover that ``benchmarks/bench_crossbar.py`` measures (``kernel_speedup_b*``:
 #: stacked time over kernel time per batch size, for a 128-row layer).
 SMALL_BATCH = 16
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def copy_finite(x: np.ndarray, out: np.ndarray) -> bool:
+    """out[:, :n] = x (B, n), in out's dtype, and whether every x_bi is finite (no NaN or
+    inf): a layer's input check and its copy into the input buffer in one pass over x."""
+    finite = True
+    for b in range(x.shape[0]):
+        row_finite = True
+        for i in range(x.shape[1]):
+            v = x[b, i]
+            out[b, i] = v
+            row_finite &= np.isfinite(v)
+        finite &= row_finite
+    return finite
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -203,6 +222,7 @@ def convert_outputs(
     phases: int,
     a: np.ndarray,
     spread: np.ndarray,
+    last_row: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     out_sigma: np.ndarray,
     key0: int,
     key1: int,
@@ -217,11 +237,19 @@ def convert_outputs(
 ) -> tuple[int, int]:
     """The products ``a`` (n_r, P·B, n_out) [codes] to ADC codes, in place, in one pass.
 
+    ``last_row`` = (c, M, c², Q): a last row block of one row (a layer's bias row alone) as
+    its codes c (P·B, 1) and their squares, and its rows of the signal and variance stacks
+    (1, n_out), whose products c·M and c²·Q this pass writes into the last block of ``a``
+    and ``spread`` before it converts them (the BLAS path leaves them out: a broadcast
+    product over the whole batch is one more pass through memory); all four empty when
+    ``a`` and ``spread`` hold every block's products, c² and Q empty without exact noise.
+
     Per output, in this order: a += √spread·z (``spread`` the variance sum Σ_i c_i²·Q_ij
     (n_r, P·B, n_out); empty: no exact noise); a += s_j·z' (``out_sigma`` (n_r, 1, n_out)
     [codes]; empty: no output noise) on the first phase of every sample and on the second
-    only of those with ``negative`` (B, n_r). The normals z and z' are drawn row by row where
-    they are used, streams 0 and 1 of :func:`accel.normals.row_normals` under the read's key
+    only of those with ``negative`` (B, n_r). The normals z and z' are drawn a block of
+    samples at a time (:func:`accel.normals.block_rows`) just before they are used, streams 0
+    and 1 of :func:`accel.normals.block_normals` under the read's key
     (key0, key1) (row n·P·B + r of ``a``: what :func:`accel.normals.fill_normals` gives
     the stacked path). Counted as TIA-saturated where
     |a| > ``limits[0]`` and ADC-saturated where |a| > ``limits[1]`` ((3, n_r, n_out): TIA
@@ -229,44 +257,70 @@ def convert_outputs(
     [−L, L], rounded (``quantise``). With two phases the codes a_b − a_{B+b} go into ``out``
     (n_r, B, n_out) (with one they stay in ``a``). With a non-empty ``rescale`` k
     (n_r, 1, n_out), the layer's output y_bj = s_b·Σ_n a_nbj·k_nj (the digital rescaling
-    and partial sums, in that order; ``scale`` (B, 1) s_b, empty: 1) goes into ``y``
-    (B, n_out), with ``relu`` as max(y_bj, 0) (a hidden layer's digital ReLU). Returns the
-    TIA- and ADC-saturated output counts.
+    and partial sums, in that order; ``scale`` (B, 1) s_b, empty: 1) goes into the first
+    n_out columns of ``y`` (B, ≥ n_out), with ``relu`` as max(y_bj, 0) (a hidden layer's
+    digital ReLU). Returns the TIA- and ADC-saturated output counts.
     """
     n_blocks = a.shape[0]
     has_variance = spread.size > 0
+    row_codes, row_signal, row_squares, row_variance = last_row
+    has_last_row = row_signal.size > 0
     has_out_noise = out_sigma.size > 0
     has_rescale = rescale.size > 0
     has_scale = scale.shape[0] > 0
     codes = out if phases == 2 else a
-    rows = a.shape[1]
-    z_exact, z_out = row_scratch(a.shape[2]), row_scratch(a.shape[2])
-    # Counts per column (vectorised over columns), summed at the end: int32 holds any count
-    # of a batch that fits in memory (at most n_r·P·B per column).
-    counts = np.zeros((2, a.shape[2]), dtype=np.int32)
-    total = np.zeros(a.shape[2], dtype=y.dtype)
-    zero = total[0]  # in y's dtype
-    for b in range(batch):
+    rows, n_out = a.shape[1], a.shape[2]
+    # The normals of a block of samples are drawn before the block's outputs use them
+    # (accel.normals.block_normals), per row block and phase, into buffers that stay cached.
+    step = min(block_rows(n_out), batch)
+    words, floats = block_scratch(n_out, step)
+    z_exact = np.empty((n_blocks, phases, step if has_variance else 0, n_out), np.float32)
+    z_out = np.empty((n_blocks, phases, step if has_out_noise else 0, n_out), np.float32)
+    # Counts per column (vectorised over columns; sums over a row would not vectorise), summed
+    # at the end: int32 holds any count of a batch that fits in memory (at most n_r·P·B).
+    counts = np.zeros((2, n_out), dtype=np.int32)
+    total = np.zeros(n_out, dtype=y.dtype)
+    # In y's dtype: the factor without a scale (1) and the floor without a ReLU (−∞).
+    bounds = np.empty(2, dtype=y.dtype)
+    bounds[0], bounds[1] = 1.0, 0.0 if relu else -np.inf
+    factor, floor = bounds[0], bounds[1]
+    for start in range(0, batch, step):
+        stop = min(start + step, batch)
         for n in range(n_blocks):
             for p in range(phases):
-                row = p * batch + b
+                first = n * rows + p * batch + start
                 if has_variance:
-                    row_normals(z_exact, key0, key1, n * rows + row, EXACT_STREAM)
-                    _add_root_product(a, spread, n, row, z_exact)
-                if has_out_noise and (p == 0 or negative[b, n]):
-                    row_normals(z_out, key0, key1, n * rows + row, OUTPUT_STREAM)
-                    _add_scaled(a, out_sigma, n, row, z_out)
-                _saturate(a, limits, n, row, counts, quantise)
-            if phases == 2:
-                _difference(out, a, n, b, batch + b)
-        if has_rescale:
-            _rescaled_sum(total, codes, rescale, b)
-            if has_scale:
-                _scale(total, scale[b, 0])
-            if relu:
-                _positive_part(total, False, zero)
-            for j in range(total.size):  # y may be a strided view, whose rows do not vectorise
-                y[b, j] = total[j]
+                    block = z_exact[n, p, : stop - start]
+                    block_normals(block, words, floats, key0, key1, first, EXACT_STREAM)
+                if has_out_noise and (p == 0 or _any_true(negative, start, stop, n)):
+                    block = z_out[n, p, : stop - start]
+                    block_normals(block, words, floats, key0, key1, first, OUTPUT_STREAM)
+        for b in range(start, stop):
+            for n in range(n_blocks):
+                for p in range(phases):
+                    row = p * batch + b
+                    if has_last_row and n == n_blocks - 1:
+                        _outer_row(a, n, row, row_codes, row_signal)
+                        if has_variance:
+                            _outer_row(spread, n, row, row_squares, row_variance)
+                    output = has_out_noise and (p == 0 or negative[b, n])
+                    _convert_row(
+                        a,
+                        n,
+                        row,
+                        (spread, z_exact, has_variance),
+                        (out_sigma, z_out, output),
+                        (p, b - start),
+                        limits,
+                        counts,
+                        quantise,
+                    )
+                if phases == 2:
+                    _difference(out, a, n, b, batch + b)
+            if has_rescale:
+                if has_scale:
+                    factor = scale[b, 0]
+                _rescaled_output(y, total, codes, rescale, b, factor, floor)
     return int(counts[0].sum()), int(counts[1].sum())
 
 
@@ -278,35 +332,45 @@ _row_kernel = numba.njit(cache=True, nogil=True, error_model="numpy", inline="al
 
 
 @_row_kernel
-def _add_root_product(a: np.ndarray, s: np.ndarray, n: int, row: int, z: np.ndarray) -> None:
-    """a[n, row] += √s[n, row]·z, element-wise over the row (z may be longer)."""
+def _outer_row(a: np.ndarray, n: int, row: int, codes: np.ndarray, matrix: np.ndarray) -> None:
+    """a[n, row] = codes[row, 0]·matrix[0]: a row of the product of a one-row block."""
+    c = codes[row, 0]
     for j in range(a.shape[2]):
-        a[n, row, j] += np.sqrt(s[n, row, j]) * z[j]
+        a[n, row, j] = c * matrix[0, j]
 
 
 @_row_kernel
-def _add_scaled(a: np.ndarray, sigma: np.ndarray, n: int, row: int, z: np.ndarray) -> None:
-    """a[n, row] += sigma[n, 0]·z, element-wise over the row (z may be longer)."""
-    for j in range(a.shape[2]):
-        a[n, row, j] += sigma[n, 0, j] * z[j]
-
-
-@_row_kernel
-def _saturate(
-    a: np.ndarray, limits: np.ndarray, n: int, row: int, counts: np.ndarray, quantise: bool
+def _convert_row(
+    a: np.ndarray,
+    n: int,
+    row: int,
+    exact: tuple[np.ndarray, np.ndarray, bool],
+    output: tuple[np.ndarray, np.ndarray, bool],
+    at: tuple[int, int],
+    limits: np.ndarray,
+    counts: np.ndarray,
+    quantise: bool,
 ) -> None:
-    """Count |a[n, row]| above the TIA and ADC limits ``limits[0, n]``, ``limits[1, n]`` into
-    ``counts`` (2, c) per column, clip a[n, row] to ±``limits[2, n]`` and round it
-    (``quantise``), in place."""
+    """Row ``row`` of row block n of the products ``a`` to ADC codes, in place, in one loop:
+    a += √s[n, row]·z[n, p, i] with ``exact`` = (s, z, on), then a += σ[n, 0]·z'[n, p, i]
+    with ``output`` = (σ, z', on), ``at`` = (p, i); |a| above the TIA and ADC limits
+    ``limits[0, n]``, ``limits[1, n]`` counted into ``counts`` (2, c) per column; clipped to
+    ±``limits[2, n]`` and rounded (``quantise``). (The noise terms' switches are the same
+    for the whole loop, which the compiler takes out of it.)"""
+    spread, z_exact, has_exact = exact
+    sigma, z_out, has_output = output
+    p, i = at
     for j in range(a.shape[2]):
         v = a[n, row, j]
+        if has_exact:
+            v += np.sqrt(spread[n, row, j]) * z_exact[n, p, i, j]
+        if has_output:
+            v += sigma[n, 0, j] * z_out[n, p, i, j]
         magnitude = abs(v)
         counts[0, j] += np.int32(magnitude > limits[0, n, j])
         counts[1, j] += np.int32(magnitude > limits[1, n, j])
-        a[n, row, j] = max(min(v, limits[2, n, j]), -limits[2, n, j])
-    if quantise:
-        for j in range(a.shape[2]):
-            a[n, row, j] = np.rint(a[n, row, j])
+        clipped = max(min(v, limits[2, n, j]), -limits[2, n, j])
+        a[n, row, j] = np.rint(clipped) if quantise else clipped
 
 
 @_row_kernel
@@ -317,13 +381,30 @@ def _difference(out: np.ndarray, a: np.ndarray, n: int, first: int, second: int)
 
 
 @_row_kernel
-def _rescaled_sum(total: np.ndarray, codes: np.ndarray, rescale: np.ndarray, b: int) -> None:
-    """total = Σ_n codes[n, b]·rescale[n, 0], the row blocks added in order."""
+def _rescaled_output(
+    y: np.ndarray,
+    total: np.ndarray,
+    codes: np.ndarray,
+    rescale: np.ndarray,
+    b: int,
+    factor: float,
+    floor: float,
+) -> None:
+    """y[b, j] = max(factor·Σ_n codes[n, b, j]·rescale[n, 0, j], floor) for j < n_out, the
+    row blocks added in order; ``total`` (n_out,) is scratch for the sum of all but the last
+    block, the last one's term, the factor and the floor go in with the store."""
+    last = codes.shape[0] - 1
+    if last == 0:
+        for j in range(total.size):
+            y[b, j] = max(codes[0, b, j] * rescale[0, 0, j] * factor, floor)
+        return
     for j in range(total.size):
         total[j] = codes[0, b, j] * rescale[0, 0, j]
-    for n in range(1, codes.shape[0]):
+    for n in range(1, last):
         for j in range(total.size):
             total[j] += codes[n, b, j] * rescale[n, 0, j]
+    for j in range(total.size):
+        y[b, j] = max((total[j] + codes[last, b, j] * rescale[last, 0, j]) * factor, floor)
 
 
 @_row_kernel
@@ -333,15 +414,31 @@ def _product(out: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
         out[j] = first[j] * second[j]
 
 
-@_row_kernel
-def _scale(v: np.ndarray, factor: float) -> None:
-    """v *= factor, in place."""
-    for j in range(v.size):
-        v[j] *= factor
-
-
-@_row_kernel
 def _abs_peak(x: np.ndarray, b: int) -> float:
+    """max_i |x_bi| of row b of x (B, n), finite (compiled only: :func:`_abs_peak_typed`)."""
+    raise NotImplementedError("compiled only")
+
+
+@overload(_abs_peak, inline="always")
+def _abs_peak_typed(x: np.ndarray, b: int) -> Callable[[np.ndarray, int], float]:
+    """:func:`_abs_peak` by dtype (at compile time, ``x`` and ``b`` are numba types, named
+    and annotated as the implementations' arguments, as numba requires): float32 rows by
+    their magnitudes' bits, others by floats."""
+    return _abs_peak_bits if x.dtype == types.float32 else _abs_peak_floats
+
+
+def _abs_peak_bits(x: np.ndarray, b: int) -> float:
+    """max_i |x_bi| of row b of a float32 x: the largest of the magnitudes' bit patterns as
+    unsigned integers, whose order is the magnitudes' (IEEE 754, sign bit cleared; inf
+    included, NaN not: rows are finite). A maximum of integers vectorises; one of floats,
+    whose comparisons order NaN, does not."""
+    top = np.uint32(0)
+    for i in range(x.shape[1]):
+        top = max(top, np.uint32(_float_bits(x[b, i]) & np.int32(0x7FFFFFFF)))
+    return _bits_float(np.int32(top))
+
+
+def _abs_peak_floats(x: np.ndarray, b: int) -> float:
     """max_i |x_bi| of row b of x (of four interleaved running maxima: the same maximum,
     without one long chain of dependent comparisons; indexed, not a row view, which would
     cost reference counting per row)."""
@@ -355,6 +452,15 @@ def _abs_peak(x: np.ndarray, b: int) -> float:
     for i in range(4 * quads, n):
         p0 = max(p0, abs(x[b, i]))
     return max(max(p0, p1), max(p2, p3))
+
+
+@_row_kernel
+def _any_true(flags: np.ndarray, start: int, stop: int, column: int) -> bool:
+    """Whether some flags[b, column] is set for b in [start, stop)."""
+    found = False
+    for b in range(start, stop):
+        found |= flags[b, column]
+    return found
 
 
 @_row_kernel
@@ -525,11 +631,13 @@ def read_small(
         a,
         spread,
     )
+    none = tail[:0, :0]
     tia_saturated, adc_saturated = convert_outputs(
         batch,
         phases,
         a,
         spread,
+        (none, none, none, none),
         out_sigma,
         key0,
         key1,

@@ -45,11 +45,11 @@ Normals are counter-based (:mod:`accel.normals`: Philox4x32-10 and a float32 Box
 transform, compiled): the normal of an output is a function of the read's 64-bit key, its row
 and column and its noise stream (0 the exact noise's, 1 the output noise's), and the key is the
 one draw a read takes from its ``torch.Generator`` (:func:`noise_generator`; a read without
-noise draws nothing). The compiled output pass computes each row's normals where it uses them,
-and the stacked path has the same values filled into a float32 ``[n_r, P·B, n_out]`` buffer
-(:func:`accel.normals.fill_normals`), so both paths read the same noise (a float64 read
-promotes the float32 normals: their own rounding, ~6e-8 relative, far below any read-noise
-σ). The products are numpy's stacked BLAS products on arrays kept per
+noise draws nothing). The compiled output pass computes a block of rows' normals just before
+it uses them, and the stacked path has the same values filled into a float32
+``[n_r, P·B, n_out]`` buffer (:func:`accel.normals.fill_normals`), so both paths read the same
+noise (a float64 read promotes the float32 normals: their own rounding, ~6e-8 relative, far
+below any read-noise σ). The products are numpy's stacked BLAS products on arrays kept per
 batch size: one stacked product per layer keeps the Python work per layer, not per tile. What
 comes before and after them is compiled (:mod:`accel.readkernel`, numba): batches of up to
 :data:`accel.readkernel.SMALL_BATCH` samples, where per-call overhead rather than arithmetic
@@ -473,15 +473,19 @@ class ReadPath:
         codes: list[FloatArray],
         matrices: tuple[FloatArray, FloatArray | None],
         out: FloatArray,
+        single_row: bool = True,
     ) -> FloatArray:
         """Σ_i c_nbi·m_nij for every row block n of codes from :meth:`dac` into ``out``
-        (n_r, P·B, n_out)."""
+        (n_r, P·B, n_out); with ``single_row`` False, a last row block of one row (a bias row
+        alone) is left out, for :func:`accel.readkernel.convert_outputs` to multiply where it
+        uses it."""
         full, tail = matrices
         if tail is None:
             return np.matmul(codes[0], full, out=out)
         np.matmul(codes[0], full, out=out[:-1])
         if self.tail_rows == 1:  # the broadcast product: BLAS computes it several times slower
-            np.multiply(codes[1], tail, out=out[-1])
+            if single_row:
+                np.multiply(codes[1], tail, out=out[-1])
         else:
             np.matmul(codes[1], tail, out=out[-1])
         return out
@@ -502,9 +506,12 @@ class ReadPath:
         ``scale`` is then ignored).
 
         With ``rescale`` k (n_r, 1, n_out), the codes' factor to the layer's output, the
-        layer's output y_bj = s_b·Σ_n a_nbj·k_nj is written into ``out`` (B, n_out) (the
-        returned codes may then hold a_nbj·k_nj instead); give both or neither. With ``relu``
-        ``out`` receives max(y_bj, 0) instead (the digital ReLU of a hidden layer).
+        layer's output y_bj = s_b·Σ_n a_nbj·k_nj is written into the first n_out columns of
+        ``out`` (B, ≥ n_out), its other columns left as they are (the returned codes may then
+        hold a_nbj·k_nj instead); give both or neither. With ``relu`` ``out`` receives
+        max(y_bj, 0) instead (the digital ReLU of a hidden layer). A C-contiguous ``out``
+        is written a row at a time in vectors: a network gives each layer the next layer's
+        whole input array, not a view of its columns.
 
         Batches of up to :data:`accel.readkernel.SMALL_BATCH` samples are read by one
         compiled call (:func:`accel.readkernel.read_small`, the same equations) unless the
@@ -549,6 +556,7 @@ class ReadPath:
         energy = self._energy(codes, squares)
         if rescale is not None and out is not None:  # (both or neither)
             np.multiply(a, rescale, out=a)
+            out = out[:, : self.n_out]
             out[...] = a[0]
             for partial in a[1:]:  # the partial sums of the row blocks
                 out += partial
@@ -651,15 +659,22 @@ class ReadPath:
                 k.code_sums,
             )
             tails = [] if ws.tail is None else [ws.tail]
-            self.product([ws.stack, *tails], self.signal, ws.out_full)
+            single = self.tail_rows != 1  # a bias row alone: convert_outputs multiplies it
+            self.product([ws.stack, *tails], self.signal, ws.out_full, single)
+            last_row = (k.empty_2d,) * 4
+            if not single:
+                last_row = (tail, k.signal_tail, k.empty_2d, k.empty_2d)
             if self.variance is not None:
                 square_tails = [] if ws.tail_squares is None else [ws.tail_squares]
-                self.product([ws.squares, *square_tails], self.variance, ws.spread)
+                self.product([ws.squares, *square_tails], self.variance, ws.spread, single)
+                if not single:
+                    last_row = (tail, k.signal_tail, squares_tail, k.variance_tail)
             tia_saturated, adc_saturated = convert_outputs(
                 batch,
                 phases,
                 ws.out_full,
                 spread,
+                last_row,
                 k.out_sigma,
                 key0,
                 key1,

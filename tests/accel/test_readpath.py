@@ -6,6 +6,7 @@ tiles were batched into one torch product: kept here only, as an independent che
 
 import math
 
+import numba
 import numpy as np
 import pytest
 import torch
@@ -323,15 +324,17 @@ def test_small_batch_kernel_equals_the_stacked_read(name, dtype, monkeypatch):
     assert_reads_agree(name, dtype, layer, inputs, compiled, stacked)
 
 
+@pytest.mark.parametrize("n_in", [300, 256])
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("name", sorted(KERNEL_CASES))
-def test_large_batch_fused_passes_equal_the_stacked_read(name, dtype, monkeypatch):
+def test_large_batch_fused_passes_equal_the_stacked_read(name, dtype, n_in, monkeypatch):
     """Batches above SMALL_BATCH through the compiled passes around the BLAS products
     (:func:`accel.readkernel.convert_inputs`, :func:`~accel.readkernel.convert_outputs`)
     against the same reads through numpy's element-wise passes (the same products, the same
-    noise draws)."""
+    noise draws); 256 inputs leave the bias row alone in the last row block, whose product
+    the compiled output pass computes itself."""
     batch = readkernel.SMALL_BATCH + 24
-    w, b, x = layer_problem(n_out=150, n_in=300, batch=batch)
+    w, b, x = layer_problem(n_out=150, n_in=n_in, batch=batch)
     x[::2] = np.abs(x[::2])  # samples with no second phase to read beside ones with one
     config = TileConfig(**{**KERNEL_CASES[name].__dict__, "dtype": dtype})
     batches = (readkernel.SMALL_BATCH + 1, batch)
@@ -369,6 +372,58 @@ def test_fused_passes_read_a_network_as_the_stacked_path_does(monkeypatch):
     assert fused.ledger.events == stacked.ledger.events
     for component, energy in stacked.ledger.energy_j.items():
         assert fused.ledger.energy_j[component] == pytest.approx(energy, rel=1e-6, abs=0)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+@pytest.mark.parametrize("batch", [3, readkernel.SMALL_BATCH + 5])
+def test_a_read_writes_only_the_first_n_out_columns_of_its_output(batch, fused, monkeypatch):
+    """A layer's output into a wider array (as a network writes the next layer's input
+    array), into a view of columns further in, and into a transposed array: the values of a
+    read into an array of its own shape, the other columns untouched."""
+    monkeypatch.setattr(readpath, "FUSED", fused)
+    w, b, x = layer_problem(n_out=40, n_in=70, batch=batch)
+    layer = TiledCrossbar(w, b, TileConfig(), rng=np.random.default_rng(0))
+    inputs = layer.input_buffer(batch)
+    inputs[:, : layer.n_in] = x
+    expected = np.empty((batch, layer.n_out))
+    layer.run(inputs.copy(), Ledger(), expected, relu=True)
+    wide = np.full((batch, layer.n_out + 5), -7.0)
+    for start, target in ((0, wide), (3, wide[:, 3 : 3 + layer.n_out])):
+        wide[...] = -7.0
+        layer.run(inputs.copy(), Ledger(), target, relu=True)
+        assert wide[:, start : start + layer.n_out].tobytes() == expected.tobytes()
+        others = np.delete(wide, np.arange(start, start + layer.n_out), axis=1)
+        assert np.all(others == -7.0)
+    transposed = np.full((layer.n_out, batch), -7.0).T
+    layer.run(inputs.copy(), Ledger(), transposed, relu=True)
+    assert np.array_equal(transposed, expected)
+
+
+@numba.njit
+def _row_peaks(x):
+    peaks = np.empty(x.shape[0], x.dtype)
+    for b in range(x.shape[0]):
+        peaks[b] = readkernel._abs_peak(x, b)
+    return peaks
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_input_scale_is_the_largest_magnitude_of_each_row(dtype):
+    """The compiled abs-max scale (float32: the largest bit pattern of the magnitudes) is
+    numpy's max |x| per row, with signed zeros, subnormals, the largest floats and inf;
+    it fails for the maximum of the signed values."""
+    info = np.finfo(dtype)
+    rng = np.random.default_rng(8)
+    x = rng.uniform(-2, 2, (64, 37)).astype(dtype)
+    x[0] = -0.0
+    x[1, :5] = [0.0, -0.0, info.smallest_subnormal, -3 * info.smallest_subnormal, 0.0]
+    x[1, 5:] = 0.0
+    x[2, 7], x[3, 36], x[4, 0] = -info.max, np.inf, -np.inf
+    x[5] = -np.abs(x[5])  # the peak is a negative input's magnitude
+    peaks = _row_peaks(x)
+    expected = np.abs(x).max(axis=1)
+    assert peaks.tobytes() == expected.tobytes()
+    assert not np.array_equal(peaks, x.max(axis=1))
 
 
 def test_a_read_takes_rescale_and_out_together():
