@@ -79,7 +79,7 @@ from __future__ import annotations
 import contextlib
 import math
 import random
-import selectors
+import select
 import socket
 import time
 from collections import deque
@@ -88,6 +88,7 @@ from dataclasses import asdict, dataclass
 from typing import Any, TypeVar
 
 from cosim import mavlink as ml
+from memcosim.records import field_names, frozen_record
 
 d = ml.dialect
 T = TypeVar("T")
@@ -169,6 +170,9 @@ class Telemetry:
         return not self.stale
 
 
+_TELEMETRY_FIELDS = field_names(Telemetry)
+
+
 @dataclass(frozen=True)
 class VehicleStatus:
     """What the vehicle's last HEARTBEAT said."""
@@ -224,7 +228,10 @@ class _StepInFlight:
 
 
 class UdpTransport:
-    """Datagrams to and from the vehicle at ``udpout:HOST:PORT``."""
+    """Datagrams to and from the vehicle at ``udpout:HOST:PORT``.
+
+    The socket is connected to the vehicle's address, so the kernel delivers only the
+    vehicle's datagrams and sends without a route look-up per datagram."""
 
     blocking = True
 
@@ -240,37 +247,35 @@ class UdpTransport:
         self.address = address
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1" if ip.startswith("127.") else "0.0.0.0", 0))
+        self.sock.connect(self.remote)
         self.sock.setblocking(False)
-        self._selector = selectors.DefaultSelector()
-        self._selector.register(self.sock, selectors.EVENT_READ)
-        self.foreign = 0
+        self._poll = select.poll()
+        self._poll.register(self.sock, select.POLLIN)
 
     def send(self, data: bytes) -> None:
         # A failed send is like a lost datagram: the retry logic copes.
         with contextlib.suppress(OSError):
-            self.sock.sendto(data, self.remote)
+            self.sock.send(data)
 
     def recv(self, timeout: float) -> bytes | None:
         """One datagram from the vehicle, waiting up to ``timeout`` s; None if none came."""
         deadline = time.monotonic() + max(0.0, timeout)
         while True:
             try:
-                data, peer = self.sock.recvfrom(65535)
+                return self.sock.recv(65535)
             except (BlockingIOError, InterruptedError):
                 remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self._selector.select(remaining):
+                if remaining <= 0 or not self.wait(remaining):
                     return None
-                continue
             except OSError:  # ICMP port unreachable: the vehicle is not (yet) there
                 if time.monotonic() >= deadline:
                     return None
-                continue
-            if peer[:2] == self.remote:
-                return data
-            self.foreign += 1
+
+    def wait(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for a datagram to arrive; whether one has (not read)."""
+        return bool(self._poll.poll(max(0.0, timeout) * 1000.0))
 
     def close(self) -> None:
-        self._selector.close()
         self.sock.close()
 
 
@@ -287,14 +292,25 @@ class InProcessTransport:
         self.inbox.extend(self.vehicle.take_outbox())
 
     def recv(self, timeout: float) -> bytes | None:
-        if not self.inbox and self.blocking:
-            next_tick = self.vehicle.tick()
-            self.inbox.extend(self.vehicle.take_outbox())
+        if self.blocking:
+            self.wait(timeout)
+        return self.inbox.popleft() if self.inbox else None
+
+    def wait(self, timeout: float) -> bool:
+        """Realtime: run the vehicle's due ticks and, if they produced no datagram, sleep
+        until its next tick (at most ``timeout`` s) and run that; whether a datagram waits."""
+        if not self.inbox:
+            next_tick = self._tick()
             if not self.inbox and timeout > 0:
                 time.sleep(max(0.0, min(timeout, next_tick - time.monotonic())))
-                self.vehicle.tick()
-                self.inbox.extend(self.vehicle.take_outbox())
-        return self.inbox.popleft() if self.inbox else None
+                self._tick()
+        return bool(self.inbox)
+
+    def _tick(self) -> float:
+        """The vehicle's realtime tick; its datagrams into the inbox; the next tick's time."""
+        next_tick: float = self.vehicle.tick()
+        self.inbox.extend(self.vehicle.take_outbox())
+        return next_tick
 
     def close(self) -> None:
         self.inbox.clear()
@@ -421,10 +437,11 @@ class Link:
         if self.loss and self._rng.random() < self.loss:
             self._stats.dropped_in += 1
             return
-        for msg in self.codec.parse(datagram):
-            if self.tlog is not None:
-                self.tlog.write(msg.get_msgbuf())
-            self._stats.received += 1
+        messages = self.codec.parse(datagram)
+        if self.tlog is not None:
+            self.tlog.write_all([msg.get_msgbuf() for msg in messages])
+        self._stats.received += len(messages)
+        for msg in messages:
             if msg.get_srcSystem() == self.target_system:
                 self._handle(msg)
 
@@ -485,9 +502,9 @@ class Link:
         self._latest[part] = (t, msg)
         if part != _POSITION and t != self._telemetry_time:
             return
-        parts = dict(self._latest)
+        parts = dict(self._latest)  # holds bundle parts only
         self._telemetry_time, self._telemetry_parts, self._telemetry = t, parts, None
-        if all(name in parts and parts[name][0] == t for name in _BUNDLE_PARTS):
+        if len(parts) == len(_BUNDLE_PARTS) and all(when == t for when, _ in parts.values()):
             self._bundles += 1
 
     def _make_telemetry(self) -> Telemetry:
@@ -512,11 +529,12 @@ class Link:
             if gp is not None
             else (nan,) * 4
         )
-        return Telemetry(
+        values = (
             t, lp.x, lp.y, lp.z, lp.vx, lp.vy, lp.vz, *attitude, *position,
             nan if power is None else power.value, nan if energy is None else energy.value,
             stale,
         )  # fmt: skip
+        return frozen_record(Telemetry, _TELEMETRY_FIELDS, values)  # one per stream tick
 
     def _pump(self, until: Callable[[], T | None], timeout_s: float) -> T | None:
         """Receive until ``until()`` gives a result or ``timeout_s`` passes."""
@@ -539,12 +557,7 @@ class Link:
             if self._delayed:
                 wait = min(wait, max(0.0, self._delayed[0][0] - now))
             if transport.blocking:
-                data = transport.recv(wait)
-                if data is not None:
-                    self._receive(data)
-                    result = until()
-                    if result is not None:
-                        return result
+                transport.wait(wait)  # then read by the loop above
             elif self._delayed:
                 time.sleep(wait)
             else:

@@ -53,7 +53,7 @@ os.environ["MAVLINK20"] = "1"
 
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -180,6 +180,13 @@ _NEW_STREAM_WINDOW = 6000 * 1000  # a new stream may lag our timestamp by 60 s (
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
 _U16 = struct.Struct("<H")
 _SIGN_STAMP = struct.Struct("<BQ")  # link id, then the 48-bit timestamp (first 7 bytes used)
+# The dialect's constants and classes the codec uses on every frame, bound once.
+_MARKER_V2 = dialect.PROTOCOL_MARKER_V2
+_IFLAG_SIGNED = dialect.MAVLINK_IFLAG_SIGNED
+_HEADER_LEN_V2 = dialect.HEADER_LEN_V2
+_SIGNATURE_LEN = dialect.MAVLINK_SIGNATURE_BLOCK_LEN
+_MAVError = dialect.MAVError
+_Header = dialect.MAVLink_header
 
 
 _MCRF4XX = getattr(dialect, "mcrf4xx", None)  # fastcrc's, when pymavlink found fastcrc
@@ -293,26 +300,30 @@ class _MAVLink(dialect.MAVLink):
     """pymavlink's MAVLink with the signature checked before the stream timestamp moves."""
 
     def check_signature(self, msgbuf: bytes | bytearray, srcSystem: int, srcComponent: int) -> bool:
-        signing = self.signing
-        if signing.secret_key is None or len(msgbuf) < 13:
-            return False
-        h = hashlib.sha256()
-        h.update(signing.secret_key)
-        h.update(msgbuf[:-6])
-        if h.digest()[:6] != bytes(msgbuf[-6:]):
-            return False
-        tlow, thigh = struct.unpack("<IH", msgbuf[-12:-6])
-        timestamp = tlow + (thigh << 32)
-        stream = (msgbuf[-13], srcSystem, srcComponent)
-        last = signing.stream_timestamps.get(stream)
-        if last is not None:
-            if timestamp <= last:
-                return False  # replayed or reordered
-        elif timestamp + _NEW_STREAM_WINDOW < signing.timestamp:
-            return False  # a new stream starting more than a minute in the past
-        signing.stream_timestamps[stream] = timestamp
-        signing.timestamp = max(signing.timestamp, timestamp)
-        return True
+        return _check_signature(self.signing, msgbuf, srcSystem, srcComponent)
+
+
+def _check_signature(signing: Any, msgbuf: bytes | bytearray, system: int, component: int) -> bool:
+    """Whether a signed frame's signature (the first 6 bytes of SHA-256(key + frame up to
+    them)) is right and its timestamp new for its stream (link id, system, component); only
+    then the stream's timestamp, and the endpoint's, move up to it."""
+    key = signing.secret_key
+    if key is None or len(msgbuf) < 13:
+        return False
+    if hashlib.sha256(key + msgbuf[:-6]).digest()[:6] != msgbuf[-6:]:
+        return False
+    timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+    stream = (msgbuf[-13], system, component)
+    last = signing.stream_timestamps.get(stream)
+    if last is not None:
+        if timestamp <= last:
+            return False  # replayed or reordered
+    elif timestamp + _NEW_STREAM_WINDOW < signing.timestamp:
+        return False  # a new stream starting more than a minute in the past
+    signing.stream_timestamps[stream] = timestamp
+    if timestamp > signing.timestamp:
+        signing.timestamp = timestamp
+    return True
 
 
 @dataclass
@@ -395,7 +406,7 @@ class Codec:
         header, payload, CRC and buffer attributes are set as pymavlink sets them.
         """
         mav = self.mav
-        msg_id = msg.get_msgId()  # not msg.id: a field of that name shadows it (STATUSTEXT)
+        msg_id = msg._header.msgId  # not msg.id: a field of that name shadows it (STATUSTEXT)
         layout = _layout(msg_id)
         if layout is None:  # not a message of this dialect: let pymavlink say so
             mav.send(msg)
@@ -404,11 +415,11 @@ class Codec:
         payload = payload.rstrip(b"\x00") or payload[:1]
         signing = mav.signing
         sign = bool(signing.sign_outgoing)
-        flags = dialect.MAVLINK_IFLAG_SIGNED if sign else 0
+        flags = _IFLAG_SIGNED if sign else 0
         seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
         frame = (
             _V2_HEADER.pack(
-                dialect.PROTOCOL_MARKER_V2, len(payload), flags, 0, seq, system, component,
+                _MARKER_V2, len(payload), flags, 0, seq, system, component,
                 msg_id & 0xFFFF, msg_id >> 16,
             )
             + payload
@@ -422,7 +433,7 @@ class Codec:
             frame += _SIGN_STAMP.pack(signing.link_id, signing.timestamp)[:7]
             frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
             signing.timestamp += 1
-        msg._header = dialect.MAVLink_header(msg_id, flags, 0, len(payload), seq, system, component)
+        msg._header = _Header(msg_id, flags, 0, len(payload), seq, system, component)
         msg._payload = payload
         msg._crc = crc
         msg._msgbuf = bytearray(frame)
@@ -463,25 +474,25 @@ class Codec:
         if frame is None:
             counters.malformed += 1
             return None
-        v2 = frame[0] == dialect.PROTOCOL_MARKER_V2
+        v2 = frame[0] == _MARKER_V2
         source = (frame[5], frame[6]) if v2 else (frame[3], frame[4])
         if source == self._own_id:
             counters.reflected += 1
             return None
         try:
-            if v2 and frame[2] & ~dialect.MAVLINK_IFLAG_SIGNED:
-                raise dialect.MAVError(f"invalid incompat_flags 0x{frame[2]:x}")
-            self._frame_signed = v2 and bool(frame[2] & dialect.MAVLINK_IFLAG_SIGNED)
-            layout = (
-                _layout(frame[7] | frame[8] << 8 | frame[9] << 16)
-                if v2 and len(frame) >= 12
-                else None
-            )
-            if layout is None:  # MAVLink 1, an unknown id: pymavlink's decode
-                msg = self.mav.decode(bytearray(frame))
+            if v2:
+                if frame[2] & ~_IFLAG_SIGNED:
+                    raise _MAVError(f"invalid incompat_flags 0x{frame[2]:x}")
+                self._frame_signed = bool(frame[2] & _IFLAG_SIGNED)
+                layout = (
+                    _layout(frame[7] | frame[8] << 8 | frame[9] << 16) if len(frame) >= 12 else None
+                )
+                if layout is not None:
+                    return self._decode_v2(frame, layout)
             else:
-                msg = self._decode_v2(frame, layout)
-        except dialect.MAVError as exc:
+                self._frame_signed = False
+            msg = self.mav.decode(bytearray(frame))  # MAVLink 1, an unknown id: pymavlink
+        except _MAVError as exc:
             if "signature" not in str(exc.message).lower():  # signatures: counted by signing
                 counters.malformed += 1
             return None
@@ -502,14 +513,13 @@ class Codec:
             _V2_HEADER.unpack_from(frame)
         )
         msg_id = id_low | id_high << 16
-        signed = bool(incompat & dialect.MAVLINK_IFLAG_SIGNED)
-        end = dialect.HEADER_LEN_V2 + mlen
-        sig_len = dialect.MAVLINK_SIGNATURE_BLOCK_LEN if signed else 0
-        if end + 2 + sig_len != len(frame):
-            raise dialect.MAVError(f"invalid MAVLink message length, msgId={msg_id}")
-        crc = _U16.unpack_from(frame, end)[0]
+        signed = incompat & _IFLAG_SIGNED
+        end = _HEADER_LEN_V2 + mlen
+        if end + 2 + (_SIGNATURE_LEN if signed else 0) != len(frame):
+            raise _MAVError(f"invalid MAVLink message length, msgId={msg_id}")
+        crc = frame[end] | frame[end + 1] << 8
         if x25_crc(frame[1:end] + layout.crc_extra) != crc and not dialect.MAVLINK_IGNORE_CRC:
-            raise dialect.MAVError(f"invalid MAVLink CRC in msgID {msg_id}")
+            raise _MAVError(f"invalid MAVLink CRC in msgID {msg_id}")
         mav = self.mav
         signing = mav.signing
         sig_ok = False
@@ -530,14 +540,15 @@ class Codec:
                 else:
                     signing.reject_count += 1
             if not accept:
-                raise dialect.MAVError("Invalid signature")
-        payload = frame[dialect.HEADER_LEN_V2 : end]
-        if mlen < layout.size:  # MAVLink 2 strips trailing zeros: put them back
-            payload += bytes(layout.size - mlen)
+                raise _MAVError("Invalid signature")
+        size = layout.size
+        payload = frame[_HEADER_LEN_V2:end]
+        if mlen < size:  # MAVLink 2 strips trailing zeros: put them back
+            payload += bytes(size - mlen)
         try:
-            msg = layout.cls(*layout.values(layout.unpacker.unpack(payload[: layout.size])))
+            msg = layout.cls(*layout.values(layout.unpacker.unpack_from(payload)))
         except Exception as exc:
-            raise dialect.MAVError(f"Unable to instantiate MAVLink message: {exc}") from None
+            raise _MAVError(f"Unable to instantiate MAVLink message: {exc}") from None
         msg._signed = sig_ok
         if sig_ok:
             msg._link_id = frame[-13]
@@ -545,7 +556,7 @@ class Codec:
         msg._msgbuf = msgbuf
         msg._payload = msgbuf[6:end]  # sic: pymavlink's offset (the v1 header's length)
         msg._crc = crc
-        msg._header = dialect.MAVLink_header(msg_id, incompat, compat, mlen, seq, system, component)
+        msg._header = _Header(msg_id, incompat, compat, mlen, seq, system, component)
         return msg
 
 
@@ -588,6 +599,8 @@ def split_frames(datagram: bytes) -> list[bytes | None]:
 
 # -- tlogs -----------------------------------------------------------------------------------
 
+_TLOG_STAMP = struct.Struct(">Q")
+
 
 def now_us() -> int:
     """Wall-clock microseconds since the Unix epoch (the tlog timestamp)."""
@@ -603,11 +616,19 @@ class TlogWriter:
         self.records = 0
 
     def write(self, message_bytes: bytes, timestamp_us: int | None = None) -> None:
-        if self._file is None:
+        self.write_all((message_bytes,), timestamp_us)
+
+    def write_all(self, messages: Sequence[bytes], timestamp_us: int | None = None) -> None:
+        """Append ``messages`` (each one message's bytes) with one timestamp (default: now),
+        as the messages of one datagram arrive together."""
+        file = self._file
+        if file is None:
             return
-        t = now_us() if timestamp_us is None else int(timestamp_us)
-        self._file.write(struct.pack(">Q", t) + bytes(message_bytes))
-        self.records += 1
+        stamp = _TLOG_STAMP.pack(now_us() if timestamp_us is None else int(timestamp_us))
+        for message in messages:
+            file.write(stamp)
+            file.write(message)
+        self.records += len(messages)
 
     def flush(self) -> None:
         if self._file is not None:

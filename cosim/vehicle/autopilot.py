@@ -584,13 +584,6 @@ class Vehicle:
 
     # -- input ------------------------------------------------------------------------------
 
-    def _admits_peer(self, msg: Any) -> bool:
-        """Whether ``msg`` makes its sender a peer: a HEARTBEAT (a GCS announces itself and
-        waits for ours) or any other message the vehicle handles, addressed to it. It has
-        passed the codec, so with signing on it was signed with the key and is neither a
-        replay nor one of the vehicle's own frames reflected."""
-        return msg.get_type() in self._handlers and self._addressed_to_us(msg)
-
     def _add_peer(self, peer: Any, now: float) -> None:
         self.peers[peer] = now
         self.peers.move_to_end(peer)
@@ -604,12 +597,15 @@ class Vehicle:
         now = self._clock() if now is None else now
         self.stats.datagrams_in += 1
         messages = self.codec.parse(data)
-        if any(self._admits_peer(msg) for msg in messages):
+        # (message, its handler if it is addressed to us): one look-up each, for the peer
+        # rule (:meth:`_route`) and the dispatch (:meth:`_dispatch`) alike
+        routed = [(msg, self._route(msg)) for msg in messages]
+        if any(handler is not None for _, handler in routed):
             self._add_peer(peer, now)
         self._sender = peer
-        for msg in messages:
+        for msg, handler in routed:
             try:
-                self._dispatch(msg, now)
+                self._dispatch(msg, now, handler)
             except Exception as exc:  # a handler bug must not stop the vehicle
                 self.stats.ignored += 1
                 self._statustext(d.MAV_SEVERITY_ERROR, f"internal error: {type(exc).__name__}")
@@ -626,15 +622,25 @@ class Vehicle:
         target = getattr(msg, "target_system", None)
         return target is None or self._for_us(target, getattr(msg, "target_component", None))
 
-    def _dispatch(self, msg: Any, now: float) -> None:
-        """Hand ``msg`` to its handler, counting what no handler sees (in this one place)."""
+    def _route(self, msg: Any) -> Any:
+        """The handler of ``msg`` if the vehicle handles its type and it is addressed to the
+        vehicle, else None. A datagram with a message that has one makes its sender a peer:
+        a HEARTBEAT (a GCS announces itself and waits for ours) or any other message the
+        vehicle handles, addressed to it. It has passed the codec, so with signing on it was
+        signed with the key and is neither a replay nor one of the vehicle's own frames
+        reflected."""
         handler = self._handlers.get(msg.get_type())
-        if handler is None:
-            self.stats.ignored += 1
-        elif not self._addressed_to_us(msg):
-            self.stats.foreign += 1
-        else:
+        return handler if handler is not None and self._addressed_to_us(msg) else None
+
+    def _dispatch(self, msg: Any, now: float, handler: Any) -> None:
+        """Hand ``msg`` to its ``handler`` (:meth:`_route`), counting what no handler sees
+        (in this one place)."""
+        if handler is not None:
             handler(msg, now)
+        elif msg.get_type() not in self._handlers:
+            self.stats.ignored += 1
+        else:
+            self.stats.foreign += 1
 
     # -- handlers (message type -> method: ``_handlers``) ------------------------------------
 
@@ -883,13 +889,15 @@ class Vehicle:
                 self._emit(reply)
             return
         reason = None
-        coords = (msg.x, msg.y, msg.z, msg.yaw)
         if msg.coordinate_frame != d.MAV_FRAME_LOCAL_NED:
             reason = f"frame {msg.coordinate_frame}, not LOCAL_NED (1)"
         elif msg.type_mask not in ml.SETPOINT_TYPE_MASKS:
             reason = f"type_mask {msg.type_mask} is not 3576 or 2552"
-        elif not all(math.isfinite(v) for v in coords) or any(
-            abs(v) > MAX_COORDINATE_M for v in coords[:3]
+        elif not (  # NaN fails every comparison
+            abs(msg.x) <= MAX_COORDINATE_M
+            and abs(msg.y) <= MAX_COORDINATE_M
+            and abs(msg.z) <= MAX_COORDINATE_M
+            and math.isfinite(msg.yaw)
         ):
             reason = "position not finite or > 100 km"
         if reason is not None:

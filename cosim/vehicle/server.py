@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import os
-import selectors
+import select
 import socket
 import sys
 import threading
@@ -11,6 +12,9 @@ import time
 
 from cosim import mavlink as ml
 from cosim.vehicle.autopilot import Vehicle
+
+#: How often the serving loop looks for its parent process and wakes up when idle [s].
+PARENT_CHECK_S = 0.2
 
 
 def _is_loopback(host: str) -> bool:
@@ -36,8 +40,8 @@ class VehicleServer:
             self.sock.close()
             raise ValueError(f"--listen {listen!r}: cannot bind: {exc.strerror}") from None
         self.sock.setblocking(False)
-        self._selector = selectors.DefaultSelector()
-        self._selector.register(self.sock, selectors.EVENT_READ)
+        self._poll = select.poll()
+        self._poll.register(self.sock, select.POLLIN)
         self.host, self.port = self.sock.getsockname()[:2]
         self.loopback = _is_loopback(host)
         self._stop = threading.Event()
@@ -70,41 +74,44 @@ class VehicleServer:
 
     def serve(self, *, idle_exit_s: float | None = None, max_s: float | None = None) -> None:
         """Serve until :meth:`stop`, ``idle_exit_s`` without a valid message, ``max_s``, or
-        (with :attr:`parent_pid` set) the parent process is gone (checked every ≤ 0.2 s)."""
+        (with :attr:`parent_pid` set) the parent process is gone (checked every ≤ 0.4 s).
+
+        One datagram is read per wait (the wait returns at once while more are queued), so
+        a lockstep step costs three system calls: the wait, the read and the reply."""
         vehicle = self.vehicle
         started = time.monotonic()
         self.last_valid = started
+        parent_checked = -math.inf
         while not self._stop.is_set():
             now = time.monotonic()
-            if self.parent_pid is not None and os.getppid() != self.parent_pid:
-                sys.stderr.write(f"vehicle: parent process {self.parent_pid} has gone\n")
-                break
+            if self.parent_pid is not None and now - parent_checked >= PARENT_CHECK_S:
+                parent_checked = now
+                if os.getppid() != self.parent_pid:
+                    sys.stderr.write(f"vehicle: parent process {self.parent_pid} has gone\n")
+                    break
             if idle_exit_s is not None and now - self.last_valid > idle_exit_s:
                 break
             if max_s is not None and now - started > max_s:
                 break
             next_tick = vehicle.tick(now)
             self._send_outbox()
-            wait = min(0.2, max(0.0, next_tick - time.monotonic()))
-            readable = self._wait_readable(wait)
-            if not readable:
+            wait = min(PARENT_CHECK_S, max(0.0, next_tick - time.monotonic()))
+            if not self._wait_readable(wait):
                 continue
-            for _ in range(256):  # drain what has arrived, boundedly
-                try:
-                    data, peer = self.sock.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    continue  # e.g. ICMP port unreachable from a peer that went away
-                before = vehicle.codec.counters.accepted
-                vehicle.handle_datagram(data, peer)
-                if vehicle.codec.counters.accepted > before:
-                    self.last_valid = time.monotonic()
-                self._send_outbox()
+            try:
+                data, peer = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:
+                continue  # e.g. ICMP port unreachable from a peer that went away
+            before = vehicle.codec.counters.accepted
+            vehicle.handle_datagram(data, peer)
+            if vehicle.codec.counters.accepted > before:
+                self.last_valid = time.monotonic()
+            self._send_outbox()
 
     def _wait_readable(self, timeout: float) -> bool:
-        return bool(self._selector.select(timeout))
+        return bool(self._poll.poll(timeout * 1000.0))
 
     def close(self) -> None:
-        self._selector.close()
         self.sock.close()

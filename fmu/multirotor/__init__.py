@@ -22,10 +22,12 @@ import math
 import os
 import shutil
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
+
+from memcosim.records import field_names, frozen_record
 
 INPUTS = ("x_sp", "y_sp", "z_sp", "yaw_sp")
 OUTPUTS = (
@@ -78,7 +80,8 @@ class MultirotorState:
         return (self.vx, self.vy, self.vz)
 
 
-assert tuple(f.name for f in fields(MultirotorState))[1:] == OUTPUTS
+_STATE_FIELDS = field_names(MultirotorState)
+assert _STATE_FIELDS[1:] == OUTPUTS
 
 
 class Multirotor:
@@ -245,7 +248,7 @@ class Multirotor:
         self._messages.clear()
         refs, values = self._out_refs, self._out_values
         self._check("fmi2GetReal", self._dll.fmi2GetReal(slave.component, refs, len(refs), values))
-        return MultirotorState(self.time, *values)
+        return frozen_record(MultirotorState, _STATE_FIELDS, (self.time, *values))
 
     def step(self, setpoint: Sequence[float], dt: float) -> MultirotorState:
         """Advance by ``dt`` seconds towards ``setpoint`` = ``(x, y, z, yaw)``; the new state.
@@ -254,7 +257,7 @@ class Multirotor:
         """
         slave = self._open_slave()
         sp = [float(v) for v in setpoint]
-        if len(sp) != 4 or not all(math.isfinite(v) for v in sp):
+        if len(sp) != 4 or not all(map(math.isfinite, sp)):
             raise ValueError(f"setpoint must be 4 finite numbers (x, y, z, yaw), got {setpoint}")
         n = round(dt / self.h)
         if n < 1 or abs(n * self.h - dt) > 1e-9 * max(1.0, dt):
