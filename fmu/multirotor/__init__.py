@@ -248,7 +248,8 @@ class Multirotor:
         self._messages.clear()
         refs, values = self._out_refs, self._out_values
         self._check("fmi2GetReal", self._dll.fmi2GetReal(slave.component, refs, len(refs), values))
-        return frozen_record(MultirotorState, _STATE_FIELDS, (self.time, *values))
+        # values[:] copies the ctypes array in one C call (iterating it is ~0.15 µs a value)
+        return frozen_record(MultirotorState, _STATE_FIELDS, [self.time, *values[:]])
 
     def step(self, setpoint: Sequence[float], dt: float) -> MultirotorState:
         """Advance by ``dt`` seconds towards ``setpoint`` = ``(x, y, z, yaw)``; the new state.
