@@ -512,13 +512,12 @@ class Link:
         t, kept = self._telemetry_time, self._telemetry_parts
         assert t is not None and kept is not None
         nan = math.nan
-        parts = {name: kept.get(name, (None, None)) for name in _BUNDLE_PARTS}
-        stale = frozenset(name for name, (when, _) in parts.items() if when != t)
-        lp = parts[_POSITION][1]
-        assert lp is not None  # a position came first: it made the current telemetry
-        at = parts["ATTITUDE"][1]
-        gp = parts["GLOBAL_POSITION_INT"][1]
-        power, energy = parts[ml.POWER_NAME][1], parts[ml.ENERGY_NAME][1]
+        missing = (None, None)
+        stale = frozenset(name for name in _BUNDLE_PARTS if kept.get(name, missing)[0] != t)
+        lp = kept[_POSITION][1]  # a position came first: it made the current telemetry
+        at = kept.get("ATTITUDE", missing)[1]
+        gp = kept.get("GLOBAL_POSITION_INT", missing)[1]
+        power, energy = kept.get(ml.POWER_NAME, missing)[1], kept.get(ml.ENERGY_NAME, missing)[1]
         attitude: tuple[float, float, float, float, float, float] = (
             (at.roll, at.pitch, at.yaw, at.rollspeed, at.pitchspeed, at.yawspeed)
             if at is not None

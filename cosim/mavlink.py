@@ -252,9 +252,9 @@ class _Layout:
         expand = [n > 1 for n in lengths]
 
         def items(msg: Any) -> tuple[Any, ...]:
-            got = wire(msg) if len(lengths) > 1 else (wire(msg),)
+            got: tuple[Any, ...] = wire(msg) if len(lengths) > 1 else (wire(msg),)
             if not arrays:
-                return tuple(got)
+                return got
             out: list[Any] = []
             for value, many in zip(got, expand, strict=True):
                 if many:
