@@ -415,8 +415,9 @@ def _product(out: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
 
 
 def _abs_peak(x: np.ndarray, b: int) -> float:
-    """max_i |x_bi| of row b of x (B, n), finite (compiled only: :func:`_abs_peak_typed`)."""
-    raise NotImplementedError("compiled only")
+    """max_i |x_bi| of row b of x (B, n), finite. Called from Python, numpy's maximum (the
+    reference); compiled, :func:`_abs_peak_typed`'s implementation for the dtype."""
+    return float(np.abs(x[b]).max())
 
 
 @overload(_abs_peak, inline="always")

@@ -424,6 +424,8 @@ def test_the_input_scale_is_the_largest_magnitude_of_each_row(dtype):
     expected = np.abs(x).max(axis=1)
     assert peaks.tobytes() == expected.tobytes()
     assert not np.array_equal(peaks, x.max(axis=1))
+    python = np.array([readkernel._abs_peak(x, b) for b in range(x.shape[0])], dtype)
+    assert python.tobytes() == expected.tobytes()
 
 
 def test_a_read_takes_rescale_and_out_together():
