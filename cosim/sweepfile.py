@@ -146,6 +146,7 @@ BUNDLED_SWEEPS = (
     "mdqn-spread-adc-chips-fi",
     "mdqn-ir-drop-chips",
     "mdqn-ir-comp-chips",
+    "mdqn-ir-repair-chips",
     "table9-lr",
     "sensing-modes",
     "sensing-modes-realistic",

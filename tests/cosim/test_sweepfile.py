@@ -774,3 +774,26 @@ def test_ir_comp_chips_sweep_is_the_5_ohm_ir_drop_sweep_with_compensation() -> N
         assert p.scenario == dataclasses.replace(twin, accelerator=expected)
         combos.add((p.scenario.policy.name, acc.stuck_on_rate))
     assert combos == {("auto", 0.0226), ("auto", 0.0904), ("dynamic_fi", 0.0904)}
+
+
+def test_ir_repair_chips_sweep_is_the_5_ohm_points_with_repair() -> None:
+    """Each point is the 5 Ω `dynamic` point of `mdqn-ir-drop-chips` (no compensation) or of
+    `mdqn-ir-comp-chips` (three passes) of its seed and rates with repair on and nothing else
+    changed, so its unrepaired twin is already in one of those folders."""
+    twins = {
+        (p.scenario.accelerator.ir_compensation_passes, *_chip(p)): p.scenario
+        for name in ("mdqn-ir-drop-chips", "mdqn-ir-comp-chips")
+        for p in load_sweep(name).points
+        if p.scenario.accelerator.r_line_ohm == 5.0 and p.scenario.policy.name == "auto"
+    }
+    repaired = load_sweep("mdqn-ir-repair-chips")
+    assert repaired.action == "evaluate" and len(repaired.points) == 400
+    combos = set()
+    for p in repaired.points:
+        acc = p.scenario.accelerator
+        twin = twins[(acc.ir_compensation_passes, *_chip(p))]
+        assert twin.accelerator.repair == "none" and acc.repair == "distill"
+        expected = dataclasses.replace(twin.accelerator, repair="distill")
+        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
+        combos.add((acc.ir_compensation_passes, acc.stuck_on_rate))
+    assert combos == {(n, rate) for n in (0, 3) for rate in (0.0226, 0.0904)}
