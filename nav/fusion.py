@@ -43,12 +43,15 @@ from typing import Any
 
 import numpy as np
 
+from nav.kernels import add_clamped, lidar_evidence, vision_evidence
 from nav.sensors import LidarScan, LocalWindow, VisionFrame
 
 #: Per vision label code (label + 1: UNSEEN, FREE, STATIC, DYNAMIC): seen, and occupancy Z.
 _SEEN = np.array([0.0, 1.0, 1.0, 1.0])
 _Z_VISION = np.array([0.0, 0.0, 1.0, 1.0])
 _Z_OR_UNKNOWN = np.array([0.5, 0.0, 1.0, 1.0])  # occupancy per code, 0.5 when not seen
+_NO_INDEX = np.zeros(0, dtype=np.int64)  # an empty evidence set for OccupancyMap.add_sets
+_NO_DELTA = np.zeros(0)
 
 #: Ways of setting the data-level variances.
 FUSION_METHODS = ("adaptive", "fixed")
@@ -485,27 +488,33 @@ class OccupancyMap:
         ``cell``."""
         return self.base(cell) + self._window_offsets.take(window_index)
 
-    def add_flat(self, flat_index: np.ndarray, delta: np.ndarray) -> None:
-        """Add ``delta`` at ``flat_index`` (repeats accumulate) and clamp."""
-        np.add.at(self._flat, flat_index, delta)
-        value = self._flat.take(flat_index)
-        np.minimum(value, self._lmax, out=value)
-        np.maximum(value, self._lmin, out=value)
-        self._flat[flat_index] = value
+    def add_flat(self, flat_index: np.ndarray, delta: np.ndarray, weight: float = 1.0) -> None:
+        """Add ``weight * delta`` at ``flat_index`` (repeats accumulate) and clamp."""
+        self.add_sets(flat_index, delta, _NO_INDEX, _NO_DELTA, weight, 0.0)
 
     def add_sets(
-        self, index_a: np.ndarray, delta_a: np.ndarray, index_b: np.ndarray, delta_b: np.ndarray
+        self,
+        index_a: np.ndarray,
+        delta_a: np.ndarray,
+        index_b: np.ndarray,
+        delta_b: np.ndarray,
+        weight_a: float = 1.0,
+        weight_b: float = 1.0,
     ) -> None:
-        """Add two evidence sets at flat indices (each set without repeats; the sets may overlap)
-        and clamp."""
-        flat = self._flat
-        flat[index_a] += delta_a
-        flat[index_b] += delta_b
-        idx = np.concatenate([index_a, index_b])
-        value = flat.take(idx)
-        np.minimum(value, self._lmax, out=value)
-        np.maximum(value, self._lmin, out=value)
-        flat[idx] = value
+        """Add two evidence sets at flat indices, ``L[a] += w_a d_a`` then ``L[b] += w_b d_b``
+        (repeats accumulate; the sets may overlap), and clamp every touched voxel
+        (:func:`nav.kernels.add_clamped`)."""
+        add_clamped(
+            self._flat,
+            np.asarray(index_a, dtype=np.int64),
+            float(weight_a),
+            np.asarray(delta_a, dtype=np.float64),
+            np.asarray(index_b, dtype=np.int64),
+            float(weight_b),
+            np.asarray(delta_b, dtype=np.float64),
+            self._lmin,
+            self._lmax,
+        )
 
     def add_at(self, cell: Sequence[int], window_index: np.ndarray, delta: np.ndarray) -> None:
         """Add ``delta`` at the window voxels ``window_index`` around ``cell`` and clamp."""
@@ -613,15 +622,15 @@ class OccupancyFusion:
             )
         if self._last is None:
             return np.full(len(window_index), 0.5)
-        scan, code = self._last
+        scan, labels = self._last
         if sensor == "lidar":
             occ = scan.occupied_counts.take(window_index)
             total = occ + scan.free_counts.take(window_index)
             return np.where(total > 0, occ / np.maximum(total, 1), 0.5)
-        if code is None:  # the step had no vision frame
+        if labels is None:  # the step had no vision frame
             return np.full(len(window_index), 0.5)
         target = self._target_of_voxel.take(window_index)
-        z = _Z_OR_UNKNOWN.take(code.take(np.maximum(target, 0)))
+        z = _Z_OR_UNKNOWN.take(labels.take(np.maximum(target, 0)) + 1)
         return np.where(target >= 0, z, 0.5)
 
     def variances(self) -> np.ndarray:
@@ -633,34 +642,38 @@ class OccupancyFusion:
     ) -> np.ndarray:
         """Fold one step's evidence, registered at voxel ``cell``, into the maps; returns the
         weights used (one per sensor)."""
-        lh, lm = self._l_hit, self._l_miss
-        occ = scan.occupied_counts
-        total = occ + scan.free_counts
-        seen_l = np.flatnonzero(total)
-        z_l = occ.take(seen_l) / total.take(seen_l)
-        ev_l = lm + (lh - lm) * z_l
+        occ, free = scan.occupied_counts, scan.free_counts
+        fused = self.fused
+        base = fused.base(cell)
+        flat_l, ev_l = lidar_evidence(
+            occ, free, self._l_hit, self._l_miss, base, fused.window_offsets
+        )
         if frame is None:
-            self.fused.add_at(cell, seen_l, ev_l)
+            fused.add_flat(flat_l, ev_l)
             self._last = (scan, None)
             self.weights = np.array([1.0])
             return self.weights
         if self.vision_index is None:
             raise ValueError("this OccupancyFusion is LiDAR only; it was given a vision frame")
-        # vision over all targets at once, by label: UNSEEN -> no evidence and no residual
-        code = frame.labels + 1  # UNSEEN, FREE, STATIC, DYNAMIC -> 0, 1, 2, 3
-        seen_v = _SEEN.take(code)
-        z_v = _Z_VISION.take(code)
-        ev_v = self._ev_vision.take(code)
-        flat_l = self.fused.flat_index(cell, seen_l)
-        flat_v = self.fused.base(cell) + self._vision_map_offsets
+        # vision over all targets at once, by label code (UNSEEN, FREE, STATIC, DYNAMIC ->
+        # 0, 1, 2, 3): UNSEEN -> no evidence and no residual
+        flat_v, ev_v, z_v, z_lv, both, n, log_odds_v = vision_evidence(
+            frame.labels,
+            self._ev_vision,
+            _SEEN,
+            _Z_VISION,
+            self.vision_index,
+            occ,
+            free,
+            base,
+            self._vision_map_offsets,
+            fused.log_odds_flat,
+        )
         if self.method == "adaptive":
             # residuals on the common support: the voxels both sensors observed this step
-            total_v = total.take(self.vision_index)
-            both = seen_v * (total_v > 0)
-            n = float(both.sum())
             if n > 0:
-                prob = 1.0 / (1.0 + np.exp(-self.fused.log_odds_flat.take(flat_v)))
-                d_l = occ.take(self.vision_index) / np.maximum(total_v, 1) - prob
+                prob = 1.0 / (1.0 + np.exp(-log_odds_v))
+                d_l = z_lv - prob
                 d_v = z_v - prob
                 var: np.ndarray | list[float] = self.tracker.update(
                     (float((d_l * d_l) @ both) / n, float((d_v * d_v) @ both) / n)
@@ -671,8 +684,8 @@ class OccupancyFusion:
             var = self.model_variance
         w = inverse_variance_weights(var)
         self.weights = w
-        self.fused.add_sets(flat_l, w[0] * ev_l, flat_v, w[1] * ev_v)
-        self._last = (scan, code)
+        fused.add_sets(flat_l, ev_l, flat_v, ev_v, w[0], w[1])
+        self._last = (scan, frame.labels)
         return w
 
 

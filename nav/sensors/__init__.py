@@ -47,6 +47,7 @@ from typing import NamedTuple
 import numpy as np
 
 from memcosim.checks import COUNT, NONNEGATIVE, POSITIVE, UNIT_INTERVAL, Bounds, check, require
+from nav.kernels import lidar_scan, vision_labels
 
 #: Entries kept by each sensor's geometry cache before it is emptied.
 _CACHE_SIZE = 8192
@@ -668,15 +669,13 @@ class Lidar:
         self.invalid = ~seg.valid
         self.window = window
         self._row_start = np.arange(n) * k  # flat index of each row's first slot
-        self._row_last = self._row_start + k - 1
         self._reach = tuple(int(v) + 1 for v in reach)
         self._cache: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        # exit distances made increasing across rows (row r shifted by r * span), so one
-        # searchsorted finds, per beam, the slot containing a distance (queries are clamped to
+        # exit distances made increasing across rows (row r shifted by r * span), so a binary
+        # search finds, per beam, the slot containing a distance (queries are clamped to
         # [0, max_range + 1], below the padding value max_range + 2)
         span = self.max_range + 3.0
         self._row_shift = np.arange(n) * span
-        self._window_index_free = self.window_index + window.size
         self._t_out_sorted = (
             np.where(seg.valid, seg.t_out, self.max_range + 2.0) + self._row_shift[:, None]
         ).ravel()
@@ -711,32 +710,36 @@ class Lidar:
         return tuple(int(v) for v in np.abs(seg.cells[seg.valid]).max(axis=0))  # type: ignore[return-value]
 
     def measure(self, grid: LabelGrid, cell: Sequence[int], rng: np.random.Generator) -> LidarScan:
-        """Scan from the centre of voxel ``cell``."""
+        """Scan from the centre of voxel ``cell``.
+
+        Range ``r = t (1 + sigma_rel N(0, 1))`` for a beam stopping at ``t``, a dropout with
+        probability ``p_drop``; the beam ends in the voxel behind the voxel face nearest to the
+        measured range (in a voxel map every surface lies on a face) and passed through every
+        slot before that (:func:`nav.kernels.lidar_scan`).
+        """
         p = self.params
         n = len(self._row_start)
         first, returned, t_first = self._geometry(grid, cell)
-        measured = rng.standard_normal(n)
-        measured *= t_first  # relative noise: true * (1 + sigma * N(0, 1))
-        measured *= p.range_noise_rel
-        measured += t_first
-        dropped = rng.random(n) < p.dropout_prob
-        # The beam ends in the voxel behind the voxel face nearest to the measured range (in a
-        # voxel map every surface lies on a face); it passed through every slot before that.
-        query = np.maximum(np.minimum(measured, self.max_range + 1.0), 0.0)
-        containing = np.searchsorted(self._t_out_sorted, query + self._row_shift, side="right")
-        np.minimum(containing, self._row_last, out=containing)
-        end = containing + (query >= self._t_mid_flat.take(containing))
-        np.minimum(end, self._row_last, out=end)
-        ends = returned > dropped
-        ends &= self.valid_flat.take(end)
-        # free before the end slot, or before where the beam left the range or the grid
-        free_stop = np.where(dropped, self._row_start, np.where(returned, end, first))
-        free = self._slot_flat < free_stop[:, None]
-        size = self.window.size
-        counts = np.bincount(
-            np.concatenate([self.window_index_flat.take(end[ends]), self._window_index_free[free]]),
-            minlength=2 * size,
+        normal = rng.standard_normal(n)
+        uniform = rng.random(n)
+        measured, dropped, counts = lidar_scan(
+            normal,
+            uniform,
+            t_first,
+            returned,
+            first,
+            p.range_noise_rel,
+            p.dropout_prob,
+            self.max_range,
+            self._t_out_sorted,
+            self._row_shift,
+            self._row_start,
+            self._t_mid_flat,
+            self.valid_flat,
+            self.window_index_flat,
+            self.window.size,
         )
+        size = self.window.size
         return LidarScan(
             measured if self.cell_size_m == 1.0 else measured * self.cell_size_m,
             returned,
@@ -819,12 +822,10 @@ class Vision:
         seen, truth = self._geometry(grid, cell)
         if occluded:
             labels = rng.integers(0, 3, size=len(truth)).astype(np.int8)
+            labels[~seen] = UNSEEN
         else:
             u = rng.random(len(truth))
-            p = self.params.flip_prob
-            shift = (u < p).view(np.int8) + (u < 0.5 * p).view(np.int8)
-            labels = (truth + shift) % 3
-        labels[~seen] = UNSEEN
+            labels = vision_labels(truth, seen, u, self.params.flip_prob, UNSEEN)
         return VisionFrame(labels, occluded)
 
 

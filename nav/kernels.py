@@ -1,0 +1,242 @@
+"""The per-step loops of the ``table1`` sensors and map fusion as compiled kernels (numba).
+
+A step of the multi-modal environment reads a few hundred voxels per sensor: small arrays,
+for which numpy's per-call cost, not arithmetic, sets the time. Each kernel here replaces a
+chain of whole-array numpy passes over the same tables with one loop, and computes the same
+numbers in the same order, so its outputs are bit-identical to the numpy expressions it
+replaces (``tests/nav/test_kernels.py`` compares each kernel with them, and
+``tests/nav/test_env_digest.py`` the environment's outputs with digests recorded before the
+kernels existed):
+
+* :func:`lidar_scan` — :meth:`nav.sensors.Lidar.measure` after the random draws: the range
+  noise ``r = t + (t·N(0, 1))·sigma_rel``, dropouts ``u < p_drop``, each beam's end slot (the
+  voxel behind the face nearest to the measured range, a binary search of the beam's exit
+  distances) and the window's hit and pass-through counts;
+* :func:`vision_labels` — :meth:`nav.sensors.Vision.measure`'s label flips ``(c + s) mod 3``,
+  ``s = [u < p] + [u < p/2]``, and :data:`~nav.sensors.UNSEEN` where the line of sight is
+  blocked;
+* :func:`lidar_evidence`, :func:`vision_evidence` — the per-voxel terms of
+  :meth:`nav.fusion.OccupancyFusion.update` (LiDAR's ``Z = n_hit / (n_hit + n_free)`` and
+  evidence ``l_miss + (l_hit - l_miss) Z``; vision's evidence per label and the common support
+  of the residuals);
+* :func:`add_clamped` — :meth:`nav.fusion.OccupancyMap.add_sets`: ``L <- clamp(L + w l)``.
+
+What stays in numpy is what a loop would not reproduce bit for bit: the random draws (the
+generators' streams), ``exp`` (numpy's own vectorised implementation) and the residuals' dot
+products (BLAS's summation order).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def lidar_scan(
+    normal: np.ndarray,
+    uniform: np.ndarray,
+    t_first: np.ndarray,
+    returned: np.ndarray,
+    first: np.ndarray,
+    range_noise_rel: float,
+    dropout_prob: float,
+    max_range: float,
+    t_out_sorted: np.ndarray,
+    row_shift: np.ndarray,
+    row_start: np.ndarray,
+    t_mid_flat: np.ndarray,
+    valid_flat: np.ndarray,
+    window_index_flat: np.ndarray,
+    window_size: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One scan's measured ranges, dropouts and window counts from its random draws.
+
+    Parameters
+    ----------
+    normal, uniform : ndarray of float, shape (N,)
+        Standard normal and uniform [0, 1) draws, one of each per beam.
+    t_first, returned, first : ndarray, shape (N,)
+        Noise-free geometry per beam: stop distance [cells], whether it is a return, and its
+        stopping slot (flat index into the (N, K) traversal table).
+    range_noise_rel, dropout_prob, max_range : float
+        ``sigma_rel``, ``p_drop`` and the range [cells].
+    t_out_sorted : ndarray of float, shape (N K,)
+        Exit distance of each slot [cells], row ``b`` shifted by ``row_shift[b]`` (increasing
+        across rows; invalid slots padded at ``max_range + 2``).
+    row_shift : ndarray of float, shape (N,); row_start : ndarray of int, shape (N,)
+    t_mid_flat : ndarray of float, shape (N K,)
+        Mid-point distance of each slot [cells] (``inf`` for invalid slots).
+    valid_flat : ndarray of bool, shape (N K,)
+    window_index_flat : ndarray of int, shape (N K,)
+        Window index of each slot.
+    window_size : int
+        ``W``, the window's voxel count.
+
+    Returns
+    -------
+    measured : ndarray of float, shape (N,)
+        ``t + (t z) sigma_rel`` [cells].
+    dropped : ndarray of bool, shape (N,)
+        ``u < p_drop``.
+    counts : ndarray of int64, shape (2 W,)
+        Beams ending in each window voxel (first ``W``), passing through it (last ``W``).
+    """
+    n = normal.shape[0]
+    k = t_out_sorted.shape[0] // n
+    measured = np.empty(n)
+    dropped = np.empty(n, dtype=np.bool_)
+    counts = np.zeros(2 * window_size, dtype=np.int64)
+    top = max_range + 1.0
+    for b in range(n):
+        t = t_first[b]
+        r = t + (t * normal[b]) * range_noise_rel
+        measured[b] = r
+        drop = uniform[b] < dropout_prob
+        dropped[b] = drop
+        query = max(min(r, top), 0.0)
+        key = query + row_shift[b]
+        # first slot of row b whose shifted exit distance exceeds key (searchsorted "right";
+        # every earlier row lies below key and every later row above it)
+        lo, hi = row_start[b], row_start[b] + k
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if t_out_sorted[mid] <= key:
+                lo = mid + 1
+            else:
+                hi = mid
+        last = row_start[b] + k - 1
+        containing = min(lo, last)
+        end = containing + (1 if query >= t_mid_flat[containing] else 0)
+        end = min(end, last)
+        if returned[b] and not drop and valid_flat[end]:
+            counts[window_index_flat[end]] += 1
+        if drop:
+            free_stop = row_start[b]
+        elif returned[b]:
+            free_stop = end
+        else:
+            free_stop = first[b]
+        for slot in range(row_start[b], free_stop):
+            counts[window_size + window_index_flat[slot]] += 1
+    return measured, dropped, counts
+
+
+@_jit
+def vision_labels(
+    truth: np.ndarray, seen: np.ndarray, uniform: np.ndarray, flip_prob: float, unseen: int
+) -> np.ndarray:
+    """Labels ``(c + [u < p] + [u < p/2]) mod 3`` of the true classes ``c`` (int8, shape
+    (T,)) with uniform draws ``u``, and ``unseen`` where ``seen`` is false."""
+    out = np.empty(truth.shape[0], dtype=np.int8)
+    half = 0.5 * flip_prob
+    for i in range(truth.shape[0]):
+        if seen[i]:
+            u = uniform[i]
+            shift = (1 if u < flip_prob else 0) + (1 if u < half else 0)
+            out[i] = (truth[i] + shift) % 3
+        else:
+            out[i] = unseen
+    return out
+
+
+@_jit
+def lidar_evidence(
+    occupied: np.ndarray,
+    free: np.ndarray,
+    l_hit: float,
+    l_miss: float,
+    base: int,
+    window_offsets: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """LiDAR's evidence over the window voxels ``i`` it observed (``n_hit + n_free > 0``), in
+    window order: their flat map indices ``base + window_offsets[i]`` and their log-odds
+    evidence ``l_miss + (l_hit - l_miss) n_hit / (n_hit + n_free)``.
+    """
+    size = occupied.shape[0]
+    m = 0
+    for i in range(size):
+        if occupied[i] + free[i] != 0:
+            m += 1
+    flat = np.empty(m, dtype=np.int64)
+    evidence = np.empty(m)
+    span = l_hit - l_miss
+    j = 0
+    for i in range(size):
+        total = occupied[i] + free[i]
+        if total != 0:
+            flat[j] = base + window_offsets[i]
+            evidence[j] = l_miss + span * (occupied[i] / total)
+            j += 1
+    return flat, evidence
+
+
+@_jit
+def vision_evidence(
+    labels: np.ndarray,
+    evidence_per_code: np.ndarray,
+    seen_per_code: np.ndarray,
+    z_per_code: np.ndarray,
+    vision_index: np.ndarray,
+    occupied: np.ndarray,
+    free: np.ndarray,
+    base: int,
+    map_offsets: np.ndarray,
+    log_odds_flat: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+    """Vision's per-target terms of the fusion update, label codes ``c = label + 1``.
+
+    Returns, per target: its flat map index ``base + map_offsets``, its evidence
+    ``evidence_per_code[c]``, its occupancy ``z_per_code[c]``, LiDAR's occupancy there
+    ``n_hit / max(n_hit + n_free, 1)``, the common support ``seen_per_code[c] [n_hit + n_free >
+    0]`` (float 0/1), the support's size, and the map's log-odds before the update.
+    """
+    t = labels.shape[0]
+    flat = np.empty(t, dtype=np.int64)
+    evidence = np.empty(t)
+    z_vision = np.empty(t)
+    z_lidar = np.empty(t)
+    both = np.empty(t)
+    log_odds = np.empty(t)
+    n = 0.0
+    for i in range(t):
+        code = labels[i] + 1
+        f = base + map_offsets[i]
+        flat[i] = f
+        evidence[i] = evidence_per_code[code]
+        z_vision[i] = z_per_code[code]
+        v = vision_index[i]
+        total = occupied[v] + free[v]
+        z_lidar[i] = occupied[v] / max(total, 1)
+        both[i] = seen_per_code[code] * (1.0 if total > 0 else 0.0)
+        n += both[i]
+        log_odds[i] = log_odds_flat[f]
+    return flat, evidence, z_vision, z_lidar, both, n, log_odds
+
+
+@_jit
+def add_clamped(
+    log_odds_flat: np.ndarray,
+    index_a: np.ndarray,
+    weight_a: float,
+    delta_a: np.ndarray,
+    index_b: np.ndarray,
+    weight_b: float,
+    delta_b: np.ndarray,
+    l_min: float,
+    l_max: float,
+) -> None:
+    """``L[a] += w_a d_a``, then ``L[b] += w_b d_b`` (repeated indices accumulate), then every
+    touched ``L`` clamped to ``[l_min, l_max]``, in place."""
+    for j in range(index_a.shape[0]):
+        log_odds_flat[index_a[j]] += weight_a * delta_a[j]
+    for j in range(index_b.shape[0]):
+        log_odds_flat[index_b[j]] += weight_b * delta_b[j]
+    for j in range(index_a.shape[0]):
+        i = index_a[j]
+        log_odds_flat[i] = max(min(log_odds_flat[i], l_max), l_min)
+    for j in range(index_b.shape[0]):
+        i = index_b[j]
+        log_odds_flat[i] = max(min(log_odds_flat[i], l_max), l_min)
