@@ -43,7 +43,13 @@ from typing import Any
 
 import numpy as np
 
-from nav.kernels import add_clamped, lidar_evidence, vision_evidence
+from nav.kernels import (
+    add_clamped,
+    gather_negated,
+    lidar_evidence,
+    logistic_or_wall,
+    vision_evidence,
+)
 from nav.sensors import LidarScan, LocalWindow, VisionFrame
 
 #: Per vision label code (label + 1: UNSEEN, FREE, STATIC, DYNAMIC): seen, and occupancy Z.
@@ -536,9 +542,9 @@ class OccupancyMap:
         offsets = self._patch_offsets.get(key)
         if offsets is None:
             offsets = self._patch_offsets.setdefault(key, self.offsets(key))
-        idx = self.base(cell) + offsets
-        prob = 1.0 / (1.0 + np.exp(-self._flat.take(idx)))
-        return np.where(self._inside_flat.take(idx), prob, 1.0)
+        base = self.base(cell)
+        exp_neg = np.exp(gather_negated(self._flat, base, offsets))
+        return logistic_or_wall(exp_neg, self._inside_flat, base, offsets)
 
 
 class OccupancyFusion:

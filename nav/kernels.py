@@ -240,3 +240,128 @@ def add_clamped(
     for j in range(index_b.shape[0]):
         i = index_b[j]
         log_odds_flat[i] = max(min(log_odds_flat[i], l_max), l_min)
+
+
+@_jit
+def gather_negated(log_odds_flat: np.ndarray, base: int, offsets: np.ndarray) -> np.ndarray:
+    """``-L[base + offsets]``: the argument of ``exp`` in ``P = 1 / (1 + exp(-L))``."""
+    out = np.empty(offsets.shape[0])
+    for i in range(offsets.shape[0]):
+        out[i] = -log_odds_flat[base + offsets[i]]
+    return out
+
+
+@_jit
+def logistic_or_wall(
+    exp_neg: np.ndarray, inside_flat: np.ndarray, base: int, offsets: np.ndarray
+) -> np.ndarray:
+    """``P = 1 / (1 + exp(-L))`` from ``exp_neg = exp(-L)``, and 1 where ``base + offsets``
+    lies outside the grid (the airspace boundary is a wall)."""
+    out = np.empty(offsets.shape[0])
+    for i in range(offsets.shape[0]):
+        out[i] = 1.0 / (1.0 + exp_neg[i]) if inside_flat[base + offsets[i]] else 1.0
+    return out
+
+
+@_jit
+def ray_first_stop(
+    labels_flat: np.ndarray,
+    materials_flat: np.ndarray,
+    base: int,
+    grid_offsets: np.ndarray,
+    valid: np.ndarray,
+    t_in: np.ndarray,
+    free: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Noise-free cast of N rays over a (N, K) traversal table from the voxel at ``base``.
+
+    Per ray: the first slot that is not ``free`` or not valid (0 if there is none, as
+    ``argmax`` of all-false), its label (-1 for an invalid slot), its material and its entry
+    distance ``t_in`` [cells].
+    """
+    n, k = grid_offsets.shape
+    first = np.zeros(n, dtype=np.int64)
+    label = np.empty(n, dtype=np.int8)
+    material = np.empty(n, dtype=materials_flat.dtype)
+    t_first = np.empty(n)
+    for r in range(n):
+        s = 0
+        for j in range(k):
+            if not valid[r, j] or labels_flat[base + grid_offsets[r, j]] != free:
+                s = j
+                break
+        first[r] = s
+        idx = base + grid_offsets[r, s]
+        label[r] = labels_flat[idx] if valid[r, s] else -1
+        material[r] = materials_flat[idx]
+        t_first[r] = t_in[r, s]
+    return first, label, material, t_first
+
+
+@_jit
+def ray_evidence(
+    returned: np.ndarray,
+    first: np.ndarray,
+    measured: np.ndarray,
+    l_hit: np.ndarray,
+    l_free: np.ndarray,
+    size: int,
+    t_in_shifted: np.ndarray,
+    t_in_flat: np.ndarray,
+    window_flat: np.ndarray,
+    span: float,
+    max_q: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-voxel evidence of the returned rays of a (N, K) traversal table (the endpoint model
+    of :mod:`nav.sensors.realistic`).
+
+    A returned ray's measured distance ``q`` (clipped to ``[0, max_q]`` [cells]) ends it in the
+    slot whose entry face is nearest ``q`` (no deeper than one slot past its true stop); that
+    voxel gets ``l_hit`` of the ray, every slot before it ``l_free``. A voxel's evidence is the
+    mean of its endpoint terms if any ray ended there, else the mean of its free terms. Sums
+    run in ray order, then slot order (those of ``numpy.bincount``).
+
+    Returns the evidence ``delta`` (float, (W,)) and which voxels were observed (bool, (W,)).
+    """
+    n = returned.shape[0]
+    k = t_in_flat.shape[0] // n
+    n_occ = np.zeros(size, dtype=np.int64)
+    n_free = np.zeros(size, dtype=np.int64)
+    s_occ = np.zeros(size)
+    s_free = np.zeros(size)
+    for r in range(n):
+        if not returned[r]:
+            continue
+        q = min(max(measured[r], 0.0), max_q)
+        key = q + r * span
+        start = r * k
+        lo, hi = start, start + k  # searchsorted "right" within row r (rows increase)
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if t_in_shifted[mid] <= key:
+                lo = mid + 1
+            else:
+                hi = mid
+        after = lo
+        before = after - 1
+        last = start + min(first[r] + 1, k - 1)
+        after = min(after, last)
+        nearer = abs(t_in_flat[after] - q) < abs(q - t_in_flat[before])
+        end = after if (nearer and after > before) else min(before, last)
+        w = window_flat[end]
+        n_occ[w] += 1
+        s_occ[w] += l_hit[r]
+        for slot in range(start, end):
+            w = window_flat[slot]
+            n_free[w] += 1
+            s_free[w] += l_free[r]
+    delta = np.zeros(size)
+    observed = np.zeros(size, dtype=np.bool_)
+    for i in range(size):
+        if n_occ[i] > 0:
+            delta[i] = s_occ[i] / n_occ[i]
+            observed[i] = True
+        elif n_free[i] > 0:
+            delta[i] = s_free[i] / n_free[i]
+            observed[i] = True
+    return delta, observed

@@ -75,6 +75,7 @@ import numpy as np
 from scipy.special import erf
 
 from memcosim.checks import COUNT, NONNEGATIVE, POSITIVE, UNIT_INTERVAL, Bounds, check, require
+from nav.kernels import ray_evidence, ray_first_stop
 from nav.sensors import (
     _CACHE_SIZE,
     DYNAMIC,
@@ -462,14 +463,13 @@ class _RayTable:
         self.rows = np.arange(self.n)
         self.slots = np.arange(self.k)
         # entry distances made increasing across rows (row r shifted by r * span; padding at
-        # max_range + 2), so that one searchsorted finds each ray's slot of a distance
+        # max_range + 2), so that a binary search finds each ray's slot of a distance
         self._max_q = float(max_range_cells) + 1.0
         self._span = float(max_range_cells) + 3.0
         padded = np.where(seg.valid, seg.t_in, float(max_range_cells) + 2.0)
         self._t_in_shifted = (padded + self.rows[:, None] * self._span).ravel()
         self._t_in_flat = padded.ravel()
         self._window_flat = self.window_index.ravel()
-        self._slots_flat = np.tile(self.slots, self.n)
 
     @staticmethod
     def reach(directions: np.ndarray, max_range_cells: float) -> np.ndarray:
@@ -480,15 +480,12 @@ class _RayTable:
     def first_stop(
         self, grid: LabelGrid, materials: np.ndarray, cell: Sequence[int]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Noise-free cast from ``cell``: per ray the first non-free slot (or the last slot), its
-        label (-1 past the range), its material and its entry distance [cells]."""
-        idx = grid.base(cell) + self.grid_offsets
-        labels = grid.flat.take(idx)
-        stop = (labels != FREE) | ~self.valid
-        first = stop.argmax(axis=1)
-        hit_idx = idx[self.rows, first]
-        lab = np.where(self.valid[self.rows, first], labels[self.rows, first], -1)
-        return first, lab, materials.take(hit_idx), self.t_in[self.rows, first]
+        """Noise-free cast from ``cell``: per ray the first non-free slot (or slot 0 if the ray
+        meets none), its label (-1 past the range), its material and its entry distance
+        [cells] (:func:`nav.kernels.ray_first_stop`)."""
+        return ray_first_stop(
+            grid.flat, materials, grid.base(cell), self.grid_offsets, self.valid, self.t_in, FREE
+        )
 
     def evidence(
         self,
@@ -500,32 +497,21 @@ class _RayTable:
         size: int,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Per-voxel evidence of the returned rays (module doc): the endpoint is the slot whose
-        entry face is nearest the measured range, the slots before it are free."""
-        rows = np.flatnonzero(returned)
-        q = np.clip(measured_cells[rows], 0.0, self._max_q)
-        # the slot whose entry face is nearest q: the last face at or before q, or the next
-        after = np.searchsorted(self._t_in_shifted, q + rows * self._span, side="right")
-        before = after - 1  # >= the row's first slot: its entry is 0 <= q
-        last = rows * self.k + np.minimum(first[rows] + 1, self.k - 1)  # no deeper than this
-        np.minimum(after, last, out=after)
-        nearer = np.abs(self._t_in_flat.take(after) - q) < np.abs(q - self._t_in_flat.take(before))
-        end = np.where(nearer & (after > before), after, np.minimum(before, last))
-        occ_idx = self._window_flat.take(end)
-        n_free = self._slots_flat.take(end)  # slots 0 .. end - 1 of the row are free
-        starts = rows * self.k
-        free_flat = np.repeat(starts - np.cumsum(n_free) + n_free, n_free) + np.arange(n_free.sum())
-        free_idx = self._window_flat.take(free_flat)
-        free_w = np.repeat(l_free[rows], n_free)
-        both = np.concatenate([occ_idx, free_idx + size])  # occupied counts, then free
-        counts = np.bincount(both, minlength=2 * size)
-        sums = np.bincount(both, weights=np.concatenate([l_hit[rows], free_w]), minlength=2 * size)
-        n_occ, n_free, s_occ, s_free = counts[:size], counts[size:], sums[:size], sums[size:]
-        occupied = n_occ > 0
-        free = (n_free > 0) & ~occupied
-        delta = np.zeros(size)
-        delta[occupied] = s_occ[occupied] / n_occ[occupied]
-        delta[free] = s_free[free] / n_free[free]
-        return delta, occupied | free
+        entry face is nearest the measured range, the slots before it are free
+        (:func:`nav.kernels.ray_evidence`)."""
+        return ray_evidence(
+            returned,
+            first,
+            measured_cells,
+            l_hit,
+            l_free,
+            size,
+            self._t_in_shifted,
+            self._t_in_flat,
+            self._window_flat,
+            self._span,
+            self._max_q,
+        )
 
     def visible(self, returned: np.ndarray, first: np.ndarray, size: int) -> np.ndarray:
         """Window voxels a noise-free scan observes: the hit voxel and the slots before it."""
