@@ -31,6 +31,7 @@ from nav.fusion import (
     PoseFusion,
     inverse_variance_weights,
 )
+from nav.kernels import label_flags
 from nav.mapfile import HeightMap
 from nav.sensors import (
     DEFAULT_SENSOR_PRESET,
@@ -482,7 +483,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         off = suite.vision.offsets
         rx, ry, _ = half
         sel = (off[:, 2] == 0) & (np.abs(off[:, 0]) <= rx) & (np.abs(off[:, 1]) <= ry)
-        self._flag_targets = sel
+        self._flag_targets = np.flatnonzero(sel)
         self._flag_index = (off[sel, 0] + rx) * (2 * ry + 1) + (off[sel, 1] + ry)
         self._finish_init(half, window)
 
@@ -839,7 +840,6 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
     def _flags(self) -> np.ndarray:
         rx, ry, _ = self.patch_half
         n = (2 * rx + 1) * (2 * ry + 1)
-        flags = np.zeros(n)
         if self.sensing == "truth":
             m = self.suite.grid.margin
             x, y, z = self._state.pos
@@ -850,13 +850,12 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         occupancy = self._preset.occupancy
         if isinstance(occupancy, EvidenceFusion):
             if self.sensing == "single":
-                return flags
+                return np.zeros(n)
             return occupancy.dynamic_flags(self._sense_state.cell, self.patch_half)
         frame = self._sense_state.frame
-        if frame is not None:
-            dyn = frame.labels[self._flag_targets] == DYNAMIC
-            flags[self._flag_index[dyn]] = 1.0
-        return flags
+        if frame is None:
+            return np.zeros(n)
+        return label_flags(frame.labels, self._flag_targets, self._flag_index, n, DYNAMIC)
 
     def _observation(self) -> np.ndarray:
         out = np.empty(self.obs_dim, dtype=np.float32)

@@ -365,3 +365,16 @@ def ray_evidence(
             delta[i] = s_free[i] / n_free[i]
             observed[i] = True
     return delta, observed
+
+
+@_jit
+def label_flags(
+    labels: np.ndarray, targets: np.ndarray, flag_index: np.ndarray, n_flags: int, label: int
+) -> np.ndarray:
+    """Flags (float (n_flags,)): 1 at ``flag_index[j]`` where ``labels[targets[j]] == label``,
+    0 elsewhere."""
+    out = np.zeros(n_flags)
+    for j in range(targets.shape[0]):
+        if labels[targets[j]] == label:
+            out[flag_index[j]] = 1.0
+    return out
