@@ -378,3 +378,103 @@ def label_flags(
         if labels[targets[j]] == label:
             out[flag_index[j]] = 1.0
     return out
+
+
+@_jit
+def lidar_returns(
+    echo: np.ndarray,
+    r_true_m: np.ndarray,
+    normal: np.ndarray,
+    uniform: np.ndarray,
+    dropout_prob: float,
+    foggy: bool,
+    weather_range_m: float,
+    range_noise_m: float,
+    cell_size_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """A spinning LiDAR's returns from its random draws (:class:`nav.sensors.SpinningLidar`).
+
+    A beam returns if it has an echo, is not dropped (``u < p_drop``) and, in fog, its true
+    range is within ``weather_range_m``; its measured range is ``(r + sigma N(0, 1)) / c``
+    [cells]. Returns ``returned``, the measured ranges [cells], the ranges [m] (``nan``
+    without a return) and the number of returns.
+    """
+    n = echo.shape[0]
+    returned = np.empty(n, dtype=np.bool_)
+    measured = np.empty(n)
+    ranges = np.empty(n)
+    count = 0
+    for i in range(n):
+        ret = echo[i] and not uniform[i] < dropout_prob
+        if foggy and not r_true_m[i] <= weather_range_m:
+            ret = False
+        m = (r_true_m[i] + range_noise_m * normal[i]) / cell_size_m
+        returned[i] = ret
+        measured[i] = m
+        ranges[i] = m * cell_size_m if ret else np.nan
+        count += 1 if ret else 0
+    return returned, measured, ranges, count
+
+
+@_jit
+def camera_returns(
+    depth: np.ndarray,
+    z_true_m: np.ndarray,
+    sigma_z_m: np.ndarray,
+    normal: np.ndarray,
+    cos_axis: np.ndarray,
+    max_range_m: float,
+    cell_size_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """A stereo camera's depth returns from its normal draws (:class:`nav.sensors.StereoCamera`).
+
+    Depth ``z = z_true + sigma_z N(0, 1)`` [m]; a ray with depth returns if ``0 < z <=
+    max_range_m``; its range along the ray is ``z / cos / c`` [cells]. Returns ``returned``,
+    the ranges [cells], the ranges [m] (``nan`` without a return) and the number of returns.
+    """
+    n = depth.shape[0]
+    returned = np.empty(n, dtype=np.bool_)
+    measured = np.empty(n)
+    ranges = np.empty(n)
+    count = 0
+    for i in range(n):
+        z = z_true_m[i] + sigma_z_m[i] * normal[i]
+        ret = depth[i] and z > 0 and z <= max_range_m
+        m = z / cos_axis[i] / cell_size_m
+        returned[i] = ret
+        measured[i] = m
+        ranges[i] = m * cell_size_m if ret else np.nan
+        count += 1 if ret else 0
+    return returned, measured, ranges, count
+
+
+@_jit
+def camera_semantics(
+    returned: np.ndarray,
+    first: np.ndarray,
+    dynamic: np.ndarray,
+    uniform: np.ndarray,
+    p_dynamic_label: np.ndarray,
+    llr: np.ndarray,
+    window_index: np.ndarray,
+    delta: np.ndarray,
+) -> np.ndarray:
+    """The semantic layer of one frame: per window voxel, the mean log-likelihood ratio of the
+    labels of the returned rays whose true stop lies there, counting a ray only if its point
+    landed in that voxel (``delta > 0``); a ray's label is "dynamic" if ``u <
+    p_dynamic_label[true class is dynamic]``. 0 where no label."""
+    size = delta.shape[0]
+    count = np.zeros(size, dtype=np.int64)
+    total = np.zeros(size)
+    for r in range(returned.shape[0]):
+        if returned[r]:
+            e = window_index[r, first[r]]
+            if delta[e] > 0:
+                label_dynamic = uniform[r] < p_dynamic_label[1 if dynamic[r] else 0]
+                count[e] += 1
+                total[e] += llr[1 if label_dynamic else 0]
+    semantic = np.zeros(size)
+    for i in range(size):
+        if count[i] > 0:
+            semantic[i] = total[i] / count[i]
+    return semantic

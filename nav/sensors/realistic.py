@@ -75,7 +75,13 @@ import numpy as np
 from scipy.special import erf
 
 from memcosim.checks import COUNT, NONNEGATIVE, POSITIVE, UNIT_INTERVAL, Bounds, check, require
-from nav.kernels import ray_evidence, ray_first_stop
+from nav.kernels import (
+    camera_returns,
+    camera_semantics,
+    lidar_returns,
+    ray_evidence,
+    ray_first_stop,
+)
 from nav.sensors import (
     _CACHE_SIZE,
     DYNAMIC,
@@ -595,16 +601,22 @@ class SpinningLidar:
         p = self.params
         first, echo, r_true = self._geometry(grid, materials, cell)
         noise = rng.standard_normal(self.table.n)
-        dropped = rng.random(self.table.n) < p.dropout_prob
-        returned = echo & ~dropped
-        if foggy:
-            returned &= r_true <= p.weather_range_m
-        measured = (r_true + p.range_noise_m * noise) / self.cell_size_m
+        uniform = rng.random(self.table.n)
+        returned, measured, ranges, n_returns = lidar_returns(
+            echo,
+            r_true,
+            noise,
+            uniform,
+            p.dropout_prob,
+            foggy,
+            p.weather_range_m,
+            p.range_noise_m,
+            self.cell_size_m,
+        )
         delta, observed = self.table.evidence(
             returned, first, measured, self._l_hit, self._l_free, self.size
         )
-        ranges = np.where(returned, measured * self.cell_size_m, np.nan)
-        return Evidence(delta, observed, None, int(returned.sum()), ranges)
+        return Evidence(delta, observed, None, n_returns, ranges)
 
 
 def camera_directions(params: StereoCameraParams, heading: int) -> tuple[np.ndarray, np.ndarray]:
@@ -712,24 +724,24 @@ class StereoCamera:
         table = self.tables[heading]
         geometry = self._geometry(grid, materials, cell, heading)
         first, depth, dynamic, z_true, sigma_z, l_hit, l_free = geometry
-        cos = self.cos_axis[heading]
-        z = z_true + sigma_z * rng.standard_normal(table.n)
-        returned = depth & (z > 0) & (z <= p.max_range_m)
-        measured = z / cos / self.cell_size_m
+        normal = rng.standard_normal(table.n)
+        returned, measured, ranges, n_returns = camera_returns(
+            depth, z_true, sigma_z, normal, self.cos_axis[heading], p.max_range_m, self.cell_size_m
+        )
         delta, observed = table.evidence(returned, first, measured, l_hit, l_free, self.size)
-        # semantics: each returned ray's label through the confusion matrix, its LLR at the
-        # voxel where the ray ended, averaged per voxel
-        flip = rng.random(table.n) < self._p_dyn_label[dynamic.astype(np.int64)]
-        label_dyn = flip  # P(label dynamic | class): the row's dynamic column
-        llr = self._llr[label_dyn.astype(np.int64)]
-        rows = np.flatnonzero(returned)
-        ends = table.window_index[rows, first[rows]]
-        keep = delta.take(ends) > 0  # the ray's point landed in its hit voxel
-        n = np.bincount(ends[keep], minlength=self.size)
-        s = np.bincount(ends[keep], weights=llr[rows][keep], minlength=self.size)
-        semantic = np.where(n > 0, s / np.maximum(n, 1), 0.0)
-        ranges = np.where(returned, measured * self.cell_size_m, np.nan)
-        return Evidence(delta, observed, semantic, int(returned.sum()), ranges)
+        # semantics: each returned ray's label through the confusion matrix (the row's dynamic
+        # column), its LLR at the voxel where the ray ended, averaged per voxel
+        semantic = camera_semantics(
+            returned,
+            first,
+            dynamic,
+            rng.random(table.n),
+            self._p_dyn_label,
+            self._llr,
+            table.window_index,
+            delta,
+        )
+        return Evidence(delta, observed, semantic, n_returns, ranges)
 
 
 class Gnss:
