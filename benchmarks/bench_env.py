@@ -10,8 +10,11 @@ optional ``minigrid`` package is installed (skipped with a message otherwise).
 Each configuration of ``nav/UAVGridDynamic-v0`` (by default) is stepped ``N`` times with uniformly
 random actions (resetting at episode ends, resets included in the time), ``R`` times; the best
 repeat is reported (the least disturbed by other load on the machine), with the median beside it.
-The ratio to ``sensing="truth"`` (no sensors, ground-truth observation) is printed, and the
-target (>= 5,000 steps/s for ``multi``) is checked and reported, not asserted.
+Every configuration's rate is printed as a ratio to ``sensing="truth"`` (no sensors,
+ground-truth observation) and, when MiniGrid is measured, to MiniGrid's rate. The goal (issue
+#14) is a ratio: ``multi`` sensing with the ``table1`` preset (the env's default) at >= 2x
+MiniGrid's steps/s; it is checked and reported, not asserted, and left unjudged without
+MiniGrid. The realistic preset's ``multi`` ratio to MiniGrid is reported beside it.
 """
 
 from __future__ import annotations
@@ -40,9 +43,12 @@ CONFIGS = (
     ("realistic dual", {"sensing": "dual", "sensor_preset": "realistic"}),
     ("realistic multi (EKF)", {"sensing": "multi", "sensor_preset": "realistic"}),
 )
-#: The optional baseline (``pip install minigrid``).
+#: The optional baseline (``pip install 'memcosim[bench]'`` or ``pip install minigrid``).
 MINIGRID_ID = "MiniGrid-Dynamic-Obstacles-16x16-v0"
-TARGET_STEPS_PER_S = 5000.0
+#: Goal: ``multi`` (table1) steps/s over MiniGrid's, measured in the same run (issue #14).
+GOAL_RATIO_TO_MINIGRID = 2.0
+MULTI = "multi (4 sensors, 3-level fusion)"
+REALISTIC_MULTI = "realistic multi (EKF)"
 
 
 def measure(env_id: str, kwargs: dict, steps: int, seed: int) -> float:
@@ -78,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
 
     results = []
     try:
-        import minigrid  # noqa: F401  (registers its ids)
+        import minigrid  # registers its ids
 
         configs = (*CONFIGS, (f"MiniGrid {MINIGRID_ID}", {"env_id": MINIGRID_ID}))
     except ImportError:
@@ -109,33 +115,47 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
     base = results[0]["best_steps_per_s"]
+    by_label = {r["config"]: r for r in results}
+    baseline = by_label.get(f"MiniGrid {MINIGRID_ID}")
+    mg_rate = None if baseline is None else baseline["best_steps_per_s"]
     print(f"CPU: {cpu_model()} (absolute figures are this CPU's; ratios travel)")
     print(f"{args.env}: {args.steps} random steps x {args.repeats} repeats (best / median steps/s)")
     for r in results:
         r["ratio_to_sensing_off"] = r["best_steps_per_s"] / base
-        print(
+        line = (
             f"  {r['config']:36s} {r['best_steps_per_s']:9.0f} / {r['median_steps_per_s']:9.0f}"
             f"   {r['ratio_to_sensing_off']:.3f} x sensing off"
         )
-    by_label = {r["config"]: r["best_steps_per_s"] for r in results}
-    realistic = by_label["realistic multi (EKF)"]
-    print(f"realistic multi vs table1 multi: {realistic / results[3]['best_steps_per_s']:.3f} x")
-    multi = results[3]["best_steps_per_s"]
-    met = multi >= TARGET_STEPS_PER_S
-    verdict = "met" if met else "NOT met"
-    print(
-        f"target >= {TARGET_STEPS_PER_S:.0f} steps/s with all sensors and fusion: {verdict}"
-        f" ({multi:.0f})"
-    )
+        if mg_rate is not None:
+            r["ratio_to_minigrid"] = r["best_steps_per_s"] / mg_rate
+            line += f"   {r['ratio_to_minigrid']:.3f} x MiniGrid"
+        print(line)
+    multi = by_label[MULTI]["best_steps_per_s"]
+    realistic = by_label[REALISTIC_MULTI]["best_steps_per_s"]
+    print(f"realistic multi vs table1 multi: {realistic / multi:.3f} x")
+    payload = {
+        "env_id": args.env,
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "goal_ratio_to_minigrid": GOAL_RATIO_TO_MINIGRID,
+        "results": results,
+    }
+    if mg_rate is None:
+        print(f"goal >= {GOAL_RATIO_TO_MINIGRID:g} x MiniGrid with multi sensing: not judged")
+        payload["goal_met"] = None
+    else:
+        ratio, real_ratio = multi / mg_rate, realistic / mg_rate
+        met = ratio >= GOAL_RATIO_TO_MINIGRID
+        print(
+            f"goal >= {GOAL_RATIO_TO_MINIGRID:g} x MiniGrid with multi sensing (table1): "
+            f"{'met' if met else 'NOT met'} ({ratio:.2f} x); realistic multi {real_ratio:.2f} x"
+        )
+        payload.update(
+            goal_met=met,
+            multi_ratio_to_minigrid=ratio,
+            realistic_multi_ratio_to_minigrid=real_ratio,
+        )
     if args.json:
-        payload = {
-            "env_id": args.env,
-            "steps": args.steps,
-            "repeats": args.repeats,
-            "target_steps_per_s": TARGET_STEPS_PER_S,
-            "target_met": met,
-            "results": results,
-        }
         write_benchmark_json(args.json, "bench_env", payload)
     return 0
 

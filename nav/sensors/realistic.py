@@ -461,7 +461,7 @@ class _RayTable:
             bool(np.all(reach <= np.array(window.half))),
             f"ray reach {tuple(reach)} exceeds the window {window.half}",
         )
-        self.n, self.k = seg.valid.shape
+        self.n, self.k = (int(v) for v in seg.valid.shape)
         self.valid = seg.valid
         self.grid_offsets = np.where(seg.valid, seg.cells @ strides, 0)
         self.window_index = np.where(seg.valid, window.index(seg.cells), 0)
