@@ -48,6 +48,7 @@ from nav.kernels import (
     gather_negated,
     lidar_evidence,
     logistic_or_wall,
+    squared_residuals,
     vision_evidence,
 )
 from nav.sensors import LidarScan, LocalWindow, VisionFrame
@@ -56,7 +57,7 @@ from nav.sensors import LidarScan, LocalWindow, VisionFrame
 _SEEN = np.array([0.0, 1.0, 1.0, 1.0])
 _Z_VISION = np.array([0.0, 0.0, 1.0, 1.0])
 _Z_OR_UNKNOWN = np.array([0.5, 0.0, 1.0, 1.0])  # occupancy per code, 0.5 when not seen
-_NO_INDEX = np.zeros(0, dtype=np.int64)  # an empty evidence set for OccupancyMap.add_sets
+_NO_INDEX = np.zeros(0, dtype=np.int64)  # an empty evidence set (OccupancyMap.add_sets)
 _NO_DELTA = np.zeros(0)
 
 #: Ways of setting the data-level variances.
@@ -494,10 +495,6 @@ class OccupancyMap:
         ``cell``."""
         return self.base(cell) + self._window_offsets.take(window_index)
 
-    def add_flat(self, flat_index: np.ndarray, delta: np.ndarray, weight: float = 1.0) -> None:
-        """Add ``weight * delta`` at ``flat_index`` (repeats accumulate) and clamp."""
-        self.add_sets(flat_index, delta, _NO_INDEX, _NO_DELTA, weight, 0.0)
-
     def add_sets(
         self,
         index_a: np.ndarray,
@@ -507,24 +504,20 @@ class OccupancyMap:
         weight_a: float = 1.0,
         weight_b: float = 1.0,
     ) -> None:
-        """Add two evidence sets at flat indices, ``L[a] += w_a d_a`` then ``L[b] += w_b d_b``
-        (repeats accumulate; the sets may overlap), and clamp every touched voxel
-        (:func:`nav.kernels.add_clamped`)."""
+        """Add two evidence sets at flat indices (int64), ``L[a] += w_a d_a`` then ``L[b] +=
+        w_b d_b`` (float64 deltas; repeats accumulate, the sets may overlap), and clamp every
+        touched voxel (:func:`nav.kernels.add_clamped`)."""
         add_clamped(
             self._flat,
-            np.asarray(index_a, dtype=np.int64),
-            float(weight_a),
-            np.asarray(delta_a, dtype=np.float64),
-            np.asarray(index_b, dtype=np.int64),
-            float(weight_b),
-            np.asarray(delta_b, dtype=np.float64),
+            index_a,
+            weight_a,
+            delta_a,
+            index_b,
+            weight_b,
+            delta_b,
             self._lmin,
             self._lmax,
         )
-
-    def add_at(self, cell: Sequence[int], window_index: np.ndarray, delta: np.ndarray) -> None:
-        """Add ``delta`` at the window voxels ``window_index`` around ``cell`` and clamp."""
-        self.add_flat(self.flat_index(cell, window_index), delta)
 
     def probability(self) -> np.ndarray:
         """Occupancy probability of every voxel of the world, shape (nx, ny, nz)."""
@@ -655,7 +648,7 @@ class OccupancyFusion:
             occ, free, self._l_hit, self._l_miss, base, fused.window_offsets
         )
         if frame is None:
-            fused.add_flat(flat_l, ev_l)
+            fused.add_sets(flat_l, ev_l, _NO_INDEX, _NO_DELTA)
             self._last = (scan, None)
             self.weights = np.array([1.0])
             return self.weights
@@ -663,7 +656,7 @@ class OccupancyFusion:
             raise ValueError("this OccupancyFusion is LiDAR only; it was given a vision frame")
         # vision over all targets at once, by label code (UNSEEN, FREE, STATIC, DYNAMIC ->
         # 0, 1, 2, 3): UNSEEN -> no evidence and no residual
-        flat_v, ev_v, z_v, z_lv, both, n, log_odds_v = vision_evidence(
+        flat_v, ev_v, z_v, z_lv, both, n, neg_log_odds = vision_evidence(
             frame.labels,
             self._ev_vision,
             _SEEN,
@@ -678,19 +671,16 @@ class OccupancyFusion:
         if self.method == "adaptive":
             # residuals on the common support: the voxels both sensors observed this step
             if n > 0:
-                prob = 1.0 / (1.0 + np.exp(-log_odds_v))
-                d_l = z_lv - prob
-                d_v = z_v - prob
-                var: np.ndarray | list[float] = self.tracker.update(
-                    (float((d_l * d_l) @ both) / n, float((d_v * d_v) @ both) / n)
-                )
+                sq_l, sq_v = squared_residuals(np.exp(neg_log_odds), z_lv, z_v)
+                var = self.tracker.update((float(sq_l @ both) / n, float(sq_v @ both) / n))
             else:
                 var = self.tracker.values
         else:
-            var = self.model_variance
-        w = inverse_variance_weights(var)
+            var = self.model_variance.tolist()
+        w = _weights_1d(var)
         self.weights = w
-        fused.add_sets(flat_l, ev_l, flat_v, ev_v, w[0], w[1])
+        w_l, w_v = w.tolist()
+        fused.add_sets(flat_l, ev_l, flat_v, ev_v, w_l, w_v)
         self._last = (scan, frame.labels)
         return w
 

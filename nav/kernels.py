@@ -191,7 +191,8 @@ def vision_evidence(
     Returns, per target: its flat map index ``base + map_offsets``, its evidence
     ``evidence_per_code[c]``, its occupancy ``z_per_code[c]``, LiDAR's occupancy there
     ``n_hit / max(n_hit + n_free, 1)``, the common support ``seen_per_code[c] [n_hit + n_free >
-    0]`` (float 0/1), the support's size, and the map's log-odds before the update.
+    0]`` (float 0/1), the support's size, and the map's negated log-odds ``-L`` before the
+    update (the argument of ``exp`` in ``P = 1 / (1 + exp(-L))``).
     """
     t = labels.shape[0]
     flat = np.empty(t, dtype=np.int64)
@@ -199,7 +200,7 @@ def vision_evidence(
     z_vision = np.empty(t)
     z_lidar = np.empty(t)
     both = np.empty(t)
-    log_odds = np.empty(t)
+    neg_log_odds = np.empty(t)
     n = 0.0
     for i in range(t):
         code = labels[i] + 1
@@ -212,8 +213,25 @@ def vision_evidence(
         z_lidar[i] = occupied[v] / max(total, 1)
         both[i] = seen_per_code[code] * (1.0 if total > 0 else 0.0)
         n += both[i]
-        log_odds[i] = log_odds_flat[f]
-    return flat, evidence, z_vision, z_lidar, both, n, log_odds
+        neg_log_odds[i] = -log_odds_flat[f]
+    return flat, evidence, z_vision, z_lidar, both, n, neg_log_odds
+
+
+@_jit
+def squared_residuals(
+    exp_neg: np.ndarray, z_lidar: np.ndarray, z_vision: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(Z_l - P)^2`` and ``(Z_v - P)^2`` with ``P = 1 / (1 + exp_neg)``, per target."""
+    t = exp_neg.shape[0]
+    sq_lidar = np.empty(t)
+    sq_vision = np.empty(t)
+    for i in range(t):
+        prob = 1.0 / (1.0 + exp_neg[i])
+        d_l = z_lidar[i] - prob
+        d_v = z_vision[i] - prob
+        sq_lidar[i] = d_l * d_l
+        sq_vision[i] = d_v * d_v
+    return sq_lidar, sq_vision
 
 
 @_jit

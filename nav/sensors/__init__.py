@@ -911,6 +911,7 @@ class GpsFaults:
     def reset(self) -> None:
         """No drift, no outage."""
         self.offset_m = np.zeros(3)
+        self._drifted = False  # offset_m holds a drift
         self._outage_left = 0
 
     def step(
@@ -925,8 +926,10 @@ class GpsFaults:
         outage running). Draws one uniform from ``rng`` when ``outage_rate > 0``."""
         if drift_m_per_step is not None:
             self.offset_m = self.offset_m + np.asarray(drift_m_per_step)
-        elif self.offset_m.any():
+            self._drifted = True
+        elif self._drifted:
             self.offset_m = np.zeros(3)
+            self._drifted = False
         if outage_rate > 0:
             if self._outage_left == 0 and rng.random() < outage_rate:
                 self._outage_left = outage_steps

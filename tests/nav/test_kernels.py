@@ -159,10 +159,15 @@ def test_fusion_terms_equal_numpy(world, suite):
             occ.take(vi) / np.maximum(total_v, 1),
             both,
             float(both.sum()),
-            fused.log_odds_flat.take(flat_v),
+            -fused.log_odds_flat.take(flat_v),
         )
         for g, w in zip(got, want, strict=True):
             np.testing.assert_array_equal(g, w)
+        prob = 1.0 / (1.0 + np.exp(-fused.log_odds_flat.take(flat_v)))
+        d_l, d_v = want[3] - prob, want[2] - prob
+        sq_l, sq_v = kernels.squared_residuals(np.exp(got[-1]), got[3], got[2])
+        np.testing.assert_array_equal(sq_l, d_l * d_l)
+        np.testing.assert_array_equal(sq_v, d_v * d_v)
 
 
 def test_add_clamped_equals_numpy():
