@@ -86,9 +86,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         import minigrid  # registers its ids
 
+        minigrid_version: str | None = minigrid.__version__
         configs = (*CONFIGS, (f"MiniGrid {MINIGRID_ID}", {"env_id": MINIGRID_ID}))
     except ImportError:
         print(f"minigrid not installed: {MINIGRID_ID} skipped (pip install minigrid)")
+        minigrid_version = None
         configs = CONFIGS
     for label, kwargs in configs:
         env_id = kwargs.get("env_id", args.env)
@@ -138,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps": args.steps,
         "repeats": args.repeats,
         "goal_ratio_to_minigrid": GOAL_RATIO_TO_MINIGRID,
+        "minigrid_version": minigrid_version,
         "results": results,
     }
     if mg_rate is None:
