@@ -1,7 +1,8 @@
 """Bit-identity of the environment's outputs across speed work: digests of observations,
 rewards, episode ends, info values and the generators' final states for both sensor presets x
-the three sensing modes x both bundled maps, against digests recorded from the code before the
-compiled ray casts and fusion kernels (``nav.raycast``) replaced its numpy passes.
+the three sensing modes x both bundled maps (and two runs with ``modality_states``), against
+digests recorded from the whole-array numpy code, before the compiled loops of
+:mod:`nav.kernels` replaced its passes.
 
 A digest that changes means a trained policy or a result folder would no longer reproduce:
 the change is a behaviour change, not a speed-up, and needs its own decision (and new digests).
@@ -21,7 +22,7 @@ from nav.env import grid_env
 STEPS = 300
 SEED = 7
 
-#: sha256 digests recorded from main at 0c0b155 (before nav.raycast), per
+#: sha256 digests recorded from main at 0c0b155 (before nav.kernels), per
 #: (sensor_preset, sensing, height_map, modality_states).
 RECORDED: dict[tuple[str, str, str, bool], str] = {
     (
@@ -157,6 +158,20 @@ def run_digest(
     return h.hexdigest()
 
 
+def platform_digest() -> str:
+    """sha256 of numpy's ``exp`` and BLAS dot products on fixed inputs: the two operations of
+    a step whose last bit depends on the build and CPU (SIMD ``exp`` kernels, BLAS blocking)."""
+    x = np.linspace(-12.0, 12.0, 2049)
+    h = hashlib.sha256(np.exp(x).tobytes())
+    for n in (81, 242, 243, 600):
+        v = np.sin(np.arange(n) * 0.37) ** 2
+        h.update(np.float64(v @ (np.arange(n) % 2.0)).tobytes())
+    return h.hexdigest()
+
+
+#: :func:`platform_digest` where :data:`RECORDED` was recorded (AMD EPYC, x86-64 AVX2).
+RECORDED_PLATFORM = "834ab4277d49cd5dee38ec38bf5b8cb816ebecadbf8e0465f21229ca840dd08b"
+
 CASES = [
     (preset, sensing, height_map, False)
     for preset in ("table1", "realistic")
@@ -167,9 +182,12 @@ CASES = [
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(str(v) for v in c))
 def test_outputs_bit_identical_to_recorded(case):
+    if platform_digest() != RECORDED_PLATFORM:
+        pytest.skip("numpy's exp or BLAS rounds differently here than where the digests were made")
     assert run_digest(*case) == RECORDED[case]
 
 
-if __name__ == "__main__":  # prints the RECORDED table of the code checked out
+if __name__ == "__main__":  # prints RECORDED_PLATFORM and RECORDED of the code checked out
+    print(f"RECORDED_PLATFORM = {platform_digest()!r}")
     for case in CASES:
         print(f"    {case!r}: {run_digest(*case)!r},")
