@@ -31,7 +31,7 @@ from nav.fusion import (
     PoseFusion,
     inverse_variance_weights,
 )
-from nav.kernels import label_flags
+from nav.kernels import label_flags, pose_block
 from nav.mapfile import HeightMap
 from nav.sensors import (
     DEFAULT_SENSOR_PRESET,
@@ -550,8 +550,10 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             np.meshgrid(*[np.arange(-h, h + 1) for h in half], indexing="ij"), axis=-1
         ).reshape(-1, 3)
         self._patch_in_window = window.index(patch)
-        self._norm_list = [float(max(n - 1, 1)) for n in shape]
+        self._norm = np.array([float(max(n - 1, 1)) for n in shape])
+        self._goal = np.array(self.world.goal, dtype=float)
         self._pose_slice = slice(self._fields["position"].start, self._fields["height"].stop)
+        self._block_slices = (self._fields["occupancy"].slice, self._fields["dynamic_flags"].slice)
         self._patch_grid_offsets = patch @ self.suite.grid.strides
         self._patch_map_offsets = self.occupancy.fused.offsets(half)
         self._window_offsets3 = np.stack(
@@ -823,19 +825,17 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         return grid.flat.take(grid.base(self._state.pos) + self._patch_grid_offsets)
 
     def _pose_block(self, out: np.ndarray) -> None:
-        c = self.world.cell_size_m
-        x, y, z = (v / c - 0.5 for v in self._sense_state.position_m.tolist())
-        (nx, ny, nz), (gx, gy, gz) = self._norm_list, self.world.goal
-        block = [
-            min(max(x / nx, 0.0), 1.0),
-            min(max(y / ny, 0.0), 1.0),
-            min(max(z / nz, 0.0), 1.0),
-            min(max((gx - x) / nx, -1.0), 1.0),
-            min(max((gy - y) / ny, -1.0), 1.0),
-            min(max((gz - z) / nz, -1.0), 1.0),
-            min(max((z - self.world.flight_level) / nz, -1.0), 1.0),
-        ]
-        out[self._pose_slice] = block
+        """The position, goal-vector and height blocks of the observation (the class doc's
+        table) from the estimated position (:func:`nav.kernels.pose_block`)."""
+        pose_block(
+            self._sense_state.position_m,
+            self.world.cell_size_m,
+            self._norm,
+            self._goal,
+            float(self.world.flight_level),
+            out,
+            self._pose_slice.start,
+        )
 
     def _flags(self) -> np.ndarray:
         rx, ry, _ = self.patch_half
@@ -859,14 +859,12 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
 
     def _observation(self) -> np.ndarray:
         out = np.empty(self.obs_dim, dtype=np.float32)
-        f = self._fields
+        occupancy, flags = self._block_slices
         if self.sensing == "truth":
-            out[f["occupancy"].slice] = self._truth_labels() != FREE
+            out[occupancy] = self._truth_labels() != FREE
         else:
-            out[f["occupancy"].slice] = self.occupancy.fused.patch(
-                self._sense_state.cell, self.patch_half
-            )
-        out[f["dynamic_flags"].slice] = self._flags()
+            out[occupancy] = self.occupancy.fused.patch(self._sense_state.cell, self.patch_half)
+        out[flags] = self._flags()
         self._pose_block(out)
         self._obs = out  # read by _info() of the same step; a new array every step
         return out
@@ -922,10 +920,10 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         s = self._sense_state
         weights = {"lidar": 0.0, "vision": 0.0, "gps": 0.0, "imu": 0.0}
         if self.sensing != "truth":
-            w = self.occupancy.weights
-            weights["lidar"] = float(w[0])
+            w = self.occupancy.weights.tolist()
+            weights["lidar"] = w[0]
             if len(w) > 1:
-                weights["vision"] = float(w[1])
+                weights["vision"] = w[1]
         pose = self._preset.pose_fusion
         if isinstance(pose, ErrorStateEkf) and self.sensing != "truth":
             if self.sensing == "multi":
@@ -934,7 +932,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             else:
                 weights["gps"] = 1.0 if self._gps_used else 0.0
         elif isinstance(pose, PoseFusion) and self.sensing == "multi":
-            weights["gps"], weights["imu"] = (float(v) for v in pose.weights)
+            weights["gps"], weights["imu"] = pose.weights.tolist()
         info = {
             "t": self._state.t,
             "pose": self._state.pos,

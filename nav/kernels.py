@@ -496,3 +496,36 @@ def camera_semantics(
         if count[i] > 0:
             semantic[i] = total[i] / count[i]
     return semantic
+
+
+@_jit
+def pose_block(
+    position_m: np.ndarray,
+    cell_size_m: float,
+    norm: np.ndarray,
+    goal: np.ndarray,
+    flight_level: float,
+    out: np.ndarray,
+    start: int,
+) -> None:
+    """The observation's pose block, ``out[start:start + 7]``: with the estimated voxel
+    coordinates ``p = position / c - 0.5`` and ``n = max(size - 1, 1)`` per axis, position
+    ``clip(p / n, 0, 1)``, goal vector ``clip((goal - p) / n, -1, 1)`` and height ``clip((p_z -
+    z_f) / n_z, -1, 1)`` (each clip as Python's ``min(max(v, lo), hi)``)."""
+    for i in range(3):
+        p = position_m[i] / cell_size_m - 0.5
+        out[start + i] = _clip(p / norm[i], 0.0, 1.0)
+        out[start + 3 + i] = _clip((goal[i] - p) / norm[i], -1.0, 1.0)
+    z = position_m[2] / cell_size_m - 0.5
+    out[start + 6] = _clip((z - flight_level) / norm[2], -1.0, 1.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _clip(v: float, lo: float, hi: float) -> float:
+    """``min(max(v, lo), hi)`` with Python's semantics (the first argument unless the second is
+    strictly greater, resp. smaller)."""
+    if lo > v:
+        v = lo
+    if hi < v:
+        v = hi
+    return v
