@@ -345,3 +345,29 @@ def test_camera_kernels_equal_numpy(real):
     )
     np.testing.assert_array_equal(got_sem, want)
     assert np.any(want != 0)
+
+
+def test_pose_block_equals_python():
+    """The env's former plain-Python pose block, clipping included (positions off the grid)."""
+    rng = np.random.default_rng(10)
+    norm, goal, level = np.array([31.0, 31.0, 5.0]), np.array([31.0, 0.0, 2.0]), 2.0
+    clipped = 0
+    for position in rng.uniform(-5.0, 40.0, (200, 3)):
+        x, y, z = (v / 1.0 - 0.5 for v in position.tolist())
+        (nx, ny, nz), (gx, gy, gz) = norm.tolist(), goal.tolist()
+        block = [
+            min(max(x / nx, 0.0), 1.0),
+            min(max(y / ny, 0.0), 1.0),
+            min(max(z / nz, 0.0), 1.0),
+            min(max((gx - x) / nx, -1.0), 1.0),
+            min(max((gy - y) / ny, -1.0), 1.0),
+            min(max((gz - z) / nz, -1.0), 1.0),
+            min(max((z - level) / nz, -1.0), 1.0),
+        ]
+        want = np.zeros(10, dtype=np.float32)
+        want[2:9] = block
+        got = np.zeros(10, dtype=np.float32)
+        kernels.pose_block(position, 1.0, norm, goal, level, got, 2)
+        assert got.tobytes() == want.tobytes()
+        clipped += int(np.any(np.abs(want) == 1.0))
+    assert clipped > 0
