@@ -451,6 +451,9 @@ class OccupancyMap:
         self.inside[self._inner] = True
         self._inside_flat = self.inside.reshape(-1)
         self._strides = np.array([padded[1] * padded[2], padded[2], 1], dtype=np.int64)
+        hx, hy, hz = window.half
+        s0, s1 = padded[1] * padded[2], padded[2]
+        self._base_terms = (s0, s1, hx * s0 + hy * s1 + hz)  # plain ints: base() runs per step
         self._window_offsets = self.offsets(window.half)
         self.window_offsets = (
             self._window_offsets
@@ -465,9 +468,8 @@ class OccupancyMap:
 
     def base(self, cell: Sequence[int]) -> int:
         """Flat index of the world voxel ``cell`` in :attr:`log_odds`."""
-        h = self.window.half
-        s = self._strides
-        return int((cell[0] + h[0]) * s[0] + (cell[1] + h[1]) * s[1] + cell[2] + h[2])
+        s0, s1, origin = self._base_terms
+        return int(cell[0] * s0 + cell[1] * s1 + cell[2] + origin)
 
     def reset(self) -> None:
         """Forget everything (probability 0.5 everywhere)."""
@@ -602,8 +604,16 @@ class OccupancyFusion:
         # evidence per vision label code (UNSEEN, FREE, STATIC, DYNAMIC)
         v_hit, v_miss = _logit(self.params.vision_p_hit), _logit(self.params.vision_p_miss)
         self._ev_vision = np.array([0.0, v_miss, v_hit, v_hit])
+        # per-step scratch of update(): LiDAR's evidence (at most one entry per window voxel),
+        # vision's terms (rows: evidence, Z_v, Z_l, support, -L) and squared residuals
+        self._flat_l = np.empty(window.size, dtype=np.int64)
+        self._ev_l = np.empty(window.size)
         if self.vision_index is not None:
             self._vision_map_offsets = self.fused.window_offsets.take(self.vision_index)
+            t = len(self.vision_index)
+            self._flat_v = np.empty(t, dtype=np.int64)
+            self._vision_terms = np.empty((5, t))
+            self._squares = np.empty((2, t))
 
     def reset(self) -> None:
         """Empty map and noise-model variances."""
@@ -644,9 +654,17 @@ class OccupancyFusion:
         occ, free = scan.occupied_counts, scan.free_counts
         fused = self.fused
         base = fused.base(cell)
-        flat_l, ev_l = lidar_evidence(
-            occ, free, self._l_hit, self._l_miss, base, fused.window_offsets
+        m = lidar_evidence(
+            occ,
+            free,
+            self._l_hit,
+            self._l_miss,
+            base,
+            fused.window_offsets,
+            self._flat_l,
+            self._ev_l,
         )
+        flat_l, ev_l = self._flat_l[:m], self._ev_l[:m]
         if frame is None:
             fused.add_sets(flat_l, ev_l, _NO_INDEX, _NO_DELTA)
             self._last = (scan, None)
@@ -656,7 +674,8 @@ class OccupancyFusion:
             raise ValueError("this OccupancyFusion is LiDAR only; it was given a vision frame")
         # vision over all targets at once, by label code (UNSEEN, FREE, STATIC, DYNAMIC ->
         # 0, 1, 2, 3): UNSEEN -> no evidence and no residual
-        flat_v, ev_v, z_v, z_lv, both, n, neg_log_odds = vision_evidence(
+        terms, flat_v = self._vision_terms, self._flat_v
+        n = vision_evidence(
             frame.labels,
             self._ev_vision,
             _SEEN,
@@ -667,12 +686,16 @@ class OccupancyFusion:
             base,
             self._vision_map_offsets,
             fused.log_odds_flat,
+            flat_v,
+            terms,
         )
+        ev_v, z_v, z_lv, both, neg_log_odds = terms
         if self.method == "adaptive":
             # residuals on the common support: the voxels both sensors observed this step
             if n > 0:
-                sq_l, sq_v = squared_residuals(np.exp(neg_log_odds), z_lv, z_v)
-                var = self.tracker.update((float(sq_l @ both) / n, float(sq_v @ both) / n))
+                sq = self._squares
+                squared_residuals(np.exp(neg_log_odds), z_lv, z_v, sq)
+                var = self.tracker.update((float(sq[0] @ both) / n, float(sq[1] @ both) / n))
             else:
                 var = self.tracker.values
         else:

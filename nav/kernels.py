@@ -150,27 +150,22 @@ def lidar_evidence(
     l_miss: float,
     base: int,
     window_offsets: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """LiDAR's evidence over the window voxels ``i`` it observed (``n_hit + n_free > 0``), in
-    window order: their flat map indices ``base + window_offsets[i]`` and their log-odds
-    evidence ``l_miss + (l_hit - l_miss) n_hit / (n_hit + n_free)``.
-    """
-    size = occupied.shape[0]
-    m = 0
-    for i in range(size):
-        if occupied[i] + free[i] != 0:
-            m += 1
-    flat = np.empty(m, dtype=np.int64)
-    evidence = np.empty(m)
+    flat: np.ndarray,
+    evidence: np.ndarray,
+) -> int:
+    """LiDAR's evidence over the ``m`` window voxels ``i`` it observed (``n_hit + n_free >
+    0``), in window order, into ``flat[:m]`` (their flat map indices ``base +
+    window_offsets[i]``) and ``evidence[:m]`` (log-odds ``l_miss + (l_hit - l_miss) n_hit /
+    (n_hit + n_free)``); returns ``m``."""
     span = l_hit - l_miss
-    j = 0
-    for i in range(size):
+    m = 0
+    for i in range(occupied.shape[0]):
         total = occupied[i] + free[i]
         if total != 0:
-            flat[j] = base + window_offsets[i]
-            evidence[j] = l_miss + span * (occupied[i] / total)
-            j += 1
-    return flat, evidence
+            flat[m] = base + window_offsets[i]
+            evidence[m] = l_miss + span * (occupied[i] / total)
+            m += 1
+    return m
 
 
 @_jit
@@ -185,53 +180,47 @@ def vision_evidence(
     base: int,
     map_offsets: np.ndarray,
     log_odds_flat: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+    flat: np.ndarray,
+    out: np.ndarray,
+) -> float:
     """Vision's per-target terms of the fusion update, label codes ``c = label + 1``.
 
-    Returns, per target: its flat map index ``base + map_offsets``, its evidence
-    ``evidence_per_code[c]``, its occupancy ``z_per_code[c]``, LiDAR's occupancy there
-    ``n_hit / max(n_hit + n_free, 1)``, the common support ``seen_per_code[c] [n_hit + n_free >
-    0]`` (float 0/1), the support's size, and the map's negated log-odds ``-L`` before the
-    update (the argument of ``exp`` in ``P = 1 / (1 + exp(-L))``).
+    Writes, per target ``i``, its flat map index ``flat[i] = base + map_offsets[i]`` and, in
+    the rows of ``out`` (float, (5, T)): its evidence ``evidence_per_code[c]``, its occupancy
+    ``z_per_code[c]``, LiDAR's occupancy there ``n_hit / max(n_hit + n_free, 1)``, the common
+    support ``seen_per_code[c] [n_hit + n_free > 0]`` (0/1) and the map's negated log-odds
+    ``-L`` before the update (the argument of ``exp`` in ``P = 1 / (1 + exp(-L))``). Returns
+    the support's size.
     """
-    t = labels.shape[0]
-    flat = np.empty(t, dtype=np.int64)
-    evidence = np.empty(t)
-    z_vision = np.empty(t)
-    z_lidar = np.empty(t)
-    both = np.empty(t)
-    neg_log_odds = np.empty(t)
     n = 0.0
-    for i in range(t):
+    for i in range(labels.shape[0]):
         code = labels[i] + 1
         f = base + map_offsets[i]
         flat[i] = f
-        evidence[i] = evidence_per_code[code]
-        z_vision[i] = z_per_code[code]
+        out[0, i] = evidence_per_code[code]
+        out[1, i] = z_per_code[code]
         v = vision_index[i]
         total = occupied[v] + free[v]
-        z_lidar[i] = occupied[v] / max(total, 1)
-        both[i] = seen_per_code[code] * (1.0 if total > 0 else 0.0)
-        n += both[i]
-        neg_log_odds[i] = -log_odds_flat[f]
-    return flat, evidence, z_vision, z_lidar, both, n, neg_log_odds
+        out[2, i] = occupied[v] / max(total, 1)
+        both = seen_per_code[code] * (1.0 if total > 0 else 0.0)
+        out[3, i] = both
+        n += both
+        out[4, i] = -log_odds_flat[f]
+    return n
 
 
 @_jit
 def squared_residuals(
-    exp_neg: np.ndarray, z_lidar: np.ndarray, z_vision: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(Z_l - P)^2`` and ``(Z_v - P)^2`` with ``P = 1 / (1 + exp_neg)``, per target."""
-    t = exp_neg.shape[0]
-    sq_lidar = np.empty(t)
-    sq_vision = np.empty(t)
-    for i in range(t):
+    exp_neg: np.ndarray, z_lidar: np.ndarray, z_vision: np.ndarray, out: np.ndarray
+) -> None:
+    """``out[0] = (Z_l - P)^2`` and ``out[1] = (Z_v - P)^2`` per target, ``P = 1 / (1 +
+    exp_neg)``."""
+    for i in range(exp_neg.shape[0]):
         prob = 1.0 / (1.0 + exp_neg[i])
         d_l = z_lidar[i] - prob
         d_v = z_vision[i] - prob
-        sq_lidar[i] = d_l * d_l
-        sq_vision[i] = d_v * d_v
-    return sq_lidar, sq_vision
+        out[0, i] = d_l * d_l
+        out[1, i] = d_v * d_v
 
 
 @_jit

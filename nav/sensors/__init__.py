@@ -467,6 +467,8 @@ class LabelGrid:
         self.flat = padded.ravel()
         self.padded_shape = padded.shape
         self.strides = np.array([ny * nz, nz, 1], dtype=np.int64)
+        mx, my, mz = (int(v) for v in self.margin)
+        self._base_terms = (ny * nz, nz, mx * ny * nz + my * nz + mz)  # plain ints, for base()
         self._column = np.arange(occ.shape[2], dtype=np.int64)
         self._dynamic_idx = np.zeros(0, dtype=np.int64)
         self._dynamic_key: tuple = ()
@@ -474,9 +476,8 @@ class LabelGrid:
 
     def base(self, cell: Sequence[int]) -> int:
         """Flat index of voxel ``cell`` (x, y, z) of the world."""
-        x, y, z = cell
-        m, s = self.margin, self.strides
-        return int((x + m[0]) * s[0] + (y + m[1]) * s[1] + (z + m[2]))
+        s0, s1, origin = self._base_terms
+        return int(cell[0] * s0 + cell[1] * s1 + cell[2] + origin)
 
     def set_dynamic(self, cells: Sequence[Sequence[int]]) -> None:
         """Mark the columns of the given plan cells (x, y) :data:`DYNAMIC`; clear the previous."""

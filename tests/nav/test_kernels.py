@@ -132,13 +132,16 @@ def test_fusion_terms_equal_numpy(world, suite):
         base = fused.base(cell)
         total = occ + free
         seen_l = np.flatnonzero(total)
-        flat_l, ev_l = kernels.lidar_evidence(occ, free, lh, lm, base, fused.window_offsets)
-        np.testing.assert_array_equal(flat_l, base + fused.window_offsets.take(seen_l))
-        np.testing.assert_array_equal(ev_l, lm + (lh - lm) * (occ[seen_l] / total[seen_l]))
+        flat_l, ev_l = np.full(size, -1, dtype=np.int64), np.full(size, np.nan)
+        m = kernels.lidar_evidence(occ, free, lh, lm, base, fused.window_offsets, flat_l, ev_l)
+        assert m == len(seen_l)
+        np.testing.assert_array_equal(flat_l[:m], base + fused.window_offsets.take(seen_l))
+        np.testing.assert_array_equal(ev_l[:m], lm + (lh - lm) * (occ[seen_l] / total[seen_l]))
         code = labels + 1
         vi = fusion.vision_index
-        flat_v = base + fusion._vision_map_offsets
-        got = kernels.vision_evidence(
+        t = len(vi)
+        flat_v, terms = np.empty(t, dtype=np.int64), np.empty((5, t))
+        n = kernels.vision_evidence(
             labels,
             fusion._ev_vision,
             _SEEN,
@@ -149,25 +152,29 @@ def test_fusion_terms_equal_numpy(world, suite):
             base,
             fusion._vision_map_offsets,
             fused.log_odds_flat,
+            flat_v,
+            terms,
         )
+        np.testing.assert_array_equal(flat_v, base + fusion._vision_map_offsets)
         total_v = total.take(vi)
         both = _SEEN.take(code) * (total_v > 0)
+        z_lv = occ.take(vi) / np.maximum(total_v, 1)
         want = (
-            flat_v,
             fusion._ev_vision.take(code),
             _Z_VISION.take(code),
-            occ.take(vi) / np.maximum(total_v, 1),
+            z_lv,
             both,
-            float(both.sum()),
             -fused.log_odds_flat.take(flat_v),
         )
-        for g, w in zip(got, want, strict=True):
+        for g, w in zip(terms, want, strict=True):
             np.testing.assert_array_equal(g, w)
+        assert n == float(both.sum()) > 0
         prob = 1.0 / (1.0 + np.exp(-fused.log_odds_flat.take(flat_v)))
-        d_l, d_v = want[3] - prob, want[2] - prob
-        sq_l, sq_v = kernels.squared_residuals(np.exp(got[-1]), got[3], got[2])
-        np.testing.assert_array_equal(sq_l, d_l * d_l)
-        np.testing.assert_array_equal(sq_v, d_v * d_v)
+        d_l, d_v = z_lv - prob, _Z_VISION.take(code) - prob
+        squares = np.empty((2, t))
+        kernels.squared_residuals(np.exp(terms[4]), terms[2], terms[1], squares)
+        np.testing.assert_array_equal(squares[0], d_l * d_l)
+        np.testing.assert_array_equal(squares[1], d_v * d_v)
 
 
 def test_add_clamped_equals_numpy():
