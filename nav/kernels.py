@@ -518,3 +518,65 @@ def _clip(v: float, lo: float, hi: float) -> float:
     if hi < v:
         v = hi
     return v
+
+
+@_jit
+def beam_first_stop(
+    labels_flat: np.ndarray,
+    base: int,
+    grid_offsets: np.ndarray,
+    valid: np.ndarray,
+    is_target: np.ndarray,
+    t_in: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noise-free LiDAR cast over an (N, K) traversal table from the voxel at ``base``
+    (:class:`nav.sensors.Lidar`).
+
+    Per beam: the flat slot ``b K + j`` of its first slot that is not free or not valid (``j =
+    0`` if there is none, as ``argmax`` of all-false), whether that slot is a valid one whose
+    label is a target (``is_target[label]``: a return), and its entry distance ``t_in``
+    [cells].
+    """
+    n, k = grid_offsets.shape
+    first = np.empty(n, dtype=np.int64)
+    returned = np.empty(n, dtype=np.bool_)
+    t_first = np.empty(n)
+    for b in range(n):
+        j_stop = 0
+        for j in range(k):
+            if not valid[b, j] or labels_flat[base + grid_offsets[b, j]] != 0:
+                j_stop = j
+                break
+        first[b] = b * k + j_stop
+        returned[b] = valid[b, j_stop] and is_target[labels_flat[base + grid_offsets[b, j_stop]]]
+        t_first[b] = t_in[b, j_stop]
+    return first, returned, t_first
+
+
+@_jit
+def line_of_sight(
+    labels_flat: np.ndarray,
+    base: int,
+    los_offsets: np.ndarray,
+    los_valid: np.ndarray,
+    target_offsets: np.ndarray,
+    free: int,
+    outside: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free view from the voxel at ``base`` (:class:`nav.sensors.Vision`): per target,
+    whether it is seen (no non-``free`` voxel on its line of sight, ``los_offsets`` (T, L)
+    where ``los_valid``, and not ``outside`` the grid) and its true label."""
+    t, width = los_offsets.shape
+    seen = np.empty(t, dtype=np.bool_)
+    truth = np.empty(t, dtype=labels_flat.dtype)
+    for i in range(t):
+        label = labels_flat[base + target_offsets[i]]
+        truth[i] = label
+        clear = label != outside
+        j = 0
+        while clear and j < width:
+            if los_valid[i, j] and labels_flat[base + los_offsets[i, j]] != free:
+                clear = False
+            j += 1
+        seen[i] = clear
+    return seen, truth

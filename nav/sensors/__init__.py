@@ -47,7 +47,7 @@ from typing import NamedTuple
 import numpy as np
 
 from memcosim.checks import COUNT, NONNEGATIVE, POSITIVE, UNIT_INTERVAL, Bounds, check, require
-from nav.kernels import lidar_scan, vision_labels
+from nav.kernels import beam_first_stop, lidar_scan, line_of_sight, vision_labels
 
 #: Entries kept by each sensor's geometry cache before it is emptied.
 _CACHE_SIZE = 8192
@@ -665,9 +665,9 @@ class Lidar:
         self.grid_offsets = offsets @ strides
         self.window_index = np.where(seg.valid, window.index(offsets), 0)
         self.window_index_flat = self.window_index.ravel()
-        self.t_in_flat = np.where(seg.valid, seg.t_in, self.max_range).ravel()
-        self.valid_flat = seg.valid.ravel()
-        self.invalid = ~seg.valid
+        self._t_in = np.where(seg.valid, seg.t_in, self.max_range)  # [cells]
+        self._valid = np.ascontiguousarray(seg.valid)
+        self.valid_flat = self._valid.ravel()
         self.window = window
         self._row_start = np.arange(n) * k  # flat index of each row's first slot
         self._reach = tuple(int(v) + 1 for v in reach)
@@ -692,12 +692,9 @@ class Lidar:
         key = (tuple(cell), grid.nearby(cell, self._reach))
         hit = self._cache.get(key)
         if hit is None:
-            labels = grid.flat.take(grid.base(cell) + self.grid_offsets)
-            stop = labels.astype(bool)
-            stop |= self.invalid
-            first = stop.argmax(axis=1) + self._row_start  # flat slot of each beam's first stop
-            returned = _IS_TARGET.take(labels.take(first)) & self.valid_flat.take(first)
-            t_first = self.t_in_flat.take(first)  # where the beam stopped [cells]
+            first, returned, t_first = beam_first_stop(
+                grid.flat, grid.base(cell), self.grid_offsets, self._valid, _IS_TARGET, self._t_in
+            )
             if len(self._cache) >= _CACHE_SIZE:
                 self._cache.clear()
             hit = self._cache.setdefault(key, (first, returned, t_first))
@@ -807,10 +804,15 @@ class Vision:
         key = (tuple(cell), grid.nearby(cell, self._reach))
         hit = self._cache.get(key)
         if hit is None:
-            base = grid.base(cell)
-            blocked = np.any((grid.flat[base + self.los_offsets] != FREE) & self.los_valid, axis=1)
-            truth = grid.flat[base + self.target_offsets]
-            seen = ~blocked & (truth != OUTSIDE)
+            seen, truth = line_of_sight(
+                grid.flat,
+                grid.base(cell),
+                self.los_offsets,
+                self.los_valid,
+                self.target_offsets,
+                FREE,
+                OUTSIDE,
+            )
             if len(self._cache) >= _CACHE_SIZE:
                 self._cache.clear()
             hit = self._cache.setdefault(key, (seen, truth))

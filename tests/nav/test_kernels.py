@@ -13,6 +13,7 @@ from nav.fusion import _SEEN, _Z_VISION, OccupancyFusion
 from nav.sensors import (
     DYNAMIC,
     FREE,
+    OUTSIDE,
     STATIC,
     UNSEEN,
     RealisticSensorConfig,
@@ -378,3 +379,33 @@ def test_pose_block_equals_python():
         assert got.tobytes() == want.tobytes()
         clipped += int(np.any(np.abs(want) == 1.0))
     assert clipped > 0
+
+
+@pytest.mark.parametrize("cell", CELLS)
+def test_table1_geometry_equals_numpy(suite, cell):
+    """Lidar's and Vision's noise-free casts against their former numpy passes."""
+    lidar, vision, grid = suite.lidar, suite.vision, suite.grid
+    first, returned, t_first = kernels.beam_first_stop(
+        grid.flat, grid.base(cell), lidar.grid_offsets, lidar._valid, _IS_TARGET, lidar._t_in
+    )
+    labels = grid.flat.take(grid.base(cell) + lidar.grid_offsets)
+    stop = labels.astype(bool) | ~lidar._valid
+    want_first = stop.argmax(axis=1) + lidar._row_start
+    want_returned = _IS_TARGET.take(labels.take(want_first)) & lidar.valid_flat.take(want_first)
+    np.testing.assert_array_equal(first, want_first)
+    np.testing.assert_array_equal(returned, want_returned)
+    np.testing.assert_array_equal(t_first, lidar._t_in.ravel().take(want_first))
+    seen, truth = kernels.line_of_sight(
+        grid.flat,
+        grid.base(cell),
+        vision.los_offsets,
+        vision.los_valid,
+        vision.target_offsets,
+        FREE,
+        OUTSIDE,
+    )
+    base = grid.base(cell)
+    blocked = np.any((grid.flat[base + vision.los_offsets] != FREE) & vision.los_valid, axis=1)
+    want_truth = grid.flat[base + vision.target_offsets]
+    np.testing.assert_array_equal(truth, want_truth)
+    np.testing.assert_array_equal(seen, ~blocked & (want_truth != OUTSIDE))
