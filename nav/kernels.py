@@ -1,13 +1,18 @@
-"""The per-step loops of the ``table1`` sensors and map fusion as compiled kernels (numba).
+"""The per-step loops of the sensors, the map fusion and the observation as compiled kernels
+(numba), for both sensor presets.
 
-A step of the multi-modal environment reads a few hundred voxels per sensor: small arrays,
-for which numpy's per-call cost, not arithmetic, sets the time. Each kernel here replaces a
-chain of whole-array numpy passes over the same tables with one loop, and computes the same
-numbers in the same order, so its outputs are bit-identical to the numpy expressions it
-replaces (``tests/nav/test_kernels.py`` compares each kernel with them, and
+A step of the multi-modal environment reads a few hundred to a few thousand voxels per
+sensor: small arrays, for which numpy's per-call cost, not arithmetic, sets the time. Each
+kernel here replaces a chain of whole-array numpy passes over the same tables with one loop,
+and computes the same numbers in the same order, so its outputs are bit-identical to the numpy
+expressions it replaces (``tests/nav/test_kernels.py`` compares each kernel with them, and
 ``tests/nav/test_env_digest.py`` the environment's outputs with digests recorded before the
-kernels existed):
+kernels existed).
 
+``table1`` preset (:mod:`nav.sensors`, :mod:`nav.fusion`, :mod:`nav.env`):
+
+* :func:`beam_first_stop`, :func:`line_of_sight` — the LiDAR's and vision's noise-free casts
+  (memoised by the sensors per voxel and nearby moving obstacles);
 * :func:`lidar_scan` — :meth:`nav.sensors.Lidar.measure` after the random draws: the range
   noise ``r = t + (t·N(0, 1))·sigma_rel``, dropouts ``u < p_drop``, each beam's end slot (the
   voxel behind the face nearest to the measured range, a binary search of the beam's exit
@@ -15,15 +20,26 @@ kernels existed):
 * :func:`vision_labels` — :meth:`nav.sensors.Vision.measure`'s label flips ``(c + s) mod 3``,
   ``s = [u < p] + [u < p/2]``, and :data:`~nav.sensors.UNSEEN` where the line of sight is
   blocked;
-* :func:`lidar_evidence`, :func:`vision_evidence` — the per-voxel terms of
-  :meth:`nav.fusion.OccupancyFusion.update` (LiDAR's ``Z = n_hit / (n_hit + n_free)`` and
-  evidence ``l_miss + (l_hit - l_miss) Z``; vision's evidence per label and the common support
-  of the residuals);
-* :func:`add_clamped` — :meth:`nav.fusion.OccupancyMap.add_sets`: ``L <- clamp(L + w l)``.
+* :func:`lidar_evidence`, :func:`vision_evidence`, :func:`squared_residuals` — the per-voxel
+  terms of :meth:`nav.fusion.OccupancyFusion.update` (LiDAR's ``Z = n_hit / (n_hit +
+  n_free)`` and evidence ``l_miss + (l_hit - l_miss) Z``; vision's evidence per label, the
+  common support of the residuals and their squares);
+* :func:`add_clamped` — :meth:`nav.fusion.OccupancyMap.add_sets`: ``L <- clamp(L + w l)``;
+* :func:`gather_negated`, :func:`logistic_or_wall` — :meth:`nav.fusion.OccupancyMap.patch`,
+  ``P = 1 / (1 + exp(-L))`` and 1 outside the grid;
+* :func:`label_flags`, :func:`pose_block` — the observation's dynamic flags and pose block.
+
+``realistic`` preset (:mod:`nav.sensors.realistic`):
+
+* :func:`ray_first_stop`, :func:`ray_evidence` — a traversal table's noise-free cast and the
+  endpoint evidence of its returned rays;
+* :func:`lidar_returns`, :func:`camera_returns`, :func:`camera_semantics` — the spinning
+  LiDAR's and the stereo camera's returns from their draws, and the camera's semantic layer.
 
 What stays in numpy is what a loop would not reproduce bit for bit: the random draws (the
 generators' streams), ``exp`` (numpy's own vectorised implementation) and the residuals' dot
-products (BLAS's summation order).
+products (BLAS's summation order). The kernels compile on first use and are cached beside
+this module (``cache=True``).
 """
 
 from __future__ import annotations
