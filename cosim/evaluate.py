@@ -173,6 +173,7 @@ def evaluate(scenario: Scenario, out: Path, command: str) -> int:
         "policy_sensor_preset": policy_sensor_preset(scenario),
         "gnss": scenario.sensors.gnss if scenario.sensors.preset == "realistic" else None,
         "policy_gnss": policy_gnss(scenario),
+        "degradations": scenario.sensors.degradation_label(),
         **policy_fault_injection(scenario),
         "accelerator": scenario.accelerator.mode,
         "seed": scenario.seed,

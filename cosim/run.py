@@ -204,6 +204,7 @@ def _summary(scenario: Any, result: Any, command: str) -> dict[str, Any]:
         "policy_sensor_preset": result.policy_sensor_preset,
         "gnss": scenario.sensors.gnss if scenario.sensors.preset == "realistic" else None,
         "policy_gnss": result.policy_gnss,
+        "degradations": scenario.sensors.degradation_label(),
         **policy_fault_injection(scenario),
         "accelerator": scenario.accelerator.mode,
         "seed": scenario.seed,

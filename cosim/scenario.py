@@ -318,6 +318,23 @@ class SensorsSection:
         0.001, "pose and occupancy fusion on the companion [s] (assumption, not measured)", lo=0
     )
 
+    def degradation_label(self) -> str:
+        """The degradations in one line, ``""`` for none: each as ``KIND FIRST-LAST`` [steps,
+        inclusive], with its magnitude where one is set (GPS drift [m/step], accelerometer
+        bias [m/s²]), joined by ``"; "``.
+
+        >>> occlusion = Degradation("vision_occlusion", 10, 40)
+        >>> drift = Degradation("gps_drift", 20, 300, 0.05)
+        >>> SensorsSection(degradation=(occlusion, drift)).degradation_label()
+        'gps_drift 20-300 (0.05); vision_occlusion 10-40'
+        """
+        items = sorted(self.degradation, key=lambda d: (d.kind, d.start_step, d.end_step))
+        return "; ".join(
+            f"{d.kind} {d.start_step}-{d.end_step}"
+            + ("" if d.magnitude is None else f" ({d.magnitude:g})")
+            for d in items
+        )
+
 
 #: ``[sensors]`` fields that only the ``table1`` preset reads.
 TABLE1_NOISE_FIELDS = ("lidar_sigma", "vision_flip", "imu_sigma", "gps_sigma")

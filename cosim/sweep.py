@@ -77,6 +77,7 @@ SUMMARY_COLUMNS = (
     ("policy_sensor_preset", ("policy_sensor_preset",)),
     ("gnss", ("gnss",)),
     ("policy_gnss", ("policy_gnss",)),
+    ("degradations", ("degradations",)),
     ("policy_stuck_on_rate", ("policy_stuck_on_rate",)),
     ("policy_stuck_off_rate", ("policy_stuck_off_rate",)),
     ("episodes_flown", ("episodes",)),

@@ -151,6 +151,7 @@ BUNDLED_SWEEPS = (
     "sensing-modes",
     "sensing-modes-realistic",
     "sensing-modes-pose",
+    "sensing-modes-degraded",
     "decision-period",
 )
 

@@ -54,8 +54,14 @@ POLICY_PRESET = "policy_sensor_preset"
 GNSS = "gnss"
 POLICY_GNSS = "policy_gnss"
 SWEPT_GNSS = "sensors.gnss"
-#: The flown and the training setup of a row: (preset, receiver, policy preset, its receiver).
-SETUP = (PRESET, GNSS, POLICY_PRESET, POLICY_GNSS)
+#: sweep.csv's column of the sensor degradations a point flew under
+#: (:meth:`cosim.scenario.SensorsSection.degradation_label`; empty, or absent in folders
+#: written before it: clean). The policies train clean (a train_fly point's training has no
+#: degradations), so a degraded row flies clean-trained policies under them.
+DEGRADED = "degradations"
+#: The flown and the training setup of a row: (preset, receiver, policy preset, its receiver,
+#: degradations flown under).
+SETUP = (PRESET, GNSS, POLICY_PRESET, POLICY_GNSS, DEGRADED)
 #: Modes in the order of their sensors.
 MODE_ORDER = ("single", "dual", "multi")
 REQUIRED = (
@@ -73,6 +79,7 @@ METRICS = (
     ("success_rate", "success_rate", 1.0),
     ("train_greedy_success", "train_greedy_success", 1.0),
     ("path_m_success", "mean_path_m_success", 1.0),
+    ("collisions_per_episode", "collisions_per_episode", 1.0),
     ("inference_energy_per_step_uj", "inference_energy_per_step_j", 1e6),
 )
 #: Columns of ``sensing_sweep.csv`` -> what each holds.
@@ -82,6 +89,8 @@ SENSING_COLUMNS = {
     "gnss": "GNSS receiver it was flown with (realistic preset; empty for table1)",
     "policy_sensor_preset": "sensor models it was trained with",
     "policy_gnss": "GNSS receiver it was trained with (realistic preset; empty for table1)",
+    "degradations": "sensor degradations it was flown under (cosim scenario "
+    "[[sensors.degradation]]: kind, first-last step, magnitude); empty: clean",
     "points": "sweep points (seeds) of this mode [-]",
     "points_not_ok": "of them failed or not run, left out [-]",
     "success_rate": "mean over seeds of the flown success [-]",
@@ -99,6 +108,9 @@ SENSING_COLUMNS = {
     "path_m_success": "mean successful path, mean over seeds with a success [m]",
     "path_m_success_ci95": "half-width of its 95 % Student-t interval [m]",
     "path_m_success_n": "seeds with a success [-]",
+    "collisions_per_episode": "collisions per flown episode, mean over seeds [-]",
+    "collisions_per_episode_ci95": "half-width of its 95 % Student-t interval [-]",
+    "collisions_per_episode_n": "seeds averaged [-]",
     "inference_energy_per_step_uj": "modelled accelerator energy per inference [µJ]",
     "inference_energy_per_step_uj_ci95": "half-width of its 95 % Student-t interval [µJ]",
     "inference_energy_per_step_uj_n": "seeds averaged [-]",
@@ -128,6 +140,15 @@ GNSS_NOTES = {
 }
 
 
+#: What a degraded row shows.
+DEGRADED_NOTE = (
+    "Degraded rows fly the clean-trained policies of their mode under the named sensor "
+    "degradations (a vision occlusion blinds the camera of dual and multi; a GPS drift "
+    "displaces the fix that multi fuses with the IMU and, on the realistic preset, that "
+    "single and dual take as their pose; table1 hands those two the true pose)."
+)
+
+
 def overlap_note(frame: pd.DataFrame) -> str:
     """Whether the modes' pooled-episode intervals overlap, from the rows."""
     rows = frame.dropna(subset=["episodes_lo95", "episodes_hi95"])
@@ -151,9 +172,10 @@ def _setup_name(preset: str, gnss: str) -> str:
     return f"{preset} ({gnss} GNSS)" if gnss else preset
 
 
-def _label(preset: str, gnss: str, policy_preset: str, policy_gnss: str) -> str:
+def _label(preset: str, gnss: str, policy_preset: str, policy_gnss: str, degraded: str) -> str:
     flown, trained = _setup_name(preset, gnss), _setup_name(policy_preset, policy_gnss)
-    return flown if flown == trained else f"{flown} (policies trained on {trained})"
+    label = flown if flown == trained else f"{flown} (policies trained on {trained})"
+    return f"{label}, degraded: {degraded}" if degraded else label
 
 
 def _setups(frame: pd.DataFrame) -> list[tuple[str, ...]]:
@@ -171,15 +193,17 @@ def section_notes(frame: pd.DataFrame) -> tuple[str, ...]:
     setups = _setups(frame)
     overlaps = []
     for setup in setups:
-        plain = setup[0] == setup[2] and not setup[1] and not setup[3]
+        plain = setup[0] == setup[2] and not any(setup[k] for k in (1, 3, 4))
         label = f"{_label(*setup)}: " if len(setups) > 1 or not plain else ""
         overlaps.append(label + overlap_note(_of_setup(frame, setup)))
     presets = sorted({s[0] for s in setups})
     receivers = sorted({g for s in setups for g in (s[1], s[3]) if g})
+    degraded = (DEGRADED_NOTE,) if any(s[4] for s in setups) else ()
     return (
         SENSING_NOTE,
         *(PRESET_NOTES[p] for p in presets),
         *(GNSS_NOTES[g] for g in receivers),
+        *degraded,
         *overlaps,
     )
 
@@ -205,6 +229,12 @@ def read_sensing_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFra
     swept = table.get(SWEPT_GNSS, pd.Series(index=table.index, dtype=object))
     _receiver_column(table, GNSS, PRESET, swept)
     _receiver_column(table, POLICY_GNSS, POLICY_PRESET, table[GNSS].replace("", np.nan))
+    table[DEGRADED] = table.get(DEGRADED, pd.Series(index=table.index, dtype=object))
+    table[DEGRADED] = table[DEGRADED].fillna("").astype(str)
+    flown = pd.to_numeric(table["episodes_flown"], errors="coerce")
+    table["collisions_per_episode"] = pd.to_numeric(
+        table.get("collisions", pd.Series(index=table.index, dtype=float)), errors="coerce"
+    ) / flown.where(flown > 0)
     table = unique_points(table, key=[MODE, *SETUP])
     unknown = sorted(set(table[MODE].astype(str)) - set(MODE_ORDER))
     if unknown:

@@ -273,13 +273,16 @@ def test_a_flight_on_the_realistic_sensors_follows_the_flown_state_and_says_so(
     tmp_path, checkpoint
 ):
     """The realistic preset in the closed loop: the world follows the flown voxel, and
-    summary.json records the flown preset and receiver beside the untrained policy's
-    (table1, which has no receiver)."""
-    _out, steps, summary = fly(tmp_path, checkpoint, sensors='preset = "realistic"')
+    summary.json records the flown preset, receiver and degradations beside the untrained
+    policy's preset and receiver (table1, which has no receiver)."""
+    degraded = 'preset = "realistic"\n[[sensors.degradation]]\nkind = "gps_drift"\n'
+    degraded += "start_step = 1\nend_step = 2\nmagnitude = 0.5"
+    _out, steps, summary = fly(tmp_path, checkpoint, sensors=degraded)
     flown = [voxel_of((r.flown_n_m, r.flown_e_m, r.flown_d_m), 1.0) for r in steps.itertuples()]
     assert [(r.x, r.y, r.z) for r in steps.itertuples()] == flown
     assert (summary["sensor_preset"], summary["policy_sensor_preset"]) == ("realistic", "table1")
     assert (summary["gnss"], summary["policy_gnss"]) == ("consumer", None)  # table1: no receiver
+    assert summary["degradations"] == "gps_drift 1-2 (0.5)"
 
 
 @pytest.mark.needs_gcc

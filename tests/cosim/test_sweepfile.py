@@ -797,3 +797,25 @@ def test_ir_repair_chips_sweep_is_the_5_ohm_points_with_repair() -> None:
         assert p.scenario == dataclasses.replace(twin, accelerator=expected)
         combos.add((acc.ir_compensation_passes, acc.stuck_on_rate))
     assert combos == {(n, rate) for n in (0, 3) for rate in (0.0226, 0.0904)}
+
+
+def test_sensing_modes_degraded_sweep_is_the_rtk_pose_sweep_under_degradations() -> None:
+    """Each point is the rtk point of `sensing-modes-pose` of its seed and mode with only the
+    degradations added: the same training options (so the same clean-trained policy) and the
+    same scenario otherwise."""
+    twins = {
+        (p.seed, p.scenario.world.sensing): p
+        for p in load_sweep("sensing-modes-pose").points
+        if p.scenario.sensors.gnss == "rtk"
+    }
+    degraded = load_sweep("sensing-modes-degraded")
+    assert degraded.action == "train_fly" and len(degraded.points) == len(twins) == 9
+    for p in degraded.points:
+        twin = twins[(p.seed, p.scenario.world.sensing)]
+        assert p.train == twin.train and twin.scenario.sensors.degradation == ()
+        kinds = {d.kind for d in p.scenario.sensors.degradation}
+        assert kinds == {"vision_occlusion", "gps_drift"}
+        sensors = dataclasses.replace(
+            twin.scenario.sensors, degradation=p.scenario.sensors.degradation
+        )
+        assert p.scenario == dataclasses.replace(twin.scenario, sensors=sensors)

@@ -32,6 +32,7 @@ def _sweep_csv(folder, seeds=3, episodes=3, seed=0) -> pd.DataFrame:
                 "mean_path_m_success": 60.0 + rng.normal() if wins else np.nan,
                 "inference_energy_per_step_j": 3.1e-8 * (1 + 0.01 * rng.normal()),
                 "train_greedy_success": float(rng.integers(0, 2)),
+                "collisions": int(rng.integers(0, 3)),
             })  # fmt: skip
     frame = pd.DataFrame(rows)
     folder.mkdir(parents=True, exist_ok=True)
@@ -60,6 +61,7 @@ def test_rates_and_intervals_equal_an_independent_computation(tmp_path):
         assert row["inference_energy_per_step_uj"] == pytest.approx(
             1e6 * part["inference_energy_per_step_j"].mean()
         )
+        assert row["collisions_per_episode"] == pytest.approx(part["collisions"].mean() / 3)
 
 
 def test_failed_points_are_counted_not_averaged(tmp_path):
@@ -193,6 +195,29 @@ def test_each_gnss_receiver_has_its_own_rows_from_the_swept_field_or_the_column(
     both.to_csv(tmp_path / "s" / "sweep.csv", index=False)
     with pytest.raises(ValueError, match=r"^--sweep: gnss: unknown receiver\(s\) survey$"):
         read_sensing_sweeps([tmp_path / "s"])
+
+
+def test_degraded_flights_have_their_own_rows_and_clean_ones_keep_theirs(tmp_path):
+    """A folder of flights under degradations (sweep.csv's degradations column) gives its own
+    rows beside the clean folder's, labelled, with the note on what degraded rows show; a
+    folder without the column flew clean."""
+    _sweep_csv(tmp_path / "clean")  # written before sweep.csv had a degradations column
+    degraded = _sweep_csv(tmp_path / "degraded", seed=4)
+    degraded["degradations"] = "gps_drift 20-300 (0.05); vision_occlusion 10-40"
+    degraded.to_csv(tmp_path / "degraded" / "sweep.csv", index=False)
+    frame = sensing_frame(read_sensing_sweeps([tmp_path / "clean", tmp_path / "degraded"]))
+    assert list(zip(frame["degradations"], frame["sensing"], strict=True)) == [
+        (d, m) for d in ("", degraded.loc[0, "degradations"]) for m in ("single", "dual", "multi")
+    ]
+    row = frame.set_index(["degradations", "sensing"]).loc[
+        (degraded.loc[0, "degradations"], "dual")
+    ]
+    expected = degraded[degraded["world.sensing"] == "dual"]["success_rate"].mean()
+    assert row["success_rate"] == pytest.approx(expected)
+    notes = section_notes(frame)
+    assert any(n.startswith("Degraded rows fly the clean-trained policies") for n in notes)
+    assert any(n.startswith("table1, degraded: gps_drift 20-300 (0.05); ") for n in notes)
+    assert not any(n.startswith("Degraded rows") for n in section_notes(frame[:3]))
 
 
 def test_every_sensor_preset_has_a_note_and_an_unknown_one_is_one_line(tmp_path):
