@@ -4,8 +4,9 @@ Drawn from one or more ``python -m cosim.sweep`` folders (``--sweep DIR`` of
 ``reports.build``; the bundled ``mdqn-stuck-at*`` and ``mdqn-spread-adc*`` sweeps and
 ``mdqn-mitigations-small``), each holding ``sweep.csv`` with one row per point (a seed = one
 chip instance and its world, one episode). A sweep at fixed stuck-at rates (one that
-sweeps the spread or the ADC bits) has no rate columns: its rates are read from a finished
-point's summary.json, like a mitigation field (below). A point's mitigation is named from its fields
+sweeps the spread, the ADC bits or the read noise) has no rate columns: its rates are read
+from a finished point's summary.json, like a mitigation field (below). A point's mitigation
+is named from its fields
 
 ===================================  ==========================  ===========================
 ``accelerator.fault_aware``          ``accelerator.repair``      mitigation
@@ -23,11 +24,12 @@ adds `` + permutation`` (both presuppose fault-aware pairs), before the repair: 
 `` + IR compensation ×N`` and ``accelerator.weight_span`` < 1 `` + headroom H %`` (H = 100·(1 −
 span)). Sweeps without these columns (older ones) count as 0 spares, no permutation, no IR
 compensation and the full span. When a sweep varies the programming spread
-(``accelerator.d2d``) or the ADC resolution (``accelerator.adc_bits``), those values are kept
-apart as columns of the table and lines of the figure (empty where not swept: the sweep
+(``accelerator.d2d``), the ADC resolution (``accelerator.adc_bits``) or the read noise
+(``accelerator.read_noise``), those values are kept apart as columns of the table and lines
+of the figure (empty where not swept: the sweep
 scenario's value); the figure's x axis is the stuck-at rate where it varies, else the
 swept one of them, else the line resistance (:func:`figure_axis`). Rows are grouped by
-mitigation, spread, ADC bits, line resistance and stuck-at rate
+mitigation, spread, ADC bits, read noise, line resistance and stuck-at rate
 (``accelerator.stuck_on_rate``; ``accelerator.stuck_off_rate`` must move with it, as in the
 bundled sweeps, which scale both rates of one measured chip together). Per group, over the
 points whose status is ``ok``, with :func:`cosim.sweepreport.grouped` (the sweep
@@ -89,6 +91,7 @@ IR_PASSES = "accelerator.ir_compensation_passes"
 WEIGHT_SPAN = "accelerator.weight_span"
 SPREAD = "accelerator.d2d"
 ADC_BITS = "accelerator.adc_bits"
+READ_NOISE = "accelerator.read_noise"
 LINE_R = "accelerator.r_line_ohm"
 #: The stuck-at rates the flown policy was trained with (fault-injection training; 0: none).
 POLICY_RATE_ON = "policy_stuck_on_rate"
@@ -106,7 +109,7 @@ MITIGATION_FIELDS = {
     WEIGHT_SPAN: 1.0,
 }
 #: Optional swept axes kept apart: sweep.csv column -> the table's column.
-AXES = {SPREAD: "programming_spread", ADC_BITS: "adc_bits"}
+AXES = {SPREAD: "programming_spread", ADC_BITS: "adc_bits", READ_NOISE: "read_noise"}
 #: The crossbar's line resistance per wire segment (0: no IR drop), read like a mitigation
 #: field (empty when neither sweep.csv nor a summary.json has it) and kept apart.
 LINE_R_COLUMN = "r_line_ohm"
@@ -143,6 +146,8 @@ FAULTS_COLUMNS = {
     "sweep scenario's)",
     "adc_bits": "ADC resolution accelerator.adc_bits when swept [bits] (empty: the sweep "
     "scenario's)",
+    "read_noise": "relative read noise σ per read accelerator.read_noise when swept [-] "
+    "(empty: the sweep scenario's)",
     "r_line_ohm": "line resistance per wire segment accelerator.r_line_ohm [Ω] (0: no IR "
     "drop; empty: not recorded)",
     "stuck_on_rate_pct": "devices stuck at Ron [%]",
@@ -428,6 +433,7 @@ FIGURE_AXES = (
     ("stuck_on_rate_pct", "stuck at Ron [%] (stuck at Roff scaled with it)", 1.0),
     (AXES[SPREAD], "device-to-device spread [%]", 100.0),
     (AXES[ADC_BITS], "ADC resolution [bits]", 1.0),
+    (AXES[READ_NOISE], "read noise σ per read [%]", 100.0),
     (LINE_R_COLUMN, "line resistance per wire segment [Ω]", 1.0),
 )
 
@@ -454,6 +460,9 @@ def _line_parts(named: dict[str, Any]) -> list[str]:
         parts.append(f"spread {100 * spread:g} %")
     if pd.notna(adc_bits):
         parts.append(f"{adc_bits:g}-bit ADC")
+    read_noise = named.get(AXES[READ_NOISE], np.nan)
+    if pd.notna(read_noise):
+        parts.append(f"read noise {100 * read_noise:g} %")
     trained_at = named.get(POLICY_RATE_COLUMN, 0.0)
     if pd.notna(trained_at) and trained_at > 0:
         parts.append(f"trained at {trained_at:g} % stuck at Ron")

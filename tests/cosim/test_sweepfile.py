@@ -819,3 +819,20 @@ def test_sensing_modes_degraded_sweep_is_the_rtk_pose_sweep_under_degradations()
             twin.scenario.sensors, degradation=p.scenario.sensors.degradation
         )
         assert p.scenario == dataclasses.replace(twin.scenario, sensors=sensors)
+
+
+def test_read_noise_chips_sweep_is_the_top_rung_at_a_quarter_rate_with_the_noise_swept() -> None:
+    """Each point is the top-rung point of `mdqn-stuck-at-chips` at 2.26 % stuck at Ron of its
+    seed with only the read noise changed (that point's 2 % is the scenario's)."""
+    top = _chips_ladder_rung()
+    noise = load_sweep("mdqn-read-noise-chips")
+    assert noise.action == "evaluate" and len(noise.points) == 300
+    levels = set()
+    for p in noise.points:
+        twin = top[_chip(p)]
+        acc = p.scenario.accelerator
+        assert acc.stuck_on_rate == 0.0226 and twin.accelerator.read_noise == 0.02
+        expected = dataclasses.replace(twin.accelerator, read_noise=acc.read_noise)
+        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
+        levels.add(acc.read_noise)
+    assert levels == {0.0, 0.05, 0.1}

@@ -15,6 +15,7 @@ from scipy import stats
 
 from reports.faults import (
     FAULTS_COLUMNS,
+    _line_parts,
     faults_frame,
     faults_section,
     figure_axis,
@@ -291,6 +292,33 @@ def test_spares_permutation_spread_and_adc_bits_are_kept_apart(tmp_path):
     one_rate = frame[frame["stuck_on_rate_pct"] == frame["stuck_on_rate_pct"].max()]
     assert figure_axis(one_rate)[0] == "programming_spread"  # then the first swept axis
     assert figure_axis(one_rate[one_rate["programming_spread"] == 0.02])[0] == "adc_bits"
+
+
+def test_a_read_noise_sweep_keeps_its_levels_apart_and_plots_against_them(tmp_path):
+    """A sweep over the read noise at one stuck-at rate: one row per level, each counting
+    exactly its own points; the figure's axis is the read noise and its lines are named."""
+    on, off = RATES[-1]
+    rows = [
+        {
+            "seed": s, "accelerator.fault_aware": True, "accelerator.repair": "none",
+            "accelerator.read_noise": sigma, "accelerator.stuck_on_rate": on,
+            "accelerator.stuck_off_rate": off, "status": "ok",
+            "success_rate": float(s < 4 - 10 * sigma), "mean_path_m_success": 30.0,
+            "inference_energy_per_step_j": 3e-8,
+        }
+        for s in range(4)
+        for sigma in (0.0, 0.05, 0.1)
+    ]  # fmt: skip
+    (tmp_path / "s").mkdir()
+    pd.DataFrame(rows).to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    frame = faults_frame(read_sweeps([tmp_path / "s"]))
+    assert list(frame["read_noise"]) == [0.0, 0.05, 0.1]
+    assert list(frame["points"]) == [4, 4, 4]
+    assert list(frame["success_rate"]) == [1.0, 1.0, 0.75]  # seeds 0-3 below 4, 3.5 and 3
+    assert figure_axis(frame) == ("read_noise", "read noise σ per read [%]", 100.0)
+    assert frame["programming_spread"].isna().all() and frame["adc_bits"].isna().all()
+    named = frame.iloc[1].to_dict()
+    assert "read noise 5 %" in _line_parts(named)
 
 
 def test_figure_is_written(tmp_path):
