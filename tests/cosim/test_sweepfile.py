@@ -797,3 +797,42 @@ def test_ir_repair_chips_sweep_is_the_5_ohm_points_with_repair() -> None:
         assert p.scenario == dataclasses.replace(twin, accelerator=expected)
         combos.add((acc.ir_compensation_passes, acc.stuck_on_rate))
     assert combos == {(n, rate) for n in (0, 3) for rate in (0.0226, 0.0904)}
+
+
+def test_sensing_modes_degraded_sweep_is_the_rtk_pose_sweep_under_degradations() -> None:
+    """Each point is the rtk point of `sensing-modes-pose` of its seed and mode with only the
+    degradations added: the same training options (so the same clean-trained policy) and the
+    same scenario otherwise."""
+    twins = {
+        (p.seed, p.scenario.world.sensing): p
+        for p in load_sweep("sensing-modes-pose").points
+        if p.scenario.sensors.gnss == "rtk"
+    }
+    degraded = load_sweep("sensing-modes-degraded")
+    assert degraded.action == "train_fly" and len(degraded.points) == len(twins) == 9
+    for p in degraded.points:
+        twin = twins[(p.seed, p.scenario.world.sensing)]
+        assert p.train == twin.train and twin.scenario.sensors.degradation == ()
+        kinds = {d.kind for d in p.scenario.sensors.degradation}
+        assert kinds == {"vision_occlusion", "gps_drift"}
+        sensors = dataclasses.replace(
+            twin.scenario.sensors, degradation=p.scenario.sensors.degradation
+        )
+        assert p.scenario == dataclasses.replace(twin.scenario, sensors=sensors)
+
+
+def test_read_noise_chips_sweep_is_the_top_rung_at_a_quarter_rate_with_the_noise_swept() -> None:
+    """Each point is the top-rung point of `mdqn-stuck-at-chips` at 2.26 % stuck at Ron of its
+    seed with only the read noise changed (that point's 2 % is the scenario's)."""
+    top = _chips_ladder_rung()
+    noise = load_sweep("mdqn-read-noise-chips")
+    assert noise.action == "evaluate" and len(noise.points) == 300
+    levels = set()
+    for p in noise.points:
+        twin = top[_chip(p)]
+        acc = p.scenario.accelerator
+        assert acc.stuck_on_rate == 0.0226 and twin.accelerator.read_noise == 0.02
+        expected = dataclasses.replace(twin.accelerator, read_noise=acc.read_noise)
+        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
+        levels.add(acc.read_noise)
+    assert levels == {0.0, 0.05, 0.1}
