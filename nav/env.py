@@ -29,9 +29,9 @@ from nav.fusion import (
     OccupancyFusion,
     OccupancyParams,
     PoseFusion,
-    inverse_variance_weights,
+    inverse_variance_weight_list,
 )
-from nav.kernels import label_flags, pose_block
+from nav.kernels import label_flags_into, pose_block
 from nav.mapfile import HeightMap
 from nav.sensors import (
     DEFAULT_SENSOR_PRESET,
@@ -718,10 +718,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             s.position_m = preset.pose_fusion.update(
                 gps.position_m, imu.delta_m, command_m, state.t
             )
-            s.cell = tuple(
-                min(max(math.floor(v / c), 0), n - 1)
-                for v, n in zip(s.position_m.tolist(), self.world.shape, strict=True)
-            )
+            s.cell = self._voxel_of(s.position_m)
         elif self.sensing != "multi":
             s.position_m, s.cell = np.array(true_m), state.pos
         preset.occupancy.update(s.cell, scan, s.frame)
@@ -752,11 +749,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             self._gps_used = not np.isnan(fix.position_m).any()
             if self._gps_used:
                 s.position_m = fix.position_m.copy()
-        c = self.world.cell_size_m
-        s.cell = tuple(
-            min(max(math.floor(v / c), 0), n - 1)
-            for v, n in zip(s.position_m.tolist(), self.world.shape, strict=True)
-        )
+        s.cell = self._voxel_of(s.position_m)
         evidence = [
             suite.lidar.measure(
                 suite.grid, suite.materials, state.pos, suite.foggy(t), rngs["lidar"]
@@ -777,6 +770,17 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             )
         preset.occupancy.update(s.cell, evidence)
         self.last_evidence = evidence
+
+    def _voxel_of(self, position_m: np.ndarray) -> tuple[int, int, int]:
+        """The voxel containing ``position_m`` [m] (shape (3,)), clamped to the grid:
+        ``min(max(floor(p / c), 0), n - 1)`` per axis."""
+        c = self.world.cell_size_m
+        (x, y, z), (nx, ny, nz) = position_m.tolist(), self.world.shape
+        return (
+            min(max(math.floor(x / c), 0), nx - 1),
+            min(max(math.floor(y / c), 0), ny - 1),
+            min(max(math.floor(z / c), 0), nz - 1),
+        )
 
     def visible_voxels(self) -> dict[str, np.ndarray]:
         """World voxels each sensor of the full suite (lidar, vision) would observe from the
@@ -837,25 +841,29 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             self._pose_slice.start,
         )
 
-    def _flags(self) -> np.ndarray:
+    def _flags(self, out: np.ndarray) -> None:
+        """The dynamic-flag block of the observation, written into ``out`` (the block)."""
         rx, ry, _ = self.patch_half
-        n = (2 * rx + 1) * (2 * ry + 1)
         if self.sensing == "truth":
             m = self.suite.grid.margin
             x, y, z = self._state.pos
             plane = self._grid_view[
                 x + m[0] - rx : x + m[0] + rx + 1, y + m[1] - ry : y + m[1] + ry + 1, z + m[2]
             ]
-            return (plane == DYNAMIC).ravel().astype(float)
+            out[:] = (plane == DYNAMIC).ravel()
+            return
         occupancy = self._preset.occupancy
         if isinstance(occupancy, EvidenceFusion):
             if self.sensing == "single":
-                return np.zeros(n)
-            return occupancy.dynamic_flags(self._sense_state.cell, self.patch_half)
+                out[:] = 0.0
+            else:
+                out[:] = occupancy.dynamic_flags(self._sense_state.cell, self.patch_half)
+            return
         frame = self._sense_state.frame
         if frame is None:
-            return np.zeros(n)
-        return label_flags(frame.labels, self._flag_targets, self._flag_index, n, DYNAMIC)
+            out[:] = 0.0
+            return
+        label_flags_into(frame.labels, self._flag_targets, self._flag_index, DYNAMIC, out)
 
     def _observation(self) -> np.ndarray:
         out = np.empty(self.obs_dim, dtype=np.float32)
@@ -863,8 +871,8 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         if self.sensing == "truth":
             out[occupancy] = self._truth_labels() != FREE
         else:
-            out[occupancy] = self.occupancy.fused.patch(self._sense_state.cell, self.patch_half)
-        out[flags] = self._flags()
+            self.occupancy.fused.patch(self._sense_state.cell, self.patch_half, out[occupancy])
+        self._flags(out[flags])
         self._pose_block(out)
         self._obs = out  # read by _info() of the same step; a new array every step
         return out
@@ -885,10 +893,10 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             return np.array([w[0], w[1], 0.0]) if w.sum() > 0 else np.array([1.0, 0.0, 0.0])
         var_l, var_v = preset.occupancy.variances().tolist()
         if self.sensing == "dual":
-            return inverse_variance_weights([var_l, var_v, math.inf])
+            return np.array(inverse_variance_weight_list([var_l, var_v, math.inf]))
         fused_var = 1.0 / (1.0 / var_l + 1.0 / var_v)
         pose_var = preset.pose_fusion.variance() / self.world.cell_size_m**2
-        return inverse_variance_weights([var_l, var_v, fused_var + pose_var])
+        return np.array(inverse_variance_weight_list([var_l, var_v, fused_var + pose_var]))
 
     def modality_states(self) -> np.ndarray:
         """Per-modality states s^(i) of the last observation, float32 (3, obs_dim), rows in

@@ -45,9 +45,9 @@ import numpy as np
 
 from nav.kernels import (
     add_clamped,
-    gather_negated,
+    gather_negated_into,
     lidar_evidence,
-    logistic_or_wall,
+    logistic_or_wall_into,
     squared_residuals,
     vision_evidence,
 )
@@ -105,7 +105,7 @@ def inverse_variance_weights(variances: np.ndarray | Sequence[float], axis: int 
     """
     var = np.asarray(variances, dtype=float)
     if var.ndim == 1:
-        return _weights_1d(var.tolist())
+        return np.array(inverse_variance_weight_list(var.tolist()))
     if np.any(var < 0):
         raise ValueError(f"variances must be >= 0, got {var}")
     usable = np.isfinite(var)
@@ -118,19 +118,24 @@ def inverse_variance_weights(variances: np.ndarray | Sequence[float], axis: int 
     return np.where(total > 0, precision / np.where(total > 0, total, 1.0), 0.0)
 
 
-def _weights_1d(var: list[float]) -> np.ndarray:
-    """:func:`inverse_variance_weights` for one short vector, in plain Python (the hot path)."""
+def inverse_variance_weight_list(var: Sequence[float]) -> list[float]:
+    """:func:`inverse_variance_weights` of one vector ``var`` of M floats, as a list of M
+    floats (plain Python, for the few sensors of a step: no array is built).
+
+    >>> inverse_variance_weight_list([1.0, 3.0, math.inf])
+    [0.75, 0.25, 0.0]
+    """
     precision = []
     zero = False
     for v in var:
         if v < 0:
-            raise ValueError(f"variances must be >= 0, got {var}")
+            raise ValueError(f"variances must be >= 0, got {list(var)}")
         zero = zero or v == 0
         precision.append(1.0 / v if 0 < v < math.inf else 0.0)
     if zero:
         precision = [1.0 if v == 0 else 0.0 for v in var]
     total = sum(precision)
-    return np.array([p / total for p in precision] if total > 0 else precision)
+    return [p / total for p in precision] if total > 0 else precision
 
 
 class ResidualVariance:
@@ -158,6 +163,7 @@ class ResidualVariance:
         self.initial = [float(v) for v in initial]
         self.floor = list(self.initial) if floor is None else [float(v) for v in floor]
         self.smoothing = float(smoothing)
+        self._keep = 1.0 - self.smoothing  # 1 - lam
         self._var = list(self.initial)
 
     @property
@@ -182,13 +188,19 @@ class ResidualVariance:
     ) -> list[float]:
         """Fold in one step's mean squared residual per sensor; sensors not ``observed`` keep
         their estimate. Returns the new variances (a list)."""
-        lam = self.smoothing
-        obs = observed if observed is not None else (True,) * len(self._var)
-        self._var = [
-            max((1.0 - lam) * v + lam * float(r), f) if o else v
-            for v, r, f, o in zip(self._var, residual_sq, self.floor, obs, strict=True)
-        ]
-        return list(self._var)
+        lam, keep = self.smoothing, self._keep
+        if observed is None:
+            new = [
+                max(keep * v + lam * float(r), f)
+                for v, r, f in zip(self._var, residual_sq, self.floor, strict=True)
+            ]
+        else:
+            new = [
+                max(keep * v + lam * float(r), f) if o else v
+                for v, r, f, o in zip(self._var, residual_sq, self.floor, observed, strict=True)
+            ]
+        self._var = new
+        return list(new)
 
 
 # ============================================================================ pose
@@ -278,7 +290,8 @@ class PoseFusion:
         last = self._last_gps
         if last is None:
             return math.nan
-        return sum((g - g0 - d) ** 2 for g, g0, d in zip(gps, last, imu, strict=True)) / 3.0
+        (gx, gy, gz), (g0x, g0y, g0z), (dx, dy, dz) = gps, last, imu
+        return ((gx - g0x - dx) ** 2 + (gy - g0y - dy) ** 2 + (gz - g0z - dz) ** 2) / 3.0
 
     def variance(self) -> float:
         """Variance of the fused pose per axis [m^2]."""
@@ -307,14 +320,14 @@ class PoseFusion:
         q_model = self._imu_var(t, abs(cx) + abs(cy) + abs(cz) if inside else 0.0)
         if self.method == "adaptive":
             r_imu = ((ix - tx) ** 2 + (iy - ty) ** 2 + (iz - tz) ** 2) / 3.0
-            q_prev = self.tracker.values[1]
+            r_prev, q_prev = self.tracker.values
             var_imu = self._pose_var + (q_prev if q_prev > q_model else q_model)
             if have_gps:
                 e2 = self._gps_step_residual((gx, gy, gz), (dx, dy, dz))
                 sound = e2 <= REACQUIRE_RATIO * (2.0 * self.gps_var + q_model)  # False if nan
                 self._consistent_steps = self._consistent_steps + 1 if sound else 0
                 self._last_gps = (gx, gy, gz)
-                distrusted = self.tracker.values[0] > DISTRUSTED_RATIO * self.gps_var
+                distrusted = r_prev > DISTRUSTED_RATIO * self.gps_var
                 if distrusted and self._consistent_steps >= REACQUIRE_STEPS:
                     self.tracker.reset(0)  # reacquired: R back to the noise model, and kept
                     r_gps, q = self.tracker.update((0.0, r_imu), (False, True))  # this step
@@ -458,7 +471,8 @@ class OccupancyMap:
         self.window_offsets = (
             self._window_offsets
         )  # flat offset of each window voxel (read-only use)
-        self._patch_offsets: dict[tuple[int, ...], np.ndarray] = {}
+        # per patch half-size: flat offsets and a scratch buffer for exp(-L) (patch())
+        self._patch_tables: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
 
     def offsets(self, half: Sequence[int]) -> np.ndarray:
         """Flat offsets, relative to a centre voxel, of the box ``|d| <= half`` (C order)."""
@@ -529,17 +543,27 @@ class OccupancyMap:
         """The occupancy estimate: voxels with probability > 0.5, bool (nx, ny, nz)."""
         return self.log_odds[self._inner] > 0
 
-    def patch(self, cell: Sequence[int], half: Sequence[int]) -> np.ndarray:
+    def patch(
+        self, cell: Sequence[int], half: Sequence[int], out: np.ndarray | None = None
+    ) -> np.ndarray:
         """Probabilities around ``cell``, flat in C order over the box ``2 half + 1``; voxels
         outside the grid are 1 (the airspace boundary is a wall to the agent). ``half`` must fit
-        in the window."""
+        in the window. Written into ``out`` when given (float64 or float32, one value per box
+        voxel; float32 holds each probability rounded to nearest), else into a new float64
+        array; returns it."""
         key = tuple(half)
-        offsets = self._patch_offsets.get(key)
-        if offsets is None:
-            offsets = self._patch_offsets.setdefault(key, self.offsets(key))
+        cached = self._patch_tables.get(key)
+        if cached is None:
+            offsets = self.offsets(key)
+            cached = self._patch_tables.setdefault(key, (offsets, np.empty(len(offsets))))
+        offsets, exp_neg = cached
+        if out is None:
+            out = np.empty(len(offsets))
         base = self.base(cell)
-        exp_neg = np.exp(gather_negated(self._flat, base, offsets))
-        return logistic_or_wall(exp_neg, self._inside_flat, base, offsets)
+        gather_negated_into(self._flat, base, offsets, exp_neg)
+        np.exp(exp_neg, out=exp_neg)
+        logistic_or_wall_into(exp_neg, self._inside_flat, base, offsets, out)
+        return out
 
 
 class OccupancyFusion:
@@ -613,7 +637,10 @@ class OccupancyFusion:
             t = len(self.vision_index)
             self._flat_v = np.empty(t, dtype=np.int64)
             self._vision_terms = np.empty((5, t))
+            self._term_rows = tuple(self._vision_terms)  # views: evidence, Z_v, Z_l, support, -L
+            self._exp_neg = np.empty(t)
             self._squares = np.empty((2, t))
+            self._square_rows = tuple(self._squares)  # views: (Z_l - P)^2, (Z_v - P)^2
 
     def reset(self) -> None:
         """Empty map and noise-model variances."""
@@ -689,20 +716,20 @@ class OccupancyFusion:
             flat_v,
             terms,
         )
-        ev_v, z_v, z_lv, both, neg_log_odds = terms
+        ev_v, z_v, z_lv, both, neg_log_odds = self._term_rows
         if self.method == "adaptive":
             # residuals on the common support: the voxels both sensors observed this step
             if n > 0:
-                sq = self._squares
-                squared_residuals(np.exp(neg_log_odds), z_lv, z_v, sq)
-                var = self.tracker.update((float(sq[0] @ both) / n, float(sq[1] @ both) / n))
+                sq_l, sq_v = self._square_rows
+                exp_neg = np.exp(neg_log_odds, out=self._exp_neg)
+                squared_residuals(exp_neg, z_lv, z_v, self._squares)
+                var = self.tracker.update((float(sq_l @ both) / n, float(sq_v @ both) / n))
             else:
                 var = self.tracker.values
         else:
             var = self.model_variance.tolist()
-        w = _weights_1d(var)
-        self.weights = w
-        w_l, w_v = w.tolist()
+        w_l, w_v = inverse_variance_weight_list(var)
+        self.weights = w = np.array([w_l, w_v])
         fused.add_sets(flat_l, ev_l, flat_v, ev_v, w_l, w_v)
         self._last = (scan, frame.labels)
         return w

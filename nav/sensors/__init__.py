@@ -422,7 +422,7 @@ class Degradations:
     @staticmethod
     def active(windows: tuple[Window, ...], t: int) -> bool:
         """Whether step ``t`` lies in any of ``windows``."""
-        return any(k1 <= t < k2 for k1, k2 in windows)
+        return bool(windows) and any(k1 <= t < k2 for k1, k2 in windows)
 
 
 @dataclass(frozen=True)
@@ -874,28 +874,30 @@ class Imu:
     ) -> ImuReading:
         """The IMU's displacement for a true displacement ``delta_true_m`` [m]."""
         p, dt = self.params, self.step_s
-        draws = rng.standard_normal(8).tolist()
-        ab = self._accel_bias
-        ab[0] += p.accel_bias_walk_m_s2 * draws[0]
-        ab[1] += p.accel_bias_walk_m_s2 * draws[1]
-        ab[2] += p.accel_bias_walk_m_s2 * draws[2]
-        self._gyro_bias += p.gyro_bias_walk_rad_s * draws[3]
-        self._yaw += (self._gyro_bias + p.gyro_noise_rad_s * draws[4]) * dt
-        extra = (0.0, 0.0, 0.0) if extra_bias_m_s2 is None else extra_bias_m_s2
-        k = dt * dt / 2.0
-        acc = [ab[i] + p.accel_noise_m_s2 * draws[5 + i] + extra[i] for i in range(3)]
+        # plain floats per axis (the same IEEE operations as arrays): this runs every step
+        w0, w1, w2, wg, ng, n0, n1, n2 = rng.standard_normal(8).tolist()
+        ab, walk = self._accel_bias, p.accel_bias_walk_m_s2
+        ab[0] += walk * w0
+        ab[1] += walk * w1
+        ab[2] += walk * w2
+        self._gyro_bias += p.gyro_bias_walk_rad_s * wg
+        self._yaw += (self._gyro_bias + p.gyro_noise_rad_s * ng) * dt
+        ex, ey, ez = (0.0, 0.0, 0.0) if extra_bias_m_s2 is None else extra_bias_m_s2
+        k, noise = dt * dt / 2.0, p.accel_noise_m_s2
+        ax, ay, az = ab[0] + noise * n0 + ex, ab[1] + noise * n1 + ey, ab[2] + noise * n2 + ez
         if p.velocity_reset:
-            err = [a * k for a in acc]
+            err_x, err_y, err_z = ax * k, ay * k, az * k
         else:  # the velocity error carries over: v_e dt + a k, then v_e += a dt
-            ve = self._vel_err
-            err = [ve[i] * dt + acc[i] * k for i in range(3)]
-            self._vel_err = [ve[i] + acc[i] * dt for i in range(3)]
+            vx, vy, vz = self._vel_err
+            err_x, err_y, err_z = vx * dt + ax * k, vy * dt + ay * k, vz * dt + az * k
+            self._vel_err = [vx + ax * dt, vy + ay * dt, vz + az * dt]
         c, s = math.cos(self._yaw), math.sin(self._yaw)
         dx, dy, dz = (float(v) for v in delta_true_m)
-        delta = [c * dx - s * dy + err[0], s * dx + c * dy + err[1], dz + err[2]]
+        delta = [c * dx - s * dy + err_x, s * dx + c * dy + err_y, dz + err_z]
         dr = self._dr
-        for i in range(3):
-            dr[i] += delta[i]
+        dr[0] += delta[0]
+        dr[1] += delta[1]
+        dr[2] += delta[2]
         return ImuReading(np.array(delta), np.array(dr), self._yaw)
 
 
@@ -963,12 +965,15 @@ class Gps:
         """A fix of the true ``position_m`` [m]; ``drift_m_per_step`` grows the offset (``None``
         resets it); ``outage`` forces no fix."""
         p = self.params
-        noise = rng.standard_normal(3)
+        noise = rng.standard_normal(3).tolist()
         lost = self._faults.step(drift_m_per_step, outage, rng, p.outage_rate, p.outage_steps)
         offset = self._faults.offset_m
         if lost:
             return GpsFix(np.full(3, np.nan), offset.copy())
-        return GpsFix(position_m + offset + p.noise_m * noise, offset.copy())
+        # x + offset + sigma n per axis, in plain floats (the same IEEE operations as arrays)
+        sigma, true_m = p.noise_m, np.asarray(position_m, dtype=float).tolist()
+        fix = [x + o + sigma * n for x, o, n in zip(true_m, offset.tolist(), noise, strict=True)]
+        return GpsFix(np.array(fix), offset.copy())
 
 
 class SensorSuite:
