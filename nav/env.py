@@ -563,6 +563,9 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._sense_state = _Sensing()
         self._events = StepEvents()
         self._obs = np.zeros(self.obs_dim, dtype=np.float32)
+        self._dynamic_arrays: dict[tuple[tuple[int, int], ...], np.ndarray] = {}
+        c = self.world.cell_size_m  # each action's commanded displacement [m]
+        self._command_m = tuple(tuple(d * c for d in delta) for delta in ACTION_DELTAS)
 
     @property
     def suite(self) -> SensorSuite | RealisticSuite:
@@ -629,7 +632,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._state, self._events = state, events
         c = self.world.cell_size_m
         moved = [(b - p) * c for b, p in zip(state.pos, prev.pos, strict=True)]
-        self._sense(moved, [d * c for d in ACTION_DELTAS[a]])
+        self._sense(moved, self._command_m[a])
         return self._finish(prev, a)
 
     def step_flown(
@@ -666,7 +669,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         self._state, self._events = state, events
         moved = flown - self._flown_m
         self._flown_m = flown
-        self._sense(moved, [d * c for d in ACTION_DELTAS[a]], flown)
+        self._sense(moved, self._command_m[a], flown)
         return self._finish(prev, a)
 
     def _finish(
@@ -949,12 +952,23 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
             "collision": self._events.collision,
             "fusion_weights": weights,
             "decision_weights": self.decision_weights(),
-            "dynamic_obstacles": np.array(self._state.dynamic, dtype=np.int64).reshape(-1, 2),
+            "dynamic_obstacles": self._dynamic_array(self._state.dynamic),
             "vision_occluded": s.occluded,
         }
         if self.info_modality_states:
             info["modality_states"] = self.modality_states()
         return info
+
+    def _dynamic_array(self, cells: tuple[tuple[int, int], ...]) -> np.ndarray:
+        """``info["dynamic_obstacles"]``: the plan cells as a new int64 array (M, 2), copied
+        from a table of the configurations met so far (the obstacles' paths repeat)."""
+        table = self._dynamic_arrays
+        known = table.get(cells)
+        if known is None:
+            if len(table) >= 4096:  # bounded, like the sensors' geometry caches
+                table.clear()
+            known = table.setdefault(cells, np.array(cells, dtype=np.int64).reshape(-1, 2))
+        return known.copy()
 
     # ------------------------------------------------------------------ evaluation
     def observation_overlap(self, known_only: bool = False) -> tuple[int, int]:

@@ -188,19 +188,14 @@ class ResidualVariance:
     ) -> list[float]:
         """Fold in one step's mean squared residual per sensor; sensors not ``observed`` keep
         their estimate. Returns the new variances (a list)."""
-        lam, keep = self.smoothing, self._keep
-        if observed is None:
-            new = [
-                max(keep * v + lam * float(r), f)
-                for v, r, f in zip(self._var, residual_sq, self.floor, strict=True)
-            ]
-        else:
-            new = [
-                max(keep * v + lam * float(r), f) if o else v
-                for v, r, f, o in zip(self._var, residual_sq, self.floor, observed, strict=True)
-            ]
-        self._var = new
-        return list(new)
+        lam, keep, var, floor = self.smoothing, self._keep, self._var, self.floor
+        if len(residual_sq) != len(var) or (observed is not None and len(observed) != len(var)):
+            raise ValueError(f"expected {len(var)} residuals (and observed flags)")
+        for i, r in enumerate(residual_sq):  # a plain loop: M is two or three, every step
+            if observed is None or observed[i]:
+                v = keep * var[i] + lam * float(r)
+                var[i] = floor[i] if floor[i] > v else v  # max(v, floor), nan kept
+        return list(var)
 
 
 # ============================================================================ pose
@@ -307,7 +302,7 @@ class PoseFusion:
         """Fuse one step; returns the fused position [m] (a new array)."""
         # plain-float arithmetic on the three axes: this runs every step
         px, py, pz = self.position_m.tolist()
-        cx, cy, cz = (float(v) for v in command_delta_m)
+        cx, cy, cz = map(float, command_delta_m)
         bx, by, bz = self._bounds
         tx, ty, tz = px + cx, py + cy, pz + cz
         inside = 0.0 <= tx < bx and 0.0 <= ty < by and 0.0 <= tz < bz
@@ -723,7 +718,7 @@ class OccupancyFusion:
                 sq_l, sq_v = self._square_rows
                 exp_neg = np.exp(neg_log_odds, out=self._exp_neg)
                 squared_residuals(exp_neg, z_lv, z_v, self._squares)
-                var = self.tracker.update((float(sq_l @ both) / n, float(sq_v @ both) / n))
+                var = self.tracker.update((float(sq_l.dot(both)) / n, float(sq_v.dot(both)) / n))
             else:
                 var = self.tracker.values
         else:

@@ -502,7 +502,7 @@ class LabelGrid:
         change (the key of the sensors' geometry caches)."""
         x, y = cell[0], cell[1]
         rx, ry = reach[0], reach[1]
-        return tuple(c for c in self._dynamic_key if abs(c[0] - x) <= rx and abs(c[1] - y) <= ry)
+        return tuple([c for c in self._dynamic_key if abs(c[0] - x) <= rx and abs(c[1] - y) <= ry])
 
     def labels(self) -> np.ndarray:
         """The unpadded labels, int8 array of shape (nx, ny, nz) (a copy)."""
@@ -838,6 +838,10 @@ class Imu:
     def __init__(self, params: ImuParams, step_s: float) -> None:
         self.params = params
         self.step_s = float(step_s)
+        dt = self.step_s
+        #: terms of model_step_variance: (sigma_a dt^2 / 2)^2 [m^2] and (sigma_g dt)^2 [rad^2]
+        self._accel_step_var = (params.accel_noise_m_s2 * dt * dt / 2.0) ** 2
+        self._yaw_step_var = (params.gyro_noise_rad_s * dt) ** 2
         self.reset(np.zeros(3))
 
     def reset(
@@ -859,12 +863,11 @@ class Imu:
         """Noise-model variance [m^2] of one step's displacement error per axis at step ``t``.
 
         Accelerometer noise over the step plus the yaw error accumulated from gyro noise applied
-        to a move of length ``move_m``.
+        to a move of length ``move_m``: ``(sigma_a dt^2 / 2)^2 + max(t, 1) (sigma_g dt)^2
+        move_m^2``.
         """
-        p, dt = self.params, self.step_s
-        accel = (p.accel_noise_m_s2 * dt * dt / 2.0) ** 2
-        yaw_var = max(t, 1) * (p.gyro_noise_rad_s * dt) ** 2
-        return accel + yaw_var * move_m * move_m
+        yaw_var = max(t, 1) * self._yaw_step_var
+        return self._accel_step_var + yaw_var * move_m * move_m
 
     def measure(
         self,
@@ -892,7 +895,7 @@ class Imu:
             err_x, err_y, err_z = vx * dt + ax * k, vy * dt + ay * k, vz * dt + az * k
             self._vel_err = [vx + ax * dt, vy + ay * dt, vz + az * dt]
         c, s = math.cos(self._yaw), math.sin(self._yaw)
-        dx, dy, dz = (float(v) for v in delta_true_m)
+        dx, dy, dz = map(float, delta_true_m)
         delta = [c * dx - s * dy + err_x, s * dx + c * dy + err_y, dz + err_z]
         dr = self._dr
         dr[0] += delta[0]
@@ -971,8 +974,11 @@ class Gps:
         if lost:
             return GpsFix(np.full(3, np.nan), offset.copy())
         # x + offset + sigma n per axis, in plain floats (the same IEEE operations as arrays)
-        sigma, true_m = p.noise_m, np.asarray(position_m, dtype=float).tolist()
-        fix = [x + o + sigma * n for x, o, n in zip(true_m, offset.tolist(), noise, strict=True)]
+        sigma = p.noise_m
+        fix = [
+            x + o + sigma * n
+            for x, o, n in zip(map(float, position_m), offset.tolist(), noise, strict=True)
+        ]
         return GpsFix(np.array(fix), offset.copy())
 
 
