@@ -631,8 +631,8 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         state, events = self.world.step(prev, a)
         self._state, self._events = state, events
         c = self.world.cell_size_m
-        moved = [(b - p) * c for b, p in zip(state.pos, prev.pos, strict=True)]
-        self._sense(moved, self._command_m[a])
+        (x0, y0, z0), (x1, y1, z1) = prev.pos, state.pos
+        self._sense(((x1 - x0) * c, (y1 - y0) * c, (z1 - z0) * c), self._command_m[a])
         return self._finish(prev, a)
 
     def step_flown(
