@@ -445,9 +445,8 @@ class World:
         after = self._dynamic_at(state.t + 1)
         plan_old, plan_new = (x, y), new[:2]
         inside = plan_new in after
-        swap = plan_new != plan_old and any(
-            b == plan_new and a == plan_old for b, a in zip(before, after, strict=True)
-        )
+        # an obstacle moved from plan_new to plan_old while the drone moved the other way
+        swap = plan_new != plan_old and (plan_new, plan_old) in zip(before, after, strict=True)
         collision_dynamic = inside or swap
         goal = new == self.goal and not (collision_static or collision_dynamic)
         events = StepEvents(collision_static, collision_dynamic, swap, boundary, goal)
