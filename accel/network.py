@@ -53,6 +53,9 @@ from accel.readpath import noise_generator
 
 FloatArray = NDArray[np.float64]
 Layer = tuple[FloatArray, FloatArray | None]
+#: The classes of :meth:`MemristiveMLP.weight_error_by_pair_class`, indexed by how many of a
+#: weight's two devices are stuck.
+PAIR_CLASSES = ("healthy", "one_stuck", "both_stuck")
 
 
 class Inference(NamedTuple):
@@ -354,6 +357,33 @@ class MemristiveMLP:
             rows, cols = self._inverse(k + 1), self._inverse(k)
             out.append((w[rows][:, cols], None if b is None else b[rows]))
         return out
+
+    def weight_error_by_pair_class(self) -> dict[str, float]:
+        """Where the programmed weights' error lies, by how many of each pair's devices are
+        stuck (:data:`PAIR_CLASSES`; the march test's defect map,
+        :meth:`~accel.crossbar.TiledCrossbar.stuck_conductances`).
+
+        Per class c, over every layer's augmented matrix [Wᵀ; b] in the chip's unit order
+        (A_eff = :meth:`~accel.crossbar.TiledCrossbar.effective_augmented`, A =
+        :attr:`chip_weights`, the trained weights):
+
+            e_c = Σ_{weights of class c} (A_eff − A)² / Σ_all A²   [-]
+
+        so Σ_c e_c is the squared relative error ‖A_eff − A‖²/‖A‖² of all weights and biases
+        together. A pair with both devices stuck holds one value whatever it is asked, so its
+        share is what fault-aware programming, spares and permutation leave; a repair or a
+        compensation that targets it has to act through the other weights.
+        """
+        shares = dict.fromkeys(PAIR_CLASSES, 0.0)
+        norm = 0.0
+        for layer, trained in zip(self.layers, self.chip_weights, strict=True):
+            g_pos, g_neg = layer.stuck_conductances()
+            stuck = np.isfinite(g_pos).astype(int) + np.isfinite(g_neg).astype(int)
+            squared = (layer.effective_augmented() - trained) ** 2
+            norm += float(np.sum(trained**2))
+            for n, name in enumerate(PAIR_CLASSES):
+                shares[name] += float(squared[stuck == n].sum())
+        return {name: value / norm if norm > 0 else math.inf for name, value in shares.items()}
 
     def _order(
         self, boundary: int, orders: list[NDArray[np.int64]] | None = None

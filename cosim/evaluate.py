@@ -60,9 +60,12 @@ EPISODE_COLUMNS = (
 def weight_error(agent: Any, engine: Any) -> dict[str, Any]:
     """‖W_eff − W‖/‖W‖ of the programmed chip against the trained network (Frobenius norms):
     over all layers' weights together (``all``) and per layer (``layers``); biases apart
-    (``bias``, over all layers). W_eff is what the stored conductances implement
-    (:meth:`accel.network.MemristiveMLP.effective_weights`: variation, faults and their
-    compensation, without the read path's quantisation and noise)."""
+    (``bias``, over all layers); the squared error of weights and biases together split by
+    how many devices of each pair are stuck (``squared_by_pair_class``,
+    :meth:`accel.network.MemristiveMLP.weight_error_by_pair_class`). W_eff is what the
+    stored conductances implement (:meth:`accel.network.MemristiveMLP.effective_weights`:
+    variation, faults and their compensation, without the read path's quantisation and
+    noise)."""
     trained = agent.linear_layers()
     programmed = engine.mlp.effective_weights()
     pairs = list(zip(trained, programmed, strict=True))
@@ -77,6 +80,7 @@ def weight_error(agent: Any, engine: Any) -> dict[str, Any]:
         "all": joint(weights),
         "layers": [relative_error(we, w) for w, we in weights],
         "bias": joint(biases) if biases else None,
+        "squared_by_pair_class": engine.mlp.weight_error_by_pair_class(),
         "modelled": True,
     }
 

@@ -61,6 +61,7 @@ from typing import Any
 
 import pandas as pd
 
+from accel.network import PAIR_CLASSES
 from cosim.scenario import Scenario, ScenarioError
 from cosim.sweepfile import Point, SweepSpec, apply_settings, build_spec, is_sweep_file, load_sweep
 from memcosim.cli import OneLineParser, nonnegative_int, positive_int, run_cli
@@ -101,7 +102,8 @@ SUMMARY_COLUMNS = (
 #: For ``evaluate`` sweeps (the chip in the environment, no vehicle: ``cosim/evaluate.py``),
 #: the figures of its summary.json in place of :data:`SUMMARY_COLUMNS`: the same names where
 #: the quantity is the same (path length here is the voxel path, moves × cell size), then
-#: the programmed weights' error ‖W_eff − W‖/‖W‖, the stuck devices the programming found
+#: the programmed weights' error ‖W_eff − W‖/‖W‖ (and its square split by how many devices
+#: of each pair are stuck), the stuck devices the programming found
 #: and the programming's measured host time [s].
 EVALUATE_COLUMNS = (
     ("episodes_run", ("episodes",)),
@@ -118,6 +120,10 @@ EVALUATE_COLUMNS = (
     ("mean_steps_success", ("mean_steps_success",)),
     ("weight_error", ("weight_error", "all")),
     ("weight_error_bias", ("weight_error", "bias")),
+    *(
+        (f"weight_error_sq_{name}", ("weight_error", "squared_by_pair_class", name))
+        for name in PAIR_CLASSES
+    ),
     ("stuck_on_detected", ("programming", "stuck_on_detected")),
     ("stuck_off_detected", ("programming", "stuck_off_detected")),
     ("programming_host_s", ("host_time_s_measured", "programming")),

@@ -197,3 +197,38 @@ def test_activation_buffer_is_charged_as_on_the_digital_platforms(trained):
     baseline = net.digital_baseline("mcu_fp32")
     assert baseline.activation_words == words  # fp32: one value per word on both sides
     assert baseline.energy_j["activations"] == pytest.approx(words * d.sram_word_j)
+
+
+@pytest.mark.parametrize("fault_aware", [False, True])
+def test_weight_error_by_pair_class_splits_the_joint_error_by_the_injected_faults(
+    trained, fault_aware
+):
+    """The shares sum to the squared joint error of weights and biases computed from the
+    trained-order effective weights, and each class's share equals the one summed over the
+    tiles' injected fault masks (not the march test the method reads)."""
+    config = TileConfig.ideal().with_crossbar(
+        stuck_on_rate=0.2, stuck_off_rate=0.05, fault_aware=fault_aware
+    )
+    chip = MemristiveMLP(trained, config, seed=3)
+    shares = chip.weight_error_by_pair_class()
+    got = np.concatenate([np.r_[w.ravel(), b] for w, b in chip.effective_weights()])
+    want = np.concatenate([np.r_[w.ravel(), b] for w, b in chip.trained_weights])
+    assert sum(shares.values()) == pytest.approx(relative_error(got, want) ** 2, rel=1e-9)
+    by_hand = dict.fromkeys(shares, 0.0)
+    for layer, aug in zip(chip.layers, chip.chip_weights, strict=True):
+        eff = layer.effective_augmented()
+        for rs, row in zip(layer.row_slices, layer.tiles, strict=True):
+            for cs, tile in zip(layer.col_slices, row, strict=True):
+                n_stuck = tile.stuck[:, 0::2].astype(int) + tile.stuck[:, 1::2].astype(int)
+                err = (eff[rs, cs] - aug[rs, cs]) ** 2
+                for n, name in enumerate(shares):
+                    by_hand[name] += err[n_stuck == n].sum()
+    total = np.sum(want**2)
+    for name, share in shares.items():
+        assert share == pytest.approx(by_hand[name] / total, rel=1e-9, abs=1e-15)
+    assert shares["both_stuck"] > 0 and shares["one_stuck"] > shares["healthy"]
+
+
+def test_weight_error_by_pair_class_of_a_chip_without_faults_is_all_healthy(trained):
+    shares = MemristiveMLP(trained, TileConfig(), seed=0).weight_error_by_pair_class()
+    assert shares["one_stuck"] == shares["both_stuck"] == 0.0 and shares["healthy"] > 0

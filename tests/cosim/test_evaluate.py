@@ -140,6 +140,9 @@ class _Chip:
     def effective_weights(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
         return self.layers
 
+    def weight_error_by_pair_class(self) -> dict[str, float]:
+        return {"healthy": 0.25, "one_stuck": 0.5, "both_stuck": 0.25}
+
 
 def test_weight_error_is_the_relative_frobenius_error_over_all_layers() -> None:
     w1, w2 = np.array([[3.0, 0.0]]), np.array([[0.0], [4.0]])  # ‖W‖ = 5
@@ -151,4 +154,5 @@ def test_weight_error_is_the_relative_frobenius_error_over_all_layers() -> None:
     assert error["all"] == pytest.approx(1.0)
     assert error["layers"] == pytest.approx([1.0, 1.0])
     assert error["bias"] == pytest.approx(1.0)  # only the layer whose bias is on the chip
+    assert error["squared_by_pair_class"] == chip.weight_error_by_pair_class()  # the chip's own
     assert weight_error(agent, _Chip(agent.layers))["all"] == 0.0
