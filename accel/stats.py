@@ -1,5 +1,5 @@
-"""Means with Student-t 95 % confidence intervals (the report tables' and the sweeps'), and
-exact binomial intervals for success rates.
+"""Means with Student-t 95 % confidence intervals (the report tables' and the sweeps'),
+exact binomial intervals for success rates, and an exact permutation test of two means.
 
 A figure is the mean of n samples x_1..x_n (episodes pooled over chip instances, one value
 per chip instance, or one per sweep seed); its uncertainty is the half-width of the two-sided 95 %
@@ -24,6 +24,7 @@ Examples
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable
 from typing import NamedTuple
@@ -102,3 +103,45 @@ def binomial_ci95(successes: int, n: int) -> tuple[float, float]:
     lo = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2, k, n - k + 1))
     hi = 1.0 if k == n else float(stats.beta.ppf(1 - alpha / 2, k + 1, n - k))
     return lo, hi
+
+
+def mean_difference_p(a: Iterable[float], b: Iterable[float]) -> float:
+    """Exact two-sided permutation p-value of the difference of two sample means.
+
+    Under the null hypothesis that the samples come from one distribution, every split of
+    the pooled n_a + n_b values into groups of n_a and n_b is equally likely; the p-value is
+    the fraction of the C(n_a + n_b, n_a) splits whose |x̄_a − x̄_b| is at least the observed
+    one (Fisher's randomisation test; every split enumerated, so it is exact for any
+    sample size it can enumerate, ties and all-equal groups included, where a t interval of
+    zero width bounds nothing). Five seeds at 1.0 against five at 0.0 give 2/C(10, 5) =
+    0.0079; two against two can give no less than 2/C(4, 2) = 0.33.
+
+    >>> round(mean_difference_p([1.0] * 5, [0.0] * 5), 4)
+    0.0079
+    >>> round(mean_difference_p([1.0, 1.0], [0.0, 0.0]), 4)
+    0.3333
+
+    Parameters
+    ----------
+    a, b : iterable of float
+        The two samples (``None`` and non-finite values dropped), each of at least one value,
+        C(n_a + n_b, n_a) ≤ 10⁶.
+
+    Returns
+    -------
+    float
+        The p-value in (0, 1].
+    """
+    x, y = (np.asarray([float(v) for v in s if v is not None], dtype=float) for s in (a, b))
+    x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+    if x.size < 1 or y.size < 1:
+        raise ValueError(f"each sample needs a finite value, got {x.size} and {y.size}")
+    if math.comb(x.size + y.size, x.size) > 1_000_000:
+        raise ValueError(f"C({x.size + y.size}, {x.size}) splits are too many to enumerate")
+    pooled = np.concatenate([x, y])
+    total, n = float(pooled.sum()), pooled.size
+    observed = abs(x.mean() - y.mean())
+    splits = np.array(list(itertools.combinations(range(n), x.size)))
+    sum_a = pooled[splits].sum(axis=1)
+    diffs = np.abs(sum_a / x.size - (total - sum_a) / y.size)
+    return float(np.mean(diffs >= observed * (1 - 1e-12) - 1e-15))

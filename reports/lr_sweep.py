@@ -29,9 +29,10 @@ import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
-from accel.stats import mean_ci95
+from accel.stats import mean_ci95, mean_difference_p
 from reports.paper import TABLE9
 from reports.sweeps import read_sweep_csv, unique_points
 from reports.tables import NOT_AVAILABLE, Table, assemble, lr_energy_note
@@ -154,47 +155,52 @@ def _budget(ok: pd.DataFrame) -> str:
     )
 
 
-#: Seeds a row needs before its interval over seeds is compared (with 2 the t interval is
-#: too wide to mean much, and a zero half-width, every seed agreeing, bounds nothing).
-MIN_SEEDS = 3
+#: Significance level of :func:`separation_note`'s test [-].
+ALPHA = 0.05
 
 
-def separation_note(ours: dict[str, dict[str, Any]]) -> str:
-    """Per map, whether the flown success of its best and worst α differ at this N: the
-    best α's 95 % interval over seeds lies above the worst's, or the intervals overlap.
+def separation_note(finished: pd.DataFrame) -> str:
+    """Per map, whether the flown success of its best α differs from each other α's: the
+    exact permutation test of the difference of their mean success over seeds
+    (:func:`accel.stats.mean_difference_p`, two-sided, the seed the unit that varies the
+    trained policy) at level :data:`ALPHA`, each comparison on its own (uncorrected), on the
+    finished points' rows (``setting``, ``success_rate``).
 
-    Only rows with at least :data:`MIN_SEEDS` seeds (``ours_seeds``) and a finite, nonzero
-    half-width are compared: a half-width of 0 (every seed agrees) is no bound on the rate,
-    so 2 seeds at 100 % against 2 at 0 % are "too few seeds to tell", not a difference.
+    The test stays valid where every seed of a rate agrees (a t interval of width 0 bounds
+    nothing there): five seeds at 100 % against five at 0 % give p = 0.008, a difference.
+    Where even complete separation could not reach the level (the smallest p is
+    2/C(n_a + n_b, n_a): 0.33 for two seeds against two, 0.1 for three against three) the
+    note says there are too few seeds to tell.
     """
     parts = []
     for env in MAPS.values():
-        rows = {
-            k: v
-            for k, v in ours.items()
-            if k.startswith(f"{env}/")
-            and v.get("ours_seeds", 0) >= MIN_SEEDS
-            and math.isfinite(v["ours_success_rate_pct_ci95"])
-            and v["ours_success_rate_pct_ci95"] > 0
+        rates = {
+            key.split("/")[1]: part["success_rate"].dropna().to_numpy(float)
+            for key, part in finished.groupby("setting")
+            if key.startswith(f"{env}/")
         }
-        if len(rows) < 2:
-            parts.append(
-                f"{env}: too few seeds to tell (fewer than two rates with ≥ {MIN_SEEDS} seeds "
-                "and a nonzero interval)"
-            )
+        rates = {k: v for k, v in rates.items() if v.size}
+        if len(rates) < 2:
+            parts.append(f"{env}: fewer than two rates flown, nothing to compare")
             continue
-        lo = {
-            k: v["ours_success_rate_pct"] - v["ours_success_rate_pct_ci95"] for k, v in rows.items()
-        }
-        hi = {
-            k: v["ours_success_rate_pct"] + v["ours_success_rate_pct_ci95"] for k, v in rows.items()
-        }
-        best, worst = max(lo, key=lo.__getitem__), min(hi, key=hi.__getitem__)
-        if lo[best] > hi[worst]:
-            parts.append(f"{env}: {best.split('/')[1]} flies better than {worst.split('/')[1]}")
-        else:
-            parts.append(f"{env}: the rates' intervals overlap, no difference resolved")
-    return "Flown success against α, 95 % intervals over seeds: " + "; ".join(parts) + "."
+        best = max(rates, key=lambda k: rates[k].mean())
+        verdicts = [_verdict(rates[best], rates[other], other) for other in rates if other != best]
+        parts.append(f"{env}: {best} (best) against " + ", ".join(verdicts))
+    return (
+        "Flown success of each map's best α against the others, exact permutation test over "
+        "seeds (uncorrected): " + "; ".join(parts) + "."
+    )
+
+
+def _verdict(best: np.ndarray, other: np.ndarray, name: str) -> str:
+    """``"NAME: better (p = P, N and M seeds)"``, ``"... no difference resolved ..."`` or
+    ``"... too few seeds to tell ..."`` (:func:`separation_note`)."""
+    seeds = f"{best.size} and {other.size} seeds"
+    if 2 / math.comb(best.size + other.size, best.size) >= ALPHA:  # even full separation
+        return f"{name}: too few seeds to tell ({seeds})"
+    p = mean_difference_p(best, other)
+    outcome = "better" if p < ALPHA else "no difference resolved"
+    return f"{name}: {outcome} (p = {p:.2g}, {seeds})"
 
 
 def lr_sweep_table(table: pd.DataFrame | None) -> Table:
@@ -239,7 +245,7 @@ def lr_sweep_table(table: pd.DataFrame | None) -> Table:
             "seeds ± 95 % Student-t interval over seeds (the seed varies the trained policy); "
             "N = seeds per row.",
             _budget(finished),
-            separation_note(ours),
+            separation_note(finished),
             lr_energy_note(ours),
         ),
         subtitle=SUBTITLE,

@@ -1,13 +1,17 @@
-"""accel.stats: the exact binomial interval against its defining property and bad counts."""
+"""accel.stats: the exact binomial interval against its defining property and bad counts;
+the permutation test against scipy's and its closed form."""
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy import stats
 
-from accel.stats import binomial_ci95
+from accel.stats import binomial_ci95, mean_difference_p
 
 
 @given(st.integers(1, 200).flatmap(lambda n: st.tuples(st.integers(0, n), st.just(n))))
@@ -27,3 +31,34 @@ def test_clopper_pearson_ends_have_tail_probability_2_5_percent(case):
 def test_bad_counts_are_refused(k, n):
     with pytest.raises(ValueError, match="successes"):
         binomial_ci95(k, n)
+
+
+@pytest.mark.parametrize(
+    "a, b",
+    [
+        ([1.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]),
+        ([0.2, 0.5, 0.9, 0.9], [0.1, 0.4]),
+        ([3.0, 2.0], [1.0, 4.0, 0.5]),
+    ],
+)
+def test_permutation_p_equals_scipys_exact_test_of_the_absolute_difference(a, b):
+    """scipy's exact permutation test of |x̄_a − x̄_b| (one-sided on the absolute value: the
+    fraction of splits at least as extreme, this function's definition)."""
+
+    def spread(x, y):
+        return abs(np.mean(x) - np.mean(y))
+
+    reference = stats.permutation_test((a, b), spread, n_resamples=np.inf, alternative="greater")
+    assert mean_difference_p(a, b) == pytest.approx(reference.pvalue, abs=1e-12)
+
+
+def test_permutation_p_of_complete_separation_is_two_over_the_splits():
+    """k seeds at 1 against k at 0: only the observed split and its mirror are as extreme."""
+    for k in (2, 3, 5):
+        assert mean_difference_p([1.0] * k, [0.0] * k) == pytest.approx(2 / math.comb(2 * k, k))
+    assert mean_difference_p([0.5] * 4, [0.5] * 3) == 1.0  # no difference at all
+
+
+def test_permutation_p_refuses_empty_samples():
+    with pytest.raises(ValueError, match="each sample needs a finite value"):
+        mean_difference_p([float("nan")], [1.0])

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 import reports.build as rb
+from accel.stats import mean_difference_p
 from reports.lr_sweep import (
     LR_SWEEP_COLUMNS,
     NO_SWEEP,
@@ -171,37 +172,43 @@ def test_an_unknown_map_or_a_missing_column_is_one_line(tmp_path):
         read_lr_sweeps([tmp_path / "s"])
 
 
-def test_separation_note_follows_the_intervals():
-    def row(mean, half):
-        return {"ours_success_rate_pct": mean, "ours_success_rate_pct_ci95": half, "ours_seeds": 3}
+def _finished(**rates):
+    """Finished rows (setting, success_rate) of the static map: one per seed's success."""
+    rows = [
+        {"setting": f"static/lr={lr.replace('_', '.')}", "success_rate": v}
+        for lr, values in rates.items()
+        for v in values
+    ]
+    return pd.DataFrame(rows)
 
-    apart = {"static/lr=0.01": row(90, 5), "static/lr=0.1": row(10, 5)}
-    assert "static: lr=0.01 flies better than lr=0.1" in separation_note(apart)
-    close = {"static/lr=0.01": row(60, 15), "static/lr=0.1": row(40, 15)}
-    assert "static: the rates' intervals overlap" in separation_note(close)
-    assert "dynamic: too few seeds to tell" in separation_note(close)
+
+def test_separation_note_is_the_permutation_test_of_the_best_and_worst_rate():
+    """Five seeds all at 1 against five all at 0 differ (p = 2/252, where the t interval has
+    width 0), the note names the rates and p; overlapping seeds do not differ; a map without
+    two rates says so."""
+    apart = _finished(**{"0_001": [1.0] * 5, "0_01": [0.6, 1.0, 0.0, 1.0, 0.3], "0_1": [0.0] * 5})
+    note = separation_note(apart)
+    assert "static: lr=0.001 (best) against lr=0.01: " in note
+    assert "lr=0.1: better (p = 0.0079, 5 and 5 seeds)" in note
+    p_mid = mean_difference_p([1.0] * 5, [0.6, 1.0, 0.0, 1.0, 0.3])
+    outcome = "better" if p_mid < 0.05 else "no difference resolved"
+    assert f"lr=0.01: {outcome} (p = {p_mid:.2g}, 5 and 5 seeds)" in note
+    assert "dynamic: fewer than two rates flown" in note
+    close = _finished(**{"0_001": [1.0, 0.0, 1.0, 0.0], "0_1": [0.0, 1.0, 0.0, 0.0]})
+    expected = mean_difference_p([1.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 0.0])
+    assert expected >= 0.05
+    assert f"lr=0.1: no difference resolved (p = {expected:.2g}, 4 and 4 seeds)" in (
+        separation_note(close)
+    )
 
 
-def test_separation_needs_three_seeds_and_a_nonzero_interval():
-    """Every seed agreeing gives a half-width of 0, which bounds nothing: 2 seeds at 100 %
-    against 2 at 0 % (or 5 against 5, all agreeing) are too few to tell; 3 seeds per row with
-    a nonzero interval apart are a difference, and 2 seeds with the same figures are not."""
-
-    def row(mean, half, seeds):
-        return {
-            "ours_success_rate_pct": mean,
-            "ours_success_rate_pct_ci95": half,
-            "ours_seeds": seeds,
-        }
-
-    for seeds in (2, 5):
-        agree = {"static/lr=0.01": row(100, 0.0, seeds), "static/lr=0.1": row(0, 0.0, seeds)}
-        assert "static: too few seeds to tell" in separation_note(agree)
-        assert "flies better" not in separation_note(agree)
-    apart = {"static/lr=0.01": row(90, 5, 3), "static/lr=0.1": row(10, 5, 3)}
-    assert "static: lr=0.01 flies better than lr=0.1" in separation_note(apart)
-    two = {k: {**v, "ours_seeds": 2} for k, v in apart.items()}
-    assert "static: too few seeds to tell" in separation_note(two)
+def test_separation_needs_seeds_enough_for_the_test_to_resolve_anything():
+    """Three seeds against three cannot reach p < 0.05 even fully apart (2/20 = 0.1): too
+    few seeds to tell, however far apart; four against four can (2/70)."""
+    three = _finished(**{"0_01": [1.0] * 3, "0_1": [0.0] * 3})
+    assert "lr=0.1: too few seeds to tell (3 and 3 seeds)" in separation_note(three)
+    four = _finished(**{"0_01": [1.0] * 4, "0_1": [0.0] * 4})
+    assert "static: lr=0.01 (best) against lr=0.1: better (p = 0.029" in separation_note(four)
 
 
 def test_energy_note_states_the_spread_measured_in_the_rows(tmp_path):
