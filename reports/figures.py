@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 
 from accel.stats import mean_ci95
 from reports.tables import Outcome, Table
@@ -122,6 +123,31 @@ BARS: dict[str, tuple[tuple[tuple[str, str, str], ...], bool]] = {
 }
 
 
+#: Columns (by suffix) of quantities bounded to [0, 100] %: their error bars stop at the
+#: bounds (a Student-t interval of a rate over a few seeds can reach past them).
+PERCENT_BOUNDED = ("success_rate_pct",)
+
+
+def error_bars(mean: ArrayLike, ci95: ArrayLike | None, column: str) -> np.ndarray | None:
+    """The (2, n) lower and upper error-bar lengths of ``mean`` ± ``ci95`` (NaN half-widths
+    drawn as 0), cut at 0 and 100 for a :data:`PERCENT_BOUNDED` column.
+
+    >>> error_bars([90.0, 10.0], [20.0, 5.0], "ours_success_rate_pct").tolist()
+    [[20.0, 5.0], [10.0, 5.0]]
+    """
+    if ci95 is None:
+        return None
+    m = np.asarray(mean, dtype=float)
+    half = np.nan_to_num(np.asarray(ci95, dtype=float))
+    lower, upper = half.copy(), half.copy()
+    if column.endswith(PERCENT_BOUNDED):
+        lower, upper = (
+            np.minimum(half, np.maximum(m, 0.0)),
+            np.minimum(half, np.maximum(100.0 - m, 0.0)),
+        )
+    return np.vstack([lower, upper])
+
+
 def bars(table: Table, out_dir: Path | None) -> Figure | None:
     """Grouped bars, ours (95 % CI error bars) beside the paper, one panel per quantity."""
     if table.slug not in BARS or not table.available:
@@ -136,7 +162,7 @@ def bars(table: Table, out_dir: Path | None) -> Figure | None:
     fig, axes = plt.subplots(1, len(pairs), figsize=(5.2 * len(pairs), 3.8), squeeze=False)
     for ax, (ours, paper, title) in zip(axes[0], pairs, strict=True):
         ci = frame.get(f"{ours}_ci95")
-        yerr = None if ci is None else np.nan_to_num(ci.to_numpy(float))
+        yerr = error_bars(frame[ours], None if ci is None else ci.to_numpy(float), ours)
         ax.bar(
             x - 0.2,
             frame[ours].to_numpy(float),
@@ -153,7 +179,8 @@ def bars(table: Table, out_dir: Path | None) -> Figure | None:
             ax.set_yscale("log")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    return save(fig, f"{table.slug}_bars", "Ours (mean ± 95 % CI) beside the paper.", out_dir)
+    caption = "Ours (mean ± 95 % CI; a success rate's bars stop at 0 and 100 %) beside the paper."
+    return save(fig, f"{table.slug}_bars", caption, out_dir)
 
 
 def iou_episodes(outcome: Outcome, out_dir: Path | None) -> Figure | None:

@@ -227,3 +227,15 @@ def test_energy_note_states_the_spread_measured_in_the_rows(tmp_path):
     assert "picojoules" not in LR_ENERGY_NOTE
     one = {"static/lr=0.01": {column: 0.031}}
     assert lr_energy_note(one) == LR_ENERGY_NOTE  # one rate: no spread to state
+
+
+def test_success_rate_error_bars_stop_at_the_rate_s_bounds_and_others_do_not():
+    from reports.figures import error_bars
+
+    mean, half = np.array([100.0, 33.3, 0.0]), np.array([0.0, 58.5, np.nan])
+    lower, upper = error_bars(mean, half, "ours_success_rate_pct")
+    assert lower.tolist() == [0.0, 33.3, 0.0] and upper == pytest.approx([0.0, 58.5, 0.0])
+    assert (mean - lower >= 0).all() and (mean + upper <= 100).all()
+    lower, upper = error_bars([-1.0, 150.0], [5.0, 5.0], "ours_energy_per_step_uj")
+    assert lower.tolist() == upper.tolist() == [5.0, 5.0]  # unbounded quantity: symmetric
+    assert error_bars(mean, None, "ours_success_rate_pct") is None
