@@ -45,9 +45,9 @@ import numpy as np
 
 from nav.kernels import (
     add_clamped,
-    gather_negated_into,
+    gather_negated,
     lidar_evidence,
-    logistic_or_wall_into,
+    logistic_or_wall,
     squared_residuals,
     vision_evidence,
 )
@@ -555,9 +555,9 @@ class OccupancyMap:
         if out is None:
             out = np.empty(len(offsets))
         base = self.base(cell)
-        gather_negated_into(self._flat, base, offsets, exp_neg)
+        gather_negated(self._flat, base, offsets, exp_neg)
         np.exp(exp_neg, out=exp_neg)
-        logistic_or_wall_into(exp_neg, self._inside_flat, base, offsets, out)
+        logistic_or_wall(exp_neg, self._inside_flat, base, offsets, out)
         return out
 
 

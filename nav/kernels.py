@@ -26,10 +26,11 @@ kernels existed).
   common support of the residuals and their squares);
 * :func:`add_clamped` — :meth:`nav.fusion.OccupancyMap.add_sets`: ``L <- clamp(L + w l)``;
 * :func:`gather_negated`, :func:`logistic_or_wall` — :meth:`nav.fusion.OccupancyMap.patch`,
-  ``P = 1 / (1 + exp(-L))`` and 1 outside the grid (``*_into``: the same into a given
-  array, e.g. the observation's occupancy block);
-* :func:`label_flags` (and ``label_flags_into``), :func:`pose_block` — the observation's
-  dynamic flags and pose block, written in place into the observation.
+  ``P = 1 / (1 + exp(-L))`` and 1 outside the grid, into a given array (the environment's:
+  the observation's occupancy block);
+* :func:`label_flags_into` (:func:`label_flags`: the same into a new array),
+  :func:`pose_block` — the observation's dynamic flags and pose block, written in place
+  into the observation.
 
 ``realistic`` preset (:mod:`nav.sensors.realistic`):
 
@@ -268,39 +269,23 @@ def add_clamped(
 
 
 @_jit
-def gather_negated(log_odds_flat: np.ndarray, base: int, offsets: np.ndarray) -> np.ndarray:
-    """``-L[base + offsets]``: the argument of ``exp`` in ``P = 1 / (1 + exp(-L))``."""
-    out = np.empty(offsets.shape[0])
-    gather_negated_into(log_odds_flat, base, offsets, out)
-    return out
-
-
-@_jit
-def gather_negated_into(
+def gather_negated(
     log_odds_flat: np.ndarray, base: int, offsets: np.ndarray, out: np.ndarray
 ) -> None:
-    """:func:`gather_negated` into ``out`` (shape (len(offsets),))."""
+    """``out = -L[base + offsets]``: the argument of ``exp`` in ``P = 1 / (1 + exp(-L))``
+    (``out``: float, shape (len(offsets),))."""
     for i in range(offsets.shape[0]):
         out[i] = -log_odds_flat[base + offsets[i]]
 
 
 @_jit
 def logistic_or_wall(
-    exp_neg: np.ndarray, inside_flat: np.ndarray, base: int, offsets: np.ndarray
-) -> np.ndarray:
-    """``P = 1 / (1 + exp(-L))`` from ``exp_neg = exp(-L)``, and 1 where ``base + offsets``
-    lies outside the grid (the airspace boundary is a wall)."""
-    out = np.empty(offsets.shape[0])
-    logistic_or_wall_into(exp_neg, inside_flat, base, offsets, out)
-    return out
-
-
-@_jit
-def logistic_or_wall_into(
     exp_neg: np.ndarray, inside_flat: np.ndarray, base: int, offsets: np.ndarray, out: np.ndarray
 ) -> None:
-    """:func:`logistic_or_wall` into ``out`` (float64 or float32, shape (len(offsets),); a
-    float32 ``out`` holds each probability rounded to nearest, as ``astype(np.float32)``)."""
+    """``out = P = 1 / (1 + exp(-L))`` from ``exp_neg = exp(-L)``, and 1 where ``base +
+    offsets`` lies outside the grid (the airspace boundary is a wall). ``out``: float64 or
+    float32, shape (len(offsets),); float32 holds each probability rounded to nearest, as
+    ``astype(np.float32)``."""
     for i in range(offsets.shape[0]):
         out[i] = 1.0 / (1.0 + exp_neg[i]) if inside_flat[base + offsets[i]] else 1.0
 
