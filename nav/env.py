@@ -31,7 +31,7 @@ from nav.fusion import (
     PoseFusion,
     inverse_variance_weight_list,
 )
-from nav.kernels import label_flags_into, pose_block
+from nav.kernels import label_flags, pose_block
 from nav.mapfile import HeightMap
 from nav.sensors import (
     DEFAULT_SENSOR_PRESET,
@@ -866,7 +866,7 @@ class UAVGridEnv(gym.Env[np.ndarray, np.int64]):
         if frame is None:
             out[:] = 0.0
             return
-        label_flags_into(frame.labels, self._flag_targets, self._flag_index, DYNAMIC, out)
+        label_flags(frame.labels, self._flag_targets, self._flag_index, DYNAMIC, out)
 
     def _observation(self) -> np.ndarray:
         out = np.empty(self.obs_dim, dtype=np.float32)

@@ -28,9 +28,8 @@ kernels existed).
 * :func:`gather_negated`, :func:`logistic_or_wall` — :meth:`nav.fusion.OccupancyMap.patch`,
   ``P = 1 / (1 + exp(-L))`` and 1 outside the grid, into a given array (the environment's:
   the observation's occupancy block);
-* :func:`label_flags_into` (:func:`label_flags`: the same into a new array),
-  :func:`pose_block` — the observation's dynamic flags and pose block, written in place
-  into the observation.
+* :func:`label_flags`, :func:`pose_block` — the observation's dynamic flags and pose block,
+  written in place into the observation.
 
 ``realistic`` preset (:mod:`nav.sensors.realistic`):
 
@@ -396,20 +395,10 @@ def ray_evidence(
 
 @_jit
 def label_flags(
-    labels: np.ndarray, targets: np.ndarray, flag_index: np.ndarray, n_flags: int, label: int
-) -> np.ndarray:
-    """Flags (float (n_flags,)): 1 at ``flag_index[j]`` where ``labels[targets[j]] == label``,
-    0 elsewhere."""
-    out = np.empty(n_flags)
-    label_flags_into(labels, targets, flag_index, label, out)
-    return out
-
-
-@_jit
-def label_flags_into(
     labels: np.ndarray, targets: np.ndarray, flag_index: np.ndarray, label: int, out: np.ndarray
 ) -> None:
-    """:func:`label_flags` into ``out`` (float64 or float32, shape (n_flags,))."""
+    """Flags into ``out`` (float64 or float32, shape (n_flags,)): 1 at ``flag_index[j]``
+    where ``labels[targets[j]] == label``, 0 elsewhere."""
     out[:] = 0.0
     for j in range(targets.shape[0]):
         if labels[targets[j]] == label:

@@ -224,9 +224,10 @@ def test_label_flags_equals_numpy():
     flag_index = rng.permutation(81)
     want = np.zeros(81)
     want[flag_index[labels[targets] == DYNAMIC]] = 1.0
-    np.testing.assert_array_equal(
-        kernels.label_flags(labels, targets, flag_index, 81, DYNAMIC), want
-    )
+    for dtype in (np.float64, np.float32):
+        out = np.full(81, 7.0, dtype=dtype)  # stale values: every flag is written
+        kernels.label_flags(labels, targets, flag_index, DYNAMIC, out)
+        np.testing.assert_array_equal(out, want.astype(dtype))
     assert want.sum() > 0
 
 
