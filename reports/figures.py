@@ -128,24 +128,25 @@ BARS: dict[str, tuple[tuple[tuple[str, str, str], ...], bool]] = {
 PERCENT_BOUNDED = ("success_rate_pct",)
 
 
-def error_bars(mean: ArrayLike, ci95: ArrayLike | None, column: str) -> np.ndarray | None:
+def error_bars(
+    mean: ArrayLike, ci95: ArrayLike | None, bounds: tuple[float, float] | None = None
+) -> np.ndarray | None:
     """The (2, n) lower and upper error-bar lengths of ``mean`` ± ``ci95`` (NaN half-widths
-    drawn as 0), cut at 0 and 100 for a :data:`PERCENT_BOUNDED` column.
+    drawn as 0), cut at ``bounds`` (lo, hi) when given: a rate's interval ends at 0 and 1.
 
-    >>> error_bars([90.0, 10.0], [20.0, 5.0], "ours_success_rate_pct").tolist()
+    >>> error_bars([90.0, 10.0], [20.0, 5.0], (0.0, 100.0)).tolist()
     [[20.0, 5.0], [10.0, 5.0]]
     """
     if ci95 is None:
         return None
     m = np.asarray(mean, dtype=float)
     half = np.nan_to_num(np.asarray(ci95, dtype=float))
-    lower, upper = half.copy(), half.copy()
-    if column.endswith(PERCENT_BOUNDED):
-        lower, upper = (
-            np.minimum(half, np.maximum(m, 0.0)),
-            np.minimum(half, np.maximum(100.0 - m, 0.0)),
-        )
-    return np.vstack([lower, upper])
+    if bounds is None:
+        return np.vstack([half, half])
+    lo, hi = bounds
+    return np.vstack(
+        [np.minimum(half, np.maximum(m - lo, 0.0)), np.minimum(half, np.maximum(hi - m, 0.0))]
+    )
 
 
 def bars(table: Table, out_dir: Path | None) -> Figure | None:
@@ -162,7 +163,8 @@ def bars(table: Table, out_dir: Path | None) -> Figure | None:
     fig, axes = plt.subplots(1, len(pairs), figsize=(5.2 * len(pairs), 3.8), squeeze=False)
     for ax, (ours, paper, title) in zip(axes[0], pairs, strict=True):
         ci = frame.get(f"{ours}_ci95")
-        yerr = error_bars(frame[ours], None if ci is None else ci.to_numpy(float), ours)
+        bounds = (0.0, 100.0) if ours.endswith(PERCENT_BOUNDED) else None
+        yerr = error_bars(frame[ours], None if ci is None else ci.to_numpy(float), bounds)
         ax.bar(
             x - 0.2,
             frame[ours].to_numpy(float),

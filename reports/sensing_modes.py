@@ -39,7 +39,7 @@ import pandas as pd
 
 from accel.stats import binomial_ci95, mean_ci95
 from nav.sensors import DEFAULT_GNSS, DEFAULT_SENSOR_PRESET, GNSS_RECEIVERS
-from reports.figures import Figure, _plt, save
+from reports.figures import Figure, _plt, error_bars, save
 from reports.sweeps import read_sweep_csv, unique_points
 from reports.tables import Section
 
@@ -229,8 +229,8 @@ def read_sensing_sweeps(folders: Sequence[str | os.PathLike[str]]) -> pd.DataFra
     swept = table.get(SWEPT_GNSS, pd.Series(index=table.index, dtype=object))
     _receiver_column(table, GNSS, PRESET, swept)
     _receiver_column(table, POLICY_GNSS, POLICY_PRESET, table[GNSS].replace("", np.nan))
-    table[DEGRADED] = table.get(DEGRADED, pd.Series(index=table.index, dtype=object))
-    table[DEGRADED] = table[DEGRADED].fillna("").astype(str)
+    degraded = table.get(DEGRADED, pd.Series(index=table.index, dtype=object)).astype(object)
+    table[DEGRADED] = degraded.where(degraded.notna(), "").astype(str)
     flown = pd.to_numeric(table["episodes_flown"], errors="coerce")
     table["collisions_per_episode"] = pd.to_numeric(
         table.get("collisions", pd.Series(index=table.index, dtype=float)), errors="coerce"
@@ -280,33 +280,49 @@ def sensing_frame(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(SENSING_COLUMNS))
 
 
+def _short_label(
+    preset: str, gnss: str, policy_preset: str, policy_gnss: str, degraded: str
+) -> str:
+    """A figure tick's setup in lines: the flown preset and receiver, ``degraded`` when
+    flown under degradations (the table names them), the training setup where it differs."""
+    flown, trained = _setup_name(preset, gnss), _setup_name(policy_preset, policy_gnss)
+    lines = [
+        preset,
+        *([f"{gnss} GNSS"] if gnss else []),
+        *(["degraded"] if degraded else []),
+        *([] if flown == trained else [f"trained: {trained}"]),
+    ]
+    return "\n".join(lines)
+
+
 def sensing_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     """``sensing_sweep``: flown and training success per mode, 95 % Student-t error bars
-    over seeds."""
+    over seeds, stopped at 0 and 1."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    fig, ax = plt.subplots(figsize=(max(5.6, 1.0 + 0.95 * len(frame)), 3.8))
     x = np.arange(len(frame))
     for offset, (prefix, label) in zip(
         (-0.17, 0.17),
         (("success_rate", "flown on the chip"), ("train_greedy_success", "greedy, software")),
         strict=True,
     ):
-        ax.bar(x + offset, frame[prefix], width=0.34, yerr=frame[f"{prefix}_ci95"].fillna(0.0),
-               capsize=3, label=label)  # fmt: skip
+        yerr = error_bars(frame[prefix], frame[f"{prefix}_ci95"].to_numpy(float), (0.0, 1.0))
+        ax.bar(x + offset, frame[prefix], width=0.34, yerr=yerr, capsize=3, label=label)
     pairs = list(zip(*(frame[c] for c in SETUP), strict=True))
     several = len(set(pairs)) > 1 or any(_label(*p) != p[0] for p in pairs)
-    labels = [
-        f"{m}{f' {_label(*pair)}' if several else ''} (N={n})"
-        for m, pair, n in zip(frame["sensing"], pairs, frame["success_rate_n"], strict=True)
-    ]
-    ax.set_xticks(x, labels)
+    labels = []
+    for mode, pair, n in zip(frame["sensing"], pairs, frame["success_rate_n"], strict=True):
+        setup = f"\n{_short_label(*pair)}" if several else ""
+        labels.append(f"{mode}{setup}\nN={n}")
+    ax.set_xticks(x, labels, fontsize=7)
     ax.set_ylabel("success rate [-]")
-    ax.set_ylim(0.0, 1.15)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.set_ylim(0.0, 1.05)
+    ax.legend(fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=2, frameon=False)
     fig.tight_layout()
     caption = (
         "Success of the policy trained for each sensing mode, flown on the chip and greedy in "
-        "software at the end of training; mean over seeds ± 95 % Student-t interval, N seeds."
+        "software at the end of training; mean over seeds ± 95 % Student-t interval (stopped "
+        "at 0 and 1), N seeds."
     )
     return save(fig, "sensing_sweep", caption, out_dir)
 

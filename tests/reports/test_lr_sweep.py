@@ -233,9 +233,9 @@ def test_success_rate_error_bars_stop_at_the_rate_s_bounds_and_others_do_not():
     from reports.figures import error_bars
 
     mean, half = np.array([100.0, 33.3, 0.0]), np.array([0.0, 58.5, np.nan])
-    lower, upper = error_bars(mean, half, "ours_success_rate_pct")
+    lower, upper = error_bars(mean, half, (0.0, 100.0))
     assert lower.tolist() == [0.0, 33.3, 0.0] and upper == pytest.approx([0.0, 58.5, 0.0])
     assert (mean - lower >= 0).all() and (mean + upper <= 100).all()
-    lower, upper = error_bars([-1.0, 150.0], [5.0, 5.0], "ours_energy_per_step_uj")
+    lower, upper = error_bars([-1.0, 150.0], [5.0, 5.0])
     assert lower.tolist() == upper.tolist() == [5.0, 5.0]  # unbounded quantity: symmetric
-    assert error_bars(mean, None, "ours_success_rate_pct") is None
+    assert error_bars(mean, None, (0.0, 100.0)) is None

@@ -56,6 +56,7 @@ def _sensing(folders: list[Path]) -> pd.DataFrame:
 #: Folder -> (its table's file, the folders it joins, how reports.build computes the table).
 TRAINED = {
     "table9-lr": ("table9_lr_sweep.csv", ["table9-lr"], _table9),
+    "sensing-modes-pose": ("sensing_sweep.csv", ["sensing-modes-pose"], _sensing),
 }
 
 
