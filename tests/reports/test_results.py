@@ -57,6 +57,11 @@ def _sensing(folders: list[Path]) -> pd.DataFrame:
 TRAINED = {
     "table9-lr": ("table9_lr_sweep.csv", ["table9-lr"], _table9),
     "sensing-modes-pose": ("sensing_sweep.csv", ["sensing-modes-pose"], _sensing),
+    "sensing-modes-degraded": (
+        "sensing_sweep.csv",
+        ["sensing-modes-pose", "sensing-modes-degraded"],
+        _sensing,
+    ),
 }
 
 
