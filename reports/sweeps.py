@@ -3,7 +3,7 @@ section each one feeds.
 
 A ``python -m cosim.sweep`` folder holds ``sweep.csv``, one row per point with a column per
 swept field. The section a folder feeds is decided by its content, by the fields it sweeps
-(:data:`SECTION_FIELDS`): the stuck-at rate, device spread or ADC resolution
+(:data:`SECTION_FIELDS`): the stuck-at rate, device spread, ADC resolution or read noise
 (:mod:`reports.faults`), the decision period (:mod:`reports.deadlines`), the sensing mode
 (:mod:`reports.sensing_modes`) or the training's learning rate (:mod:`reports.lr_sweep`,
 Table 9). Each folder feeds one section.
@@ -19,7 +19,12 @@ import pandas as pd
 
 #: Section name -> the swept sweep.csv columns, any of which marks a folder as its input.
 SECTION_FIELDS = {
-    "faults": ("accelerator.stuck_on_rate", "accelerator.d2d", "accelerator.adc_bits"),
+    "faults": (
+        "accelerator.stuck_on_rate",
+        "accelerator.d2d",
+        "accelerator.adc_bits",
+        "accelerator.read_noise",
+    ),
     "deadlines": ("vehicle.decision_period_s",),
     "sensing": ("world.sensing",),
     "lr": ("train.lr",),

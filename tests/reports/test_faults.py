@@ -22,6 +22,7 @@ from reports.faults import (
     mitigation,
     read_sweeps,
 )
+from reports.sweeps import sections_of
 
 ROOT = Path(__file__).resolve().parents[2]
 RATES = ((0.0, 0.0), (0.0452, 0.00875), (0.0904, 0.0175))
@@ -319,6 +320,7 @@ def test_a_read_noise_sweep_keeps_its_levels_apart_and_plots_against_them(tmp_pa
     assert frame["programming_spread"].isna().all() and frame["adc_bits"].isna().all()
     named = frame.iloc[1].to_dict()
     assert "read noise 5 %" in _line_parts(named)
+    assert sections_of([tmp_path / "s"]) == {"faults": [str(tmp_path / "s")]}
 
 
 def test_figure_is_written(tmp_path):

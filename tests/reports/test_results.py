@@ -29,6 +29,7 @@ JOINED = {
     "mdqn-spread-adc-chips-fi": ["mdqn-spread-adc-chips", "mdqn-spread-adc-chips-fi"],
     "mdqn-ir-drop-chips": ["mdqn-ir-drop-chips"],
     "mdqn-ir-comp-chips": ["mdqn-ir-drop-chips", "mdqn-ir-comp-chips"],
+    "mdqn-read-noise-chips": ["mdqn-read-noise-chips"],
 }
 
 
