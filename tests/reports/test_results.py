@@ -57,6 +57,7 @@ def _sensing(folders: list[Path]) -> pd.DataFrame:
 #: Folder -> (its table's file, the folders it joins, how reports.build computes the table).
 TRAINED = {
     "table9-lr": ("table9_lr_sweep.csv", ["table9-lr"], _table9),
+    "sensing-modes": ("sensing_sweep.csv", ["sensing-modes"], _sensing),
     "sensing-modes-pose": ("sensing_sweep.csv", ["sensing-modes-pose"], _sensing),
     "sensing-modes-degraded": (
         "sensing_sweep.csv",
