@@ -24,7 +24,6 @@ Examples
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Iterable
 from typing import NamedTuple
@@ -111,10 +110,11 @@ def mean_difference_p(a: Iterable[float], b: Iterable[float]) -> float:
     Under the null hypothesis that the samples come from one distribution, every split of
     the pooled n_a + n_b values into groups of n_a and n_b is equally likely; the p-value is
     the fraction of the C(n_a + n_b, n_a) splits whose |x̄_a − x̄_b| is at least the observed
-    one (Fisher's randomisation test; every split enumerated, so it is exact for any
-    sample size it can enumerate, ties and all-equal groups included, where a t interval of
-    zero width bounds nothing). Five seeds at 1.0 against five at 0.0 give 2/C(10, 5) =
-    0.0079; two against two can give no less than 2/C(4, 2) = 0.33.
+    one (Fisher's randomisation test; ``scipy.stats.permutation_test`` enumerating every
+    split, so it is exact for any sample size it can enumerate, ties and all-equal groups
+    included, where a t interval of zero width bounds nothing). Five seeds at 1.0 against
+    five at 0.0 give 2/C(10, 5) = 0.0079; two against two can give no less than 2/C(4, 2) =
+    0.33.
 
     >>> round(mean_difference_p([1.0] * 5, [0.0] * 5), 4)
     0.0079
@@ -124,8 +124,8 @@ def mean_difference_p(a: Iterable[float], b: Iterable[float]) -> float:
     Parameters
     ----------
     a, b : iterable of float
-        The two samples (``None`` and non-finite values dropped), each of at least one value,
-        C(n_a + n_b, n_a) ≤ 10⁶.
+        The two samples (``None`` and non-finite values dropped), each of at least two
+        values, C(n_a + n_b, n_a) ≤ 10⁶.
 
     Returns
     -------
@@ -134,14 +134,15 @@ def mean_difference_p(a: Iterable[float], b: Iterable[float]) -> float:
     """
     x, y = (np.asarray([float(v) for v in s if v is not None], dtype=float) for s in (a, b))
     x, y = x[np.isfinite(x)], y[np.isfinite(y)]
-    if x.size < 1 or y.size < 1:
-        raise ValueError(f"each sample needs a finite value, got {x.size} and {y.size}")
+    if x.size < 2 or y.size < 2:
+        raise ValueError(f"each sample needs two finite values, got {x.size} and {y.size}")
     if math.comb(x.size + y.size, x.size) > 1_000_000:
         raise ValueError(f"C({x.size + y.size}, {x.size}) splits are too many to enumerate")
-    pooled = np.concatenate([x, y])
-    total, n = float(pooled.sum()), pooled.size
-    observed = abs(x.mean() - y.mean())
-    splits = np.array(list(itertools.combinations(range(n), x.size)))
-    sum_a = pooled[splits].sum(axis=1)
-    diffs = np.abs(sum_a / x.size - (total - sum_a) / y.size)
-    return float(np.mean(diffs >= observed * (1 - 1e-12) - 1e-15))
+
+    def spread(u: np.ndarray, v: np.ndarray, axis: int) -> np.ndarray:
+        return np.abs(u.mean(axis=axis) - v.mean(axis=axis))
+
+    test = stats.permutation_test(
+        (x, y), spread, vectorized=True, n_resamples=np.inf, alternative="greater"
+    )
+    return float(test.pvalue)

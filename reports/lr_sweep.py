@@ -168,9 +168,9 @@ def separation_note(finished: pd.DataFrame) -> str:
 
     The test stays valid where every seed of a rate agrees (a t interval of width 0 bounds
     nothing there): five seeds at 100 % against five at 0 % give p = 0.008, a difference.
-    Where even complete separation could not reach the level (the smallest p is
-    2/C(n_a + n_b, n_a): 0.33 for two seeds against two, 0.1 for three against three) the
-    note says there are too few seeds to tell.
+    Where a rate has one seed, or even complete separation could not reach the level (the
+    smallest p is 2/C(n_a + n_b, n_a): 0.33 for two seeds against two, 0.1 for three against
+    three), the note says there are too few seeds to tell.
     """
     parts = []
     for env in MAPS.values():
@@ -196,7 +196,7 @@ def _verdict(best: np.ndarray, other: np.ndarray, name: str) -> str:
     """``"NAME: better (p = P, N and M seeds)"``, ``"... no difference resolved ..."`` or
     ``"... too few seeds to tell ..."`` (:func:`separation_note`)."""
     seeds = f"{best.size} and {other.size} seeds"
-    if 2 / math.comb(best.size + other.size, best.size) >= ALPHA:  # even full separation
+    if min(best.size, other.size) < 2 or 2 / math.comb(best.size + other.size, best.size) >= ALPHA:
         return f"{name}: too few seeds to tell ({seeds})"
     p = mean_difference_p(best, other)
     outcome = "better" if p < ALPHA else "no difference resolved"

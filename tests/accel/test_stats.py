@@ -3,6 +3,7 @@ the permutation test against scipy's and its closed form."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -41,15 +42,17 @@ def test_bad_counts_are_refused(k, n):
         ([3.0, 2.0], [1.0, 4.0, 0.5]),
     ],
 )
-def test_permutation_p_equals_scipys_exact_test_of_the_absolute_difference(a, b):
-    """scipy's exact permutation test of |x̄_a − x̄_b| (one-sided on the absolute value: the
-    fraction of splits at least as extreme, this function's definition)."""
-
-    def spread(x, y):
-        return abs(np.mean(x) - np.mean(y))
-
-    reference = stats.permutation_test((a, b), spread, n_resamples=np.inf, alternative="greater")
-    assert mean_difference_p(a, b) == pytest.approx(reference.pvalue, abs=1e-12)
+def test_permutation_p_equals_the_fraction_of_splits_enumerated_by_hand(a, b):
+    """Every split of the pooled values into groups of len(a) and len(b), counted here:
+    the fraction whose |x̄_a − x̄_b| reaches the observed one."""
+    pooled, k = np.array(a + b), len(a)
+    observed = abs(np.mean(a) - np.mean(b))
+    hits = splits = 0
+    for chosen in itertools.combinations(range(len(pooled)), k):
+        rest = np.delete(pooled, chosen)
+        hits += abs(pooled[list(chosen)].mean() - rest.mean()) >= observed - 1e-12
+        splits += 1
+    assert mean_difference_p(a, b) == pytest.approx(hits / splits, abs=1e-12)
 
 
 def test_permutation_p_of_complete_separation_is_two_over_the_splits():
@@ -60,5 +63,5 @@ def test_permutation_p_of_complete_separation_is_two_over_the_splits():
 
 
 def test_permutation_p_refuses_empty_samples():
-    with pytest.raises(ValueError, match="each sample needs a finite value"):
-        mean_difference_p([float("nan")], [1.0])
+    with pytest.raises(ValueError, match="each sample needs two finite values"):
+        mean_difference_p([float("nan"), 1.0], [1.0, 2.0])

@@ -207,6 +207,8 @@ def test_separation_needs_seeds_enough_for_the_test_to_resolve_anything():
     few seeds to tell, however far apart; four against four can (2/70)."""
     three = _finished(**{"0_01": [1.0] * 3, "0_1": [0.0] * 3})
     assert "lr=0.1: too few seeds to tell (3 and 3 seeds)" in separation_note(three)
+    one = _finished(**{"0_01": [1.0] * 40, "0_1": [0.0]})  # a single seed is no sample
+    assert "lr=0.1: too few seeds to tell (40 and 1 seeds)" in separation_note(one)
     four = _finished(**{"0_01": [1.0] * 4, "0_1": [0.0] * 4})
     assert "static: lr=0.01 (best) against lr=0.1: better (p = 0.029" in separation_note(four)
 
