@@ -144,6 +144,7 @@ BUNDLED_SWEEPS = (
     "mdqn-spread-adc-small",
     "mdqn-spread-adc-chips",
     "mdqn-spread-adc-chips-fi",
+    "mdqn-spread-adc-chips-repair",
     "mdqn-read-noise-chips",
     "mdqn-ir-drop-chips",
     "mdqn-ir-comp-chips",

@@ -777,26 +777,47 @@ def test_ir_comp_chips_sweep_is_the_5_ohm_ir_drop_sweep_with_compensation() -> N
 
 
 def test_ir_repair_chips_sweep_is_the_5_ohm_points_with_repair() -> None:
-    """Each point is the 5 Ω `dynamic` point of `mdqn-ir-drop-chips` (no compensation) or of
-    `mdqn-ir-comp-chips` (three passes) of its seed and rates with repair on and nothing else
-    changed, so its unrepaired twin is already in one of those folders."""
+    """Each point is the uncompensated 5 Ω `dynamic` point of `mdqn-ir-drop-chips` of its seed
+    and rates with repair on and nothing else changed, so its unrepaired twin is in that
+    folder."""
     twins = {
-        (p.scenario.accelerator.ir_compensation_passes, *_chip(p)): p.scenario
-        for name in ("mdqn-ir-drop-chips", "mdqn-ir-comp-chips")
-        for p in load_sweep(name).points
+        _chip(p): p.scenario
+        for p in load_sweep("mdqn-ir-drop-chips").points
         if p.scenario.accelerator.r_line_ohm == 5.0 and p.scenario.policy.name == "auto"
     }
     repaired = load_sweep("mdqn-ir-repair-chips")
-    assert repaired.action == "evaluate" and len(repaired.points) == 400
-    combos = set()
+    assert repaired.action == "evaluate" and len(repaired.points) == 200
+    rates = set()
     for p in repaired.points:
         acc = p.scenario.accelerator
-        twin = twins[(acc.ir_compensation_passes, *_chip(p))]
+        twin = twins[_chip(p)]
         assert twin.accelerator.repair == "none" and acc.repair == "distill"
+        assert acc.ir_compensation_passes == 0
         expected = dataclasses.replace(twin.accelerator, repair="distill")
         assert p.scenario == dataclasses.replace(twin, accelerator=expected)
-        combos.add((acc.ir_compensation_passes, acc.stuck_on_rate))
-    assert combos == {(n, rate) for n in (0, 3) for rate in (0.0226, 0.0904)}
+        rates.add(acc.stuck_on_rate)
+    assert rates == {0.0226, 0.0904}
+
+
+def test_spread_adc_chips_repair_sweep_moves_one_factor_from_the_repaired_rung() -> None:
+    """Each point is the repaired 2.26 % point of `mdqn-stuck-at-chips-repair` of its seed with
+    either the spread or the ADC resolution changed, never both, so the same chips."""
+    centre = {
+        p.seed: p.scenario
+        for p in load_sweep("mdqn-stuck-at-chips-repair").points
+        if p.scenario.accelerator.stuck_on_rate == 0.0226
+    }
+    study = load_sweep("mdqn-spread-adc-chips-repair")
+    assert study.action == "evaluate" and len(study.points) == 400 == 4 * len(centre)
+    settings = set()
+    for p in study.points:
+        acc, twin = p.scenario.accelerator, centre[p.seed]
+        assert twin.accelerator.d2d == 0.05 and twin.accelerator.adc_bits == 8
+        assert (acc.d2d == 0.05) != (acc.adc_bits == 8)
+        expected = dataclasses.replace(twin.accelerator, d2d=acc.d2d, adc_bits=acc.adc_bits)
+        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
+        settings.add((acc.d2d, acc.adc_bits))
+    assert settings == {(0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
 
 
 def test_sensing_modes_degraded_sweep_is_the_rtk_pose_sweep_under_degradations() -> None:
