@@ -155,6 +155,7 @@ BUNDLED_SWEEPS = (
     "sensing-modes-pose",
     "sensing-modes-degraded",
     "decision-period",
+    "faults-flown",
 )
 
 
@@ -562,7 +563,10 @@ def build_spec(data: dict[str, Any], source: str = "<string>") -> SweepSpec:
                 if not claim(field, where):
                     continue
                 list_fields.append(field)
-            check(where, field, [value], shared)
+            # In the context of the row's other values: a row is applied whole, so a
+            # cross-field rule (spares need fault-aware pairs) holds or fails per row.
+            others = {f: v for f, v in flat.items() if f != field}
+            check(where, field, [value], _shared(shared, others) if others else shared)
     missing = [
         f"list[{k}]: must give every field of the list ({', '.join(list_fields)})"
         for k, row in enumerate(rows)

@@ -347,6 +347,21 @@ def test_cross_field_problems_are_reported_per_point() -> None:
     ]
 
 
+def test_a_list_row_is_checked_whole() -> None:
+    """A [[list]] row's values are checked together: turning fault-aware pairs off on the
+    `faults` base is valid in a row that also drops the spares it needs, refused alone."""
+    head = "[sweep]\nscenario = 'faults'\n[[list]]\n"
+    whole = "accelerator.spare_cols = 0\naccelerator.permute_hidden = false\n"
+    spec = parse_sweep(head + whole + "accelerator.fault_aware = false\n")
+    assert spec.points[0].scenario.accelerator.fault_aware is False
+    with pytest.raises(ScenarioError) as caught:
+        parse_sweep(head + "accelerator.fault_aware = false\n")
+    assert caught.value.problems == [
+        "list[0].accelerator.fault_aware: accelerator.spare_cols: needs "
+        "accelerator.fault_aware = true"
+    ]
+
+
 def test_swept_values_are_checked_with_the_set_table() -> None:
     """A swept value is checked in the context of [set]: a decision period the base vehicle
     cannot fly is valid with the faster vehicle [set] gives every point, and a value that
@@ -857,3 +872,21 @@ def test_read_noise_chips_sweep_is_the_top_rung_at_a_quarter_rate_with_the_noise
         assert p.scenario == dataclasses.replace(twin, accelerator=expected)
         levels.add(acc.read_noise)
     assert levels == {0.0, 0.05, 0.1}
+
+
+def test_faults_flown_sweep_flies_faults_and_faults_naive_as_bundled() -> None:
+    """Each point is the bundled `faults` or `faults-naive` scenario at its seed, nothing else
+    changed (the name and description aside)."""
+    bundled = {name: load_scenario(name) for name in ("faults", "faults-naive")}
+    flown = load_sweep("faults-flown")
+    assert flown.action == "fly" and len(flown.points) == 40
+    seen = set()
+    for p in flown.points:
+        name = "faults" if p.scenario.accelerator.fault_aware else "faults-naive"
+        twin = bundled[name]
+        expected = dataclasses.replace(
+            twin, seed=p.seed, name=p.scenario.name, description=p.scenario.description
+        )
+        assert p.scenario == expected
+        seen.add((name, p.seed))
+    assert seen == {(n, s) for n in bundled for s in range(20)}
