@@ -815,24 +815,25 @@ def test_ir_repair_chips_sweep_is_the_5_ohm_points_with_repair() -> None:
 
 
 def test_spread_adc_chips_repair_sweep_moves_one_factor_from_the_repaired_rung() -> None:
-    """Each point is the repaired 2.26 % point of `mdqn-stuck-at-chips-repair` of its seed with
-    either the spread or the ADC resolution changed, never both, so the same chips."""
+    """Each point is the repaired 2.26 % point of `mdqn-stuck-at-chips-repair` of its seed
+    (the centre, 5 % / 8 bits) or that point with either the spread or the ADC resolution
+    changed, never both, so the same chips."""
     centre = {
         p.seed: p.scenario
         for p in load_sweep("mdqn-stuck-at-chips-repair").points
         if p.scenario.accelerator.stuck_on_rate == 0.0226
     }
     study = load_sweep("mdqn-spread-adc-chips-repair")
-    assert study.action == "evaluate" and len(study.points) == 400 == 4 * len(centre)
+    assert study.action == "evaluate" and len(study.points) == 500 == 5 * len(centre)
     settings = set()
     for p in study.points:
         acc, twin = p.scenario.accelerator, centre[p.seed]
         assert twin.accelerator.d2d == 0.05 and twin.accelerator.adc_bits == 8
-        assert (acc.d2d == 0.05) != (acc.adc_bits == 8)
+        assert acc.d2d == 0.05 or acc.adc_bits == 8
         expected = dataclasses.replace(twin.accelerator, d2d=acc.d2d, adc_bits=acc.adc_bits)
         assert p.scenario == dataclasses.replace(twin, accelerator=expected)
         settings.add((acc.d2d, acc.adc_bits))
-    assert settings == {(0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
+    assert settings == {(0.05, 8), (0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
 
 
 def test_sensing_modes_degraded_sweep_is_the_rtk_pose_sweep_under_degradations() -> None:
