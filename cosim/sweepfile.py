@@ -145,6 +145,7 @@ BUNDLED_SWEEPS = (
     "mdqn-spread-adc-chips",
     "mdqn-spread-adc-chips-fi",
     "mdqn-spread-adc-chips-repair",
+    "mdqn-spread-adc-chips-rungs",
     "mdqn-read-noise-chips",
     "mdqn-ir-drop-chips",
     "mdqn-ir-comp-chips",

@@ -836,6 +836,32 @@ def test_spread_adc_chips_repair_sweep_moves_one_factor_from_the_repaired_rung()
     assert settings == {(0.05, 8), (0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
 
 
+def test_spread_adc_chips_rungs_sweep_moves_one_factor_on_the_lower_rungs() -> None:
+    """Each point is the 2.26 % point of `mdqn-stuck-at-chips` of its seed on the fault-aware
+    or the fault-aware + spares rung, at 5 % / 8 bits or with one of the two moved."""
+    fault_aware = {k[0]: v for k, v in _chips_ladder_rung(spares=False).items() if k[1] == 0.0226}
+    spares_only = {
+        p.seed: p.scenario
+        for p in load_sweep("mdqn-stuck-at-chips").points
+        if p.scenario.accelerator.stuck_on_rate == 0.0226
+        and p.scenario.accelerator.spare_cols == 8
+        and not p.scenario.accelerator.permute_hidden
+    }
+    study = load_sweep("mdqn-spread-adc-chips-rungs")
+    assert study.action == "evaluate" and len(study.points) == 1000
+    settings = set()
+    for p in study.points:
+        acc = p.scenario.accelerator
+        twin = (spares_only if acc.spare_cols else fault_aware)[p.seed]
+        assert twin.accelerator.d2d == 0.05 and twin.accelerator.adc_bits == 8
+        assert acc.d2d == 0.05 or acc.adc_bits == 8
+        expected = dataclasses.replace(twin.accelerator, d2d=acc.d2d, adc_bits=acc.adc_bits)
+        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
+        settings.add((acc.spare_cols, acc.d2d, acc.adc_bits))
+    one_factor = {(0.05, 8), (0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
+    assert settings == {(s, *x) for s in (0, 8) for x in one_factor}
+
+
 def test_sensing_modes_degraded_sweep_is_the_rtk_pose_sweep_under_degradations() -> None:
     """Each point is the rtk point of `sensing-modes-pose` of its seed and mode with only the
     degradations added: the same training options (so the same clean-trained policy) and the
