@@ -3,10 +3,11 @@ section each one feeds.
 
 A ``python -m cosim.sweep`` folder holds ``sweep.csv``, one row per point with a column per
 swept field. The section a folder feeds is decided by its content, by the fields it sweeps
-(:data:`SECTION_FIELDS`): the stuck-at rate, device spread, ADC resolution or read noise
-(:mod:`reports.faults`), the decision period (:mod:`reports.deadlines`), the sensing mode
-(:mod:`reports.sensing_modes`) or the training's learning rate (:mod:`reports.lr_sweep`,
-Table 9). Each folder feeds one section.
+(:data:`SECTION_FIELDS`): the stuck-at rate, device spread, ADC resolution, read noise, line
+resistance or a mitigation (:mod:`reports.faults`; a sweep of the mitigations alone, at one
+chip's rates, is a faults study too), the decision period (:mod:`reports.deadlines`), the
+sensing mode (:mod:`reports.sensing_modes`) or the training's learning rate
+(:mod:`reports.lr_sweep`, Table 9). Each folder feeds one section.
 """
 
 from __future__ import annotations
@@ -24,6 +25,13 @@ SECTION_FIELDS = {
         "accelerator.d2d",
         "accelerator.adc_bits",
         "accelerator.read_noise",
+        "accelerator.r_line_ohm",
+        "accelerator.fault_aware",
+        "accelerator.spare_cols",
+        "accelerator.permute_hidden",
+        "accelerator.repair",
+        "accelerator.ir_compensation_passes",
+        "accelerator.weight_span",
     ),
     "deadlines": ("vehicle.decision_period_s",),
     "sensing": ("world.sensing",),

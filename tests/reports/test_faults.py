@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -127,7 +128,6 @@ def test_ir_compensation_fixed_per_folder_keeps_the_folders_apart(tmp_path):
     """Two folders of the same seeds and rates that differ only in the compensation their
     [set] fixes (read from a finished point's summary.json; a folder without it, as older
     ones, is uncompensated at the full span) are two rows each, not one point found twice."""
-    import json
 
     def sweep(name: str, accelerator: dict[str, Any]) -> Path:
         raw = _sweep_csv(tmp_path / name)
@@ -464,8 +464,6 @@ def test_an_evaluate_sweep_is_kept_apart_and_says_what_it_leaves_out(tmp_path, t
 def test_a_mitigation_field_the_sweep_did_not_vary_is_read_from_its_points(tmp_path):
     """repair fixed by the sweep's [set] is no column of sweep.csv: its value comes from a
     finished point's summary.json; with no finished point it is a one-line error."""
-    import json
-
     raw = _sweep_csv(tmp_path / "s")
     raw = raw[raw["accelerator.repair"] == "none"].drop(columns=["accelerator.repair"])
     raw.to_csv(tmp_path / "s" / "sweep.csv", index=False)
@@ -506,8 +504,6 @@ def test_line_resistance_is_read_from_the_points_and_zero_is_stated(tmp_path):
     the section says there is no IR drop and the figure's lines say so; a sweep at 0.67 Ω is
     kept apart, gets no such note and its lines name it; a sweep recording neither leaves the
     column empty; at one stuck-at rate the figure is drawn against the line resistance."""
-    import json
-
     from reports.faults import IR_DROP_NOTE, _line_parts
 
     def sweep(name: str, r_line: float | None) -> Path:
@@ -546,8 +542,6 @@ def test_a_spread_and_adc_sweep_at_fixed_rates_reads_its_rates_from_its_points(
     """Stuck-at rates fixed by the sweep's [set] are no columns of sweep.csv: they come from a
     finished point's summary.json, the figure's x axis is the spread and its title names
     the rates; with no finished point the missing rate is a one-line error."""
-    import json
-
     rows = [
         {"seed": s, "id": f"p{s}-{d}-{b}", "accelerator.d2d": d, "accelerator.adc_bits": b,
          "accelerator.fault_aware": True, "accelerator.repair": "none", "status": "ok",
@@ -571,3 +565,28 @@ def test_a_spread_and_adc_sweep_at_fixed_rates_reads_its_rates_from_its_points(
     (point / "summary.json").unlink()
     with pytest.raises(ValueError, match=r"^--sweep: .*accelerator\.stuck_on_rate is neither"):
         read_sweeps([tmp_path / "s"])
+
+
+def test_a_sweep_of_the_mitigations_alone_is_a_faults_study(tmp_path):
+    """A sweep that varies only the mitigations (as `faults-flown` does, at one chip's rates)
+    feeds the faults section: one row per mitigation, the rates read from a summary."""
+    rows = [
+        {"seed": s, "id": f"p{s}-{aware}", "accelerator.spare_cols": 8 if aware else 0,
+         "accelerator.permute_hidden": aware, "accelerator.repair": "distill" if aware else "none",
+         "accelerator.fault_aware": aware, "status": "ok", "episodes_flown": 3,
+         "success_rate": 1.0 if aware else s / 3, "mean_path_m_success": 61.0,
+         "inference_energy_per_step_j": 3e-8}
+        for s in range(3) for aware in (True, False)
+    ]  # fmt: skip
+    (tmp_path / "s").mkdir()
+    pd.DataFrame(rows).to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    point = tmp_path / "s" / "points" / "p0-True"
+    point.mkdir(parents=True)
+    rates = {"stuck_on_rate": 0.005, "stuck_off_rate": 0.005, "r_line_ohm": 0.0}
+    (point / "summary.json").write_text(json.dumps({"scenario_config": {"accelerator": rates}}))
+    assert sections_of([tmp_path / "s"]) == {"faults": [str(tmp_path / "s")]}
+    frame = faults_frame(read_sweeps([tmp_path / "s"]))
+    assert list(frame["mitigation"]) == ["fault-aware + spares + permutation + repair", "naive"]
+    assert list(frame["run"]) == ["flown", "flown"]
+    assert np.allclose(frame["stuck_on_rate_pct"], 0.5)
+    assert np.allclose(frame["success_rate"], [1.0, 1 / 3])

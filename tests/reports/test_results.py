@@ -30,6 +30,7 @@ JOINED = {
     "mdqn-ir-drop-chips": ["mdqn-ir-drop-chips"],
     "mdqn-ir-comp-chips": ["mdqn-ir-drop-chips", "mdqn-ir-comp-chips"],
     "mdqn-read-noise-chips": ["mdqn-read-noise-chips"],
+    "faults-flown": ["faults-flown"],
 }
 
 
