@@ -29,6 +29,11 @@ JOINED = {
     "mdqn-spread-adc-chips-fi": ["mdqn-spread-adc-chips", "mdqn-spread-adc-chips-fi"],
     "mdqn-ir-drop-chips": ["mdqn-ir-drop-chips"],
     "mdqn-ir-comp-chips": ["mdqn-ir-drop-chips", "mdqn-ir-comp-chips"],
+    "mdqn-ir-repair-chips": [
+        "mdqn-ir-drop-chips",
+        "mdqn-ir-comp-chips",
+        "mdqn-ir-repair-chips",
+    ],
     "mdqn-read-noise-chips": ["mdqn-read-noise-chips"],
     "faults-flown": ["faults-flown"],
 }
