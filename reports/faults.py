@@ -412,6 +412,8 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
             )
         ax.set_xlabel(x_label)
         ax.set_ylabel(label)
+        if frame[x_column].nunique() == 1:  # one rate (a study of the mitigations alone)
+            ax.set_xticks(x_scale * frame[x_column].unique())
     axes[0].set_ylim(-0.05, 1.05)
     handles, labels = axes[0].get_legend_handles_labels()
     if shared:

@@ -567,9 +567,9 @@ def test_a_spread_and_adc_sweep_at_fixed_rates_reads_its_rates_from_its_points(
         read_sweeps([tmp_path / "s"])
 
 
-def test_a_sweep_of_the_mitigations_alone_is_a_faults_study(tmp_path):
-    """A sweep that varies only the mitigations (as `faults-flown` does, at one chip's rates)
-    feeds the faults section: one row per mitigation, the rates read from a summary."""
+def _mitigations_only_sweep(folder: Path) -> Path:
+    """A flown sweep.csv that varies only the mitigations (as `faults-flown` does) at one
+    chip's rates, which a finished point's summary.json gives."""
     rows = [
         {"seed": s, "id": f"p{s}-{aware}", "accelerator.spare_cols": 8 if aware else 0,
          "accelerator.permute_hidden": aware, "accelerator.repair": "distill" if aware else "none",
@@ -578,15 +578,25 @@ def test_a_sweep_of_the_mitigations_alone_is_a_faults_study(tmp_path):
          "inference_energy_per_step_j": 3e-8}
         for s in range(3) for aware in (True, False)
     ]  # fmt: skip
-    (tmp_path / "s").mkdir()
-    pd.DataFrame(rows).to_csv(tmp_path / "s" / "sweep.csv", index=False)
-    point = tmp_path / "s" / "points" / "p0-True"
+    point = folder / "points" / "p0-True"
     point.mkdir(parents=True)
+    pd.DataFrame(rows).to_csv(folder / "sweep.csv", index=False)
     rates = {"stuck_on_rate": 0.005, "stuck_off_rate": 0.005, "r_line_ohm": 0.0}
     (point / "summary.json").write_text(json.dumps({"scenario_config": {"accelerator": rates}}))
-    assert sections_of([tmp_path / "s"]) == {"faults": [str(tmp_path / "s")]}
-    frame = faults_frame(read_sweeps([tmp_path / "s"]))
+    return folder
+
+
+def test_a_sweep_of_the_mitigations_alone_is_a_faults_study(tmp_path):
+    """It feeds the faults section: one row per mitigation, the rates read from a summary."""
+    folder = _mitigations_only_sweep(tmp_path / "s")
+    assert sections_of([folder]) == {"faults": [str(folder)]}
+    frame = faults_frame(read_sweeps([folder]))
     assert list(frame["mitigation"]) == ["fault-aware + spares + permutation + repair", "naive"]
     assert list(frame["run"]) == ["flown", "flown"]
     assert np.allclose(frame["stuck_on_rate_pct"], 0.5)
     assert np.allclose(frame["success_rate"], [1.0, 1 / 3])
+
+
+def test_a_figure_at_one_rate_ticks_that_rate_alone(tmp_path, monkeypatch):
+    fig, _ = _drawn_faults_figure(_mitigations_only_sweep(tmp_path / "s"), monkeypatch)
+    assert [list(ax.get_xticks()) for ax in fig.axes] == [[0.5]] * 3
