@@ -814,6 +814,24 @@ def test_ir_repair_chips_sweep_is_the_5_ohm_points_with_repair() -> None:
     assert rates == {0.0226, 0.0904}
 
 
+#: The one-factor design around 5 % spread / 8 bits: (d2d, adc_bits) of each point.
+ONE_FACTOR = {(0.05, 8), (0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
+
+
+def _one_factor_settings(points: Any, twin_of: Any) -> set[tuple[Any, ...]]:
+    """(spare pairs, spread, ADC bits) of ``points``, each checked to be its twin (at 5 % / 8
+    bits) with at most one of the spread and the ADC bits changed."""
+    settings = set()
+    for p in points:
+        acc, twin = p.scenario.accelerator, twin_of(p)
+        assert twin.accelerator.d2d == 0.05 and twin.accelerator.adc_bits == 8
+        assert acc.d2d == 0.05 or acc.adc_bits == 8
+        expected = dataclasses.replace(twin.accelerator, d2d=acc.d2d, adc_bits=acc.adc_bits)
+        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
+        settings.add((acc.spare_cols, acc.d2d, acc.adc_bits))
+    return settings
+
+
 def test_spread_adc_chips_repair_sweep_moves_one_factor_from_the_repaired_rung() -> None:
     """Each point is the repaired 2.26 % point of `mdqn-stuck-at-chips-repair` of its seed
     (the centre, 5 % / 8 bits) or that point with either the spread or the ADC resolution
@@ -825,15 +843,8 @@ def test_spread_adc_chips_repair_sweep_moves_one_factor_from_the_repaired_rung()
     }
     study = load_sweep("mdqn-spread-adc-chips-repair")
     assert study.action == "evaluate" and len(study.points) == 500 == 5 * len(centre)
-    settings = set()
-    for p in study.points:
-        acc, twin = p.scenario.accelerator, centre[p.seed]
-        assert twin.accelerator.d2d == 0.05 and twin.accelerator.adc_bits == 8
-        assert acc.d2d == 0.05 or acc.adc_bits == 8
-        expected = dataclasses.replace(twin.accelerator, d2d=acc.d2d, adc_bits=acc.adc_bits)
-        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
-        settings.add((acc.d2d, acc.adc_bits))
-    assert settings == {(0.05, 8), (0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
+    settings = _one_factor_settings(study.points, lambda p: centre[p.seed])
+    assert settings == {(8, *x) for x in ONE_FACTOR}
 
 
 def test_spread_adc_chips_rungs_sweep_moves_one_factor_on_the_lower_rungs() -> None:
@@ -849,17 +860,11 @@ def test_spread_adc_chips_rungs_sweep_moves_one_factor_on_the_lower_rungs() -> N
     }
     study = load_sweep("mdqn-spread-adc-chips-rungs")
     assert study.action == "evaluate" and len(study.points) == 1000
-    settings = set()
-    for p in study.points:
-        acc = p.scenario.accelerator
-        twin = (spares_only if acc.spare_cols else fault_aware)[p.seed]
-        assert twin.accelerator.d2d == 0.05 and twin.accelerator.adc_bits == 8
-        assert acc.d2d == 0.05 or acc.adc_bits == 8
-        expected = dataclasses.replace(twin.accelerator, d2d=acc.d2d, adc_bits=acc.adc_bits)
-        assert p.scenario == dataclasses.replace(twin, accelerator=expected)
-        settings.add((acc.spare_cols, acc.d2d, acc.adc_bits))
-    one_factor = {(0.05, 8), (0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
-    assert settings == {(s, *x) for s in (0, 8) for x in one_factor}
+    settings = _one_factor_settings(
+        study.points,
+        lambda p: (spares_only if p.scenario.accelerator.spare_cols else fault_aware)[p.seed],
+    )
+    assert settings == {(s, *x) for s in (0, 8) for x in ONE_FACTOR}
 
 
 def test_sensing_modes_degraded_sweep_is_the_rtk_pose_sweep_under_degradations() -> None:
