@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import re
 from fractions import Fraction
@@ -16,6 +17,10 @@ from hypothesis import strategies as st
 from cosim import sweep
 from cosim.scenario import ScenarioError, load_scenario
 from cosim.sweepfile import BUNDLED_SWEEPS, load_sweep, parse_sweep
+
+#: A bundled sweep by name, loaded once for the whole module (a spec is immutable): the twin
+#: tests below compare the big chip studies with each other.
+_bundled = functools.cache(load_sweep)
 
 
 def toml(data: dict[str, Any]) -> str:
@@ -123,7 +128,7 @@ def test_seed_ranges_and_relative_scenario_paths(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("name", BUNDLED_SWEEPS)
 def test_bundled_sweeps_validate(name: str) -> None:
-    spec = load_sweep(name)
+    spec = _bundled(name)
     assert spec.points and spec.fields
 
 
@@ -165,7 +170,7 @@ def test_evaluate_refuses_the_decision_latency_it_leaves_out(field: str) -> None
 
 
 def test_mdqn_stuck_at_sweep_is_the_study_it_claims() -> None:
-    spec = load_sweep("mdqn-stuck-at")
+    spec = _bundled("mdqn-stuck-at")
     assert len({p.seed for p in spec.points}) >= 100  # chip instances
     rates = {p.scenario.accelerator.stuck_on_rate for p in spec.points}
     assert len(rates) >= 4 and 0.0 in rates
@@ -489,7 +494,7 @@ def test_training_option_errors_are_one_line(text: str, message: str) -> None:
 
 
 def test_mdqn_stuck_at_small_is_the_big_study_cut_down() -> None:
-    small, big = load_sweep("mdqn-stuck-at-small"), load_sweep("mdqn-stuck-at")
+    small, big = _bundled("mdqn-stuck-at-small"), _bundled("mdqn-stuck-at")
     rates = {
         (p.scenario.accelerator.stuck_on_rate, p.scenario.accelerator.stuck_off_rate)
         for p in small.points
@@ -514,7 +519,7 @@ def test_decision_period_sweep_is_the_study_it_claims() -> None:
     from accel.digital import PLATFORMS, digital_baseline
     from cosim.master import sensing_latency_s
 
-    spec = load_sweep("decision-period")
+    spec = _bundled("decision-period")
     options = {
         "memristive" if p.scenario.accelerator.mode == "memristive" else
         p.scenario.accelerator.digital_platform
@@ -554,7 +559,7 @@ def _ladder(points) -> set[tuple]:
 
 
 def test_the_mitigation_sweeps_carry_spares_permutation_spread_and_adc_bits() -> None:
-    big = load_sweep("mdqn-stuck-at")
+    big = _bundled("mdqn-stuck-at")
     assert _ladder(big.points) == {
         (False, 0, False, "none"),
         (True, 0, False, "none"),
@@ -564,14 +569,14 @@ def test_the_mitigation_sweeps_carry_spares_permutation_spread_and_adc_bits() ->
         (True, 8, True, "none"),
     }
     assert len(big.points) == 100 * 5 * 6
-    small = load_sweep("mdqn-mitigations-small")
+    small = _bundled("mdqn-mitigations-small")
     assert _ladder(small.points) == {
         (False, 0, False, "none"),
         (True, 0, False, "none"),
         (True, 8, False, "none"),
         (True, 8, True, "none"),
     }
-    axes = load_sweep("mdqn-spread-adc-small")
+    axes = _bundled("mdqn-spread-adc-small")
     acc = [p.scenario.accelerator for p in axes.points]
     assert {a.d2d for a in acc} == {0.02, 0.05, 0.1}
     assert {a.adc_bits for a in acc} == {4, 6, 8}
@@ -650,7 +655,7 @@ def test_evaluate_refuses_a_swept_digital_mode_in_one_line() -> None:
 
 
 def test_stuck_at_chips_sweep_is_the_ladder_it_claims() -> None:
-    spec = load_sweep("mdqn-stuck-at-chips")
+    spec = _bundled("mdqn-stuck-at-chips")
     assert spec.action == "evaluate"
     assert len({p.seed for p in spec.points}) == 100  # chip instances asked for
     ladder = {
@@ -677,7 +682,7 @@ def _chip(p: Any) -> tuple[int, float, float]:
 def _chips_ladder_rung(spares: bool = True) -> dict[tuple[int, float, float], Any]:
     """`mdqn-stuck-at-chips`'s scenario of each chip (:func:`_chip`) on its top rung (fault-aware
     + spares + permutation) or, without ``spares``, on its fault-aware rung."""
-    chips = load_sweep("mdqn-stuck-at-chips")
+    chips = _bundled("mdqn-stuck-at-chips")
     assert chips.action == "evaluate"
     rung = (True, 8, True) if spares else (True, 0, False)
     return {
@@ -691,7 +696,7 @@ def _chips_ladder_rung(spares: bool = True) -> dict[tuple[int, float, float], An
 def test_stuck_at_chips_repair_sweep_repairs_the_top_rung_s_own_chips() -> None:
     """Each point is the `mdqn-stuck-at-chips` top-rung point of its seed and rates with
     repair on and nothing else changed, so the two folders hold the same chips."""
-    repaired = load_sweep("mdqn-stuck-at-chips-repair")
+    repaired = _bundled("mdqn-stuck-at-chips-repair")
     top = _chips_ladder_rung()
     assert repaired.action == "evaluate" and len(repaired.points) == len(top) == 100 * 4
     for p in repaired.points:
@@ -705,7 +710,7 @@ def test_spread_adc_chips_sweep_holds_the_ladder_s_chips_at_its_own_settings() -
     """The 5 % / 8-bit point of `mdqn-spread-adc-chips` is the top-rung 2.26 % point of
     `mdqn-stuck-at-chips` (same scenario per seed), and the other points differ from it only
     in the swept spread and ADC resolution."""
-    spread_adc = load_sweep("mdqn-spread-adc-chips")
+    spread_adc = _bundled("mdqn-spread-adc-chips")
     assert spread_adc.action == "evaluate"
     top = {k[0]: v for k, v in _chips_ladder_rung().items() if k[1] == 0.0226}
     assert len(spread_adc.points) == len(top) * 9 == 900
@@ -722,7 +727,7 @@ def test_stuck_at_chips_fi_sweep_flies_the_distilled_policy_on_the_ladder_s_own_
     """Each point is the `mdqn-stuck-at-chips` point of its seed, rates and rung (fault-aware,
     or fault-aware + spares + permutation) with the fault-injection-distilled policy instead
     of the scenario's, nothing else changed."""
-    fi = load_sweep("mdqn-stuck-at-chips-fi")
+    fi = _bundled("mdqn-stuck-at-chips-fi")
     top, fault_aware = _chips_ladder_rung(), _chips_ladder_rung(spares=False)
     assert fi.action == "evaluate" and len(fi.points) == len(top) + len(fault_aware) == 800
     for p in fi.points:
@@ -733,8 +738,8 @@ def test_stuck_at_chips_fi_sweep_flies_the_distilled_policy_on_the_ladder_s_own_
 
 def test_spread_adc_chips_fi_sweep_is_the_spread_adc_sweep_flying_the_distilled_policy() -> None:
     plain = {(p.seed, p.scenario.accelerator.d2d, p.scenario.accelerator.adc_bits): p.scenario
-             for p in load_sweep("mdqn-spread-adc-chips").points}  # fmt: skip
-    fi = load_sweep("mdqn-spread-adc-chips-fi")
+             for p in _bundled("mdqn-spread-adc-chips").points}  # fmt: skip
+    fi = _bundled("mdqn-spread-adc-chips-fi")
     assert fi.action == "evaluate" and len(fi.points) == len(plain) == 900
     for p in fi.points:
         twin = plain[(p.seed, p.scenario.accelerator.d2d, p.scenario.accelerator.adc_bits)]
@@ -746,11 +751,11 @@ def test_ir_drop_chips_sweep_is_the_top_rung_with_resistive_wires() -> None:
     """Each point is the top-rung point of `mdqn-stuck-at-chips` (policy `dynamic`) or of
     `mdqn-stuck-at-chips-fi` (`dynamic_fi`) of its seed and rates with only the line
     resistance changed, so its r_line_ohm = 0 twin is already in those folders."""
-    ir = load_sweep("mdqn-ir-drop-chips")
+    ir = _bundled("mdqn-ir-drop-chips")
     twins = {
         (p.scenario.policy.name, *_chip(p)): p.scenario
         for name in ("mdqn-stuck-at-chips", "mdqn-stuck-at-chips-fi")
-        for p in load_sweep(name).points
+        for p in _bundled(name).points
         if p.scenario.accelerator.spare_cols and p.scenario.accelerator.permute_hidden
     }
     assert ir.action == "evaluate" and len(ir.points) == 1200
@@ -775,10 +780,10 @@ def test_ir_comp_chips_sweep_is_the_5_ohm_ir_drop_sweep_with_compensation() -> N
     only ir_compensation_passes changed, so its uncompensated twin is already in that folder."""
     twins = {
         (p.scenario.policy.name, *_chip(p)): p.scenario
-        for p in load_sweep("mdqn-ir-drop-chips").points
+        for p in _bundled("mdqn-ir-drop-chips").points
         if p.scenario.accelerator.r_line_ohm == 5.0
     }
-    comp = load_sweep("mdqn-ir-comp-chips")
+    comp = _bundled("mdqn-ir-comp-chips")
     assert comp.action == "evaluate" and len(comp.points) == 300
     combos = set()
     for p in comp.points:
@@ -797,10 +802,10 @@ def test_ir_repair_chips_sweep_is_the_5_ohm_points_with_repair() -> None:
     folder."""
     twins = {
         _chip(p): p.scenario
-        for p in load_sweep("mdqn-ir-drop-chips").points
+        for p in _bundled("mdqn-ir-drop-chips").points
         if p.scenario.accelerator.r_line_ohm == 5.0 and p.scenario.policy.name == "auto"
     }
-    repaired = load_sweep("mdqn-ir-repair-chips")
+    repaired = _bundled("mdqn-ir-repair-chips")
     assert repaired.action == "evaluate" and len(repaired.points) == 200
     rates = set()
     for p in repaired.points:
@@ -838,10 +843,10 @@ def test_spread_adc_chips_repair_sweep_moves_one_factor_from_the_repaired_rung()
     changed, never both, so the same chips."""
     centre = {
         p.seed: p.scenario
-        for p in load_sweep("mdqn-stuck-at-chips-repair").points
+        for p in _bundled("mdqn-stuck-at-chips-repair").points
         if p.scenario.accelerator.stuck_on_rate == 0.0226
     }
-    study = load_sweep("mdqn-spread-adc-chips-repair")
+    study = _bundled("mdqn-spread-adc-chips-repair")
     assert study.action == "evaluate" and len(study.points) == 500 == 5 * len(centre)
     settings = _one_factor_settings(study.points, lambda p: centre[p.seed])
     assert settings == {(8, *x) for x in ONE_FACTOR}
@@ -853,12 +858,12 @@ def test_spread_adc_chips_rungs_sweep_moves_one_factor_on_the_lower_rungs() -> N
     fault_aware = {k[0]: v for k, v in _chips_ladder_rung(spares=False).items() if k[1] == 0.0226}
     spares_only = {
         p.seed: p.scenario
-        for p in load_sweep("mdqn-stuck-at-chips").points
+        for p in _bundled("mdqn-stuck-at-chips").points
         if p.scenario.accelerator.stuck_on_rate == 0.0226
         and p.scenario.accelerator.spare_cols == 8
         and not p.scenario.accelerator.permute_hidden
     }
-    study = load_sweep("mdqn-spread-adc-chips-rungs")
+    study = _bundled("mdqn-spread-adc-chips-rungs")
     assert study.action == "evaluate" and len(study.points) == 1000
     settings = _one_factor_settings(
         study.points,
@@ -873,10 +878,10 @@ def test_sensing_modes_degraded_sweep_is_the_rtk_pose_sweep_under_degradations()
     same scenario otherwise."""
     twins = {
         (p.seed, p.scenario.world.sensing): p
-        for p in load_sweep("sensing-modes-pose").points
+        for p in _bundled("sensing-modes-pose").points
         if p.scenario.sensors.gnss == "rtk"
     }
-    degraded = load_sweep("sensing-modes-degraded")
+    degraded = _bundled("sensing-modes-degraded")
     assert degraded.action == "train_fly" and len(degraded.points) == len(twins) == 9
     for p in degraded.points:
         twin = twins[(p.seed, p.scenario.world.sensing)]
@@ -893,7 +898,7 @@ def test_read_noise_chips_sweep_is_the_top_rung_at_a_quarter_rate_with_the_noise
     """Each point is the top-rung point of `mdqn-stuck-at-chips` at 2.26 % stuck at Ron of its
     seed with only the read noise changed (that point's 2 % is the scenario's)."""
     top = _chips_ladder_rung()
-    noise = load_sweep("mdqn-read-noise-chips")
+    noise = _bundled("mdqn-read-noise-chips")
     assert noise.action == "evaluate" and len(noise.points) == 300
     levels = set()
     for p in noise.points:
@@ -910,7 +915,7 @@ def test_faults_flown_sweep_flies_faults_and_faults_naive_as_bundled() -> None:
     """Each point is the bundled `faults` or `faults-naive` scenario at its seed, nothing else
     changed (the name and description aside)."""
     bundled = {name: load_scenario(name) for name in ("faults", "faults-naive")}
-    flown = load_sweep("faults-flown")
+    flown = _bundled("faults-flown")
     assert flown.action == "fly" and len(flown.points) == 40
     seen = set()
     for p in flown.points:
