@@ -394,8 +394,11 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
     legend_in = 0.2 * -(-len(groups) // columns) + 0.1  # the legend's rows below the panels
     height_in = 3.4 + legend_in
     fig, axes = plt.subplots(1, 3, figsize=(12.0, height_in))
+    # matplotlib's default cycle repeats after 10 colours; tab20 keeps up to 20 lines apart
+    tab20 = plt.get_cmap("tab20").colors
+    colours = [tab20[i % 20] if len(groups) > 10 else None for i in range(len(groups))]
     for ax, (prefix, label) in zip(axes, panels, strict=True):
-        for (_, rows), name in zip(groups, names, strict=True):
+        for (_, rows), name, colour in zip(groups, names, colours, strict=True):
             rows = rows.sort_values(x_column)
             lo, hi = int(rows["success_rate_n"].min()), int(rows["success_rate_n"].max())
             yerr = rows[f"{prefix}_ci95"].fillna(0.0).to_numpy()
@@ -408,6 +411,7 @@ def faults_figure(frame: pd.DataFrame, out_dir: Path | None) -> Figure:
                 yerr=yerr,
                 marker="o",
                 capsize=3,
+                color=colour,
                 label=f"{name} (N={lo})" if lo == hi else f"{name} (N={lo}–{hi})",
             )
         ax.set_xlabel(x_label)

@@ -600,3 +600,25 @@ def test_a_sweep_of_the_mitigations_alone_is_a_faults_study(tmp_path):
 def test_a_figure_at_one_rate_ticks_that_rate_alone(tmp_path, monkeypatch):
     fig, _ = _drawn_faults_figure(_mitigations_only_sweep(tmp_path / "s"), monkeypatch)
     assert [list(ax.get_xticks()) for ax in fig.axes] == [[0.5]] * 3
+
+
+def test_a_figure_of_more_than_ten_lines_keeps_their_colours_apart(tmp_path, monkeypatch):
+    """Twelve lines (matplotlib's default cycle has ten colours) get twelve colours."""
+    rows = [
+        {"seed": s, "id": f"p{s}-{d}-{b}", "accelerator.d2d": d, "accelerator.adc_bits": b,
+         "accelerator.fault_aware": True, "accelerator.repair": "none", "status": "ok",
+         "success_rate": 1.0, "mean_path_m_success": 62.0, "inference_energy_per_step_j": 3e-8}
+        for s in range(2) for d in (0.02, 0.1) for b in range(1, 13)
+    ]  # fmt: skip
+    (tmp_path / "s").mkdir()
+    pd.DataFrame(rows).to_csv(tmp_path / "s" / "sweep.csv", index=False)
+    point = tmp_path / "s" / "points" / "p0-0.02-1"
+    point.mkdir(parents=True)
+    rates = {"stuck_on_rate": 0.0226, "stuck_off_rate": 0.004375}
+    (point / "summary.json").write_text(json.dumps({"scenario_config": {"accelerator": rates}}))
+    from matplotlib.colors import to_hex
+
+    fig, _ = _drawn_faults_figure(tmp_path / "s", monkeypatch)
+    handles, labels = fig.axes[0].get_legend_handles_labels()
+    colours = {to_hex(handle.lines[0].get_color()) for handle in handles}
+    assert len(labels) == 12 and len(colours) == 12

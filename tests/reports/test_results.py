@@ -28,6 +28,11 @@ JOINED = {
     "mdqn-spread-adc-chips": ["mdqn-spread-adc-chips"],
     "mdqn-spread-adc-chips-fi": ["mdqn-spread-adc-chips", "mdqn-spread-adc-chips-fi"],
     "mdqn-spread-adc-chips-repair": ["mdqn-spread-adc-chips", "mdqn-spread-adc-chips-repair"],
+    "mdqn-spread-adc-chips-rungs": [
+        "mdqn-spread-adc-chips",
+        "mdqn-spread-adc-chips-repair",
+        "mdqn-spread-adc-chips-rungs",
+    ],
     "mdqn-ir-drop-chips": ["mdqn-ir-drop-chips"],
     "mdqn-ir-comp-chips": ["mdqn-ir-drop-chips", "mdqn-ir-comp-chips"],
     "mdqn-ir-repair-chips": [
