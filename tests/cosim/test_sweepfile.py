@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import json
 import re
+from collections.abc import Callable, Sequence
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -823,7 +824,9 @@ def test_ir_repair_chips_sweep_is_the_5_ohm_points_with_repair() -> None:
 ONE_FACTOR = {(0.05, 8), (0.02, 8), (0.1, 8), (0.05, 4), (0.05, 6)}
 
 
-def _one_factor_settings(points: Any, twin_of: Any) -> set[tuple[Any, ...]]:
+def _one_factor_settings(
+    points: Sequence[Any], twin_of: Callable[[Any], Any]
+) -> set[tuple[Any, ...]]:
     """(spare pairs, spread, ADC bits) of ``points``, each checked to be its twin (at 5 % / 8
     bits) with at most one of the spread and the ADC bits changed."""
     settings = set()

@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from reports import faults
 from reports.faults import (
     FAULTS_COLUMNS,
     _line_parts,
@@ -23,7 +24,7 @@ from reports.faults import (
     mitigation,
     read_sweeps,
 )
-from reports.sweeps import sections_of
+from reports.sweeps import SECTION_FIELDS, sections_of
 
 ROOT = Path(__file__).resolve().parents[2]
 RATES = ((0.0, 0.0), (0.0452, 0.00875), (0.0904, 0.0175))
@@ -622,3 +623,10 @@ def test_a_figure_of_more_than_ten_lines_keeps_their_colours_apart(tmp_path, mon
     handles, labels = fig.axes[0].get_legend_handles_labels()
     colours = {to_hex(handle.lines[0].get_color()) for handle in handles}
     assert len(labels) == 12 and len(colours) == 12
+
+
+def test_the_faults_section_is_fed_by_every_field_it_reads():
+    """reports.sweeps routes a folder by the swept fields, spelled there without importing
+    reports.faults (which imports it): the two lists must not drift apart."""
+    read = {faults.RATE_ON, faults.LINE_R, *faults.AXES, *faults.MITIGATION_FIELDS}
+    assert set(SECTION_FIELDS["faults"]) == read
